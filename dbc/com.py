@@ -1,0 +1,263 @@
+"""COM layer shared by every node: DBC signals in and out, E2E Profile 1, deadlines, range checks.
+
+It plays the part of AUTOSAR COM + E2E + deadline monitoring for one node of the DBC:
+
+* transmit: pack the signals of a message the node sends, saturate each to its DBC range, and
+  protect E2E frames (alive counter 0..14, CRC-8 SAE J1850 over data and data ID, via ``autosar-e2e``);
+* receive: accept a frame of a message the node receives only if its length, E2E CRC, alive counter
+  and every decoded signal's range are right (cantools does not range-check on decode); count every
+  rejection per message and reason; keep the latest valid signals and when they arrived;
+* deadlines: a received cyclic message times out ``RxTimeoutCycles`` of its cycles after the last
+  valid frame; time is counted in control steps, so lockstep and real time behave alike.
+
+Nothing here knows about throttles: the ECU and the plant emulator map signals to their own inputs.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass, field
+
+import can
+from cantools.database.can import Database, Message
+from e2e.p01 import e2e_p01_check, e2e_p01_protect
+
+from dbc import e2e_profile, load_database, message_attribute, steps_per_transmission
+
+E2E_COUNTER_MODULO = 15
+"""Profile 1 alive counter runs 0..14; 15 is not a valid counter value."""
+
+REJECTION_REASONS = (
+    "not_data_frame",
+    "length",
+    "crc",
+    "counter_repeated",
+    "counter_jump",
+    "decode",
+    "range",
+)
+
+
+@dataclass
+class _SignalRange:
+    name: str
+    minimum: float
+    maximum: float
+
+
+def _signal_ranges(message: Message) -> list[_SignalRange]:
+    ranges = []
+    for signal in message.signals:
+        # A millionth of a resolution step absorbs the float error of scaling, nothing more.
+        tolerance = abs(signal.scale) * 1e-6
+        low = signal.minimum if signal.minimum is not None else -math.inf
+        high = signal.maximum if signal.maximum is not None else math.inf
+        ranges.append(_SignalRange(signal.name, low - tolerance, high + tolerance))
+    return ranges
+
+
+@dataclass
+class RxChannel:
+    """Reception state of one message the node receives."""
+
+    message: Message
+    steps_per_cycle: int
+    timeout_steps: int | None
+    protected: bool
+    data_id: int
+    max_delta_counter: int
+    ranges: list[_SignalRange]
+    signals: dict[str, float] | None = None
+    last_valid_step: int | None = None
+    last_counter: int | None = None
+    fresh: bool = False
+    accepted: int = 0
+    lost_frames: int = 0
+    rejected: Counter = field(default_factory=Counter)
+
+
+@dataclass
+class TxChannel:
+    """Transmission state of one message the node sends."""
+
+    message: Message
+    steps_per_cycle: int
+    protected: bool
+    data_id: int
+    ranges: list[_SignalRange]
+    counter: int = 0
+    sent: int = 0
+    saturated: Counter = field(default_factory=Counter)
+
+
+class Com:
+    """The COM layer of one DBC node (``ECU``, ``ThrottleBody`` or ``TestBench``)."""
+
+    def __init__(self, node: str, period_s: float, database: Database | None = None) -> None:
+        self.database = database or load_database()
+        if node not in {n.name for n in self.database.nodes}:
+            raise ValueError(f"node {node!r} is not declared in the DBC")
+        if not period_s > 0:
+            raise ValueError(f"control period must be positive, got {period_s}")
+        self.node = node
+        self.period_s = period_s
+        self.tx: dict[str, TxChannel] = {}
+        self._rx_by_id: dict[int, RxChannel] = {}
+        self.rx: dict[str, RxChannel] = {}
+        self.frames_rx = 0
+        self.frames_ignored = 0
+        for message in self.database.messages:
+            protected = e2e_profile(message) == "P01"
+            data_id = int(message_attribute(message, "E2EDataID"))
+            if node in message.senders:
+                self.tx[message.name] = TxChannel(
+                    message,
+                    steps_per_transmission(message, period_s),
+                    protected,
+                    data_id,
+                    _signal_ranges(message),
+                )
+            if any(node in signal.receivers for signal in message.signals):
+                steps = steps_per_transmission(message, period_s)
+                cycles = int(message_attribute(message, "RxTimeoutCycles"))
+                channel = RxChannel(
+                    message=message,
+                    steps_per_cycle=steps,
+                    timeout_steps=steps * cycles if steps and cycles else None,
+                    protected=protected,
+                    data_id=data_id,
+                    max_delta_counter=int(message_attribute(message, "E2EMaxDeltaCounter")),
+                    ranges=_signal_ranges(message),
+                )
+                self.rx[message.name] = channel
+                self._rx_by_id[message.frame_id] = channel
+
+    # --- reception -------------------------------------------------------------------------------
+
+    def receive(self, frame: can.Message, step: int) -> str | None:
+        """Check and store one frame; return the message name if it was accepted."""
+        self.frames_rx += 1
+        channel = self._rx_by_id.get(frame.arbitration_id)
+        if channel is None or frame.is_extended_id != channel.message.is_extended_frame:
+            self.frames_ignored += 1
+            return None
+        reason = self._rejection_reason(channel, frame)
+        if reason is not None:
+            channel.rejected[reason] += 1
+            return None
+        channel.accepted += 1
+        channel.last_valid_step = step
+        channel.fresh = True
+        return channel.message.name
+
+    def _rejection_reason(self, channel: RxChannel, frame: can.Message) -> str | None:
+        if frame.is_error_frame or frame.is_remote_frame:
+            return "not_data_frame"
+        data = bytearray(frame.data)
+        if len(data) != channel.message.length or frame.dlc != channel.message.length:
+            return "length"
+        if channel.protected and not e2e_p01_check(data, channel.data_id, length=len(data)):
+            return "crc"
+        try:
+            signals = channel.message.decode(data, decode_choices=False, scaling=True)
+        except Exception:  # cantools raises several types for undecodable payloads
+            return "decode"
+        for signal_range in channel.ranges:
+            value = signals[signal_range.name]
+            if not (signal_range.minimum <= value <= signal_range.maximum) or math.isnan(value):
+                return "range"
+        if channel.protected:
+            counter = int(signals["AliveCounter"])
+            if channel.last_counter is not None:
+                delta = (counter - channel.last_counter) % E2E_COUNTER_MODULO
+                if delta == 0:
+                    return "counter_repeated"
+                if delta > channel.max_delta_counter:
+                    # Re-synchronise on the new sequence so that one genuine gap costs one frame.
+                    channel.last_counter = counter
+                    return "counter_jump"
+                channel.lost_frames += delta - 1
+            channel.last_counter = counter
+        channel.signals = signals
+        return None
+
+    def latest(self, name: str, step: int) -> dict[str, float] | None:
+        """The latest valid signals of a received message, or None if never received or timed out."""
+        channel = self.rx[name]
+        if channel.signals is None or self.timed_out(name, step):
+            return None
+        return channel.signals
+
+    def timed_out(self, name: str, step: int) -> bool:
+        """True once a valid frame arrived and none followed within the message's timeout."""
+        channel = self.rx[name]
+        if channel.last_valid_step is None or channel.timeout_steps is None:
+            return False
+        return step - channel.last_valid_step > channel.timeout_steps
+
+    def ever_received(self, name: str) -> bool:
+        return self.rx[name].last_valid_step is not None
+
+    def take_fresh(self, name: str) -> bool:
+        """True (once) if a valid frame of the message arrived since the last call."""
+        channel = self.rx[name]
+        fresh, channel.fresh = channel.fresh, False
+        return fresh
+
+    def is_fresh(self, name: str) -> bool:
+        return self.rx[name].fresh
+
+    # --- transmission ----------------------------------------------------------------------------
+
+    def scheduled(self, name: str, step: int) -> bool:
+        """Whether a cyclic message is due at this control step (its cycle counted from step 0)."""
+        steps = self.tx[name].steps_per_cycle
+        return steps > 0 and step % steps == 0
+
+    def encode(self, name: str, signals: dict[str, float]) -> can.Message:
+        """Pack a frame now, saturating each signal to its DBC range and applying E2E protection."""
+        channel = self.tx[name]
+        values = dict(signals)
+        if channel.protected:
+            values["CRC"] = 0
+            values["AliveCounter"] = channel.counter
+        for signal_range in channel.ranges:
+            value = values[signal_range.name]
+            if value < signal_range.minimum or value > signal_range.maximum or math.isnan(value):
+                channel.saturated[signal_range.name] += 1
+                value = 0.0 if math.isnan(value) else value
+                values[signal_range.name] = min(max(value, signal_range.minimum), signal_range.maximum)
+        data = bytearray(channel.message.encode(values, scaling=True, strict=False))
+        if channel.protected:
+            e2e_p01_protect(data, channel.data_id, length=len(data), increment_counter=False)
+            channel.counter = (channel.counter + 1) % E2E_COUNTER_MODULO
+        channel.sent += 1
+        return can.Message(
+            arbitration_id=channel.message.frame_id,
+            data=bytes(data),
+            is_extended_id=channel.message.is_extended_frame,
+        )
+
+    # --- statistics ------------------------------------------------------------------------------
+
+    def frames_rejected(self) -> dict[str, int]:
+        """Rejected frames by reason, over all received messages."""
+        total: Counter = Counter()
+        for channel in self.rx.values():
+            total.update(channel.rejected)
+        return dict(total)
+
+    def statistics(self) -> dict[str, object]:
+        return {
+            "frames_rx": self.frames_rx,
+            "frames_ignored": self.frames_ignored,
+            "frames_accepted": {name: ch.accepted for name, ch in self.rx.items()},
+            "frames_rejected": self.frames_rejected(),
+            "frames_rejected_by_message": {
+                name: dict(ch.rejected) for name, ch in self.rx.items() if ch.rejected
+            },
+            "frames_lost": {name: ch.lost_frames for name, ch in self.rx.items() if ch.lost_frames},
+            "frames_tx": {name: ch.sent for name, ch in self.tx.items()},
+            "tx_saturated": {name: dict(ch.saturated) for name, ch in self.tx.items() if ch.saturated},
+        }

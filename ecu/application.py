@@ -1,0 +1,186 @@
+"""The throttle control task: sensing, target handling, safety checks and the operating mode.
+
+One ``step`` per control period, pure (inputs in, outputs out), in the order of rusEFI's throttle
+update loop: take the diagnostic request, run the named safety checks, pick the target, then either
+run the control law or, in limp-home, switch the H-bridge off so that the return spring parks the
+plate at its limp-home angle. A limp-home is latched until a diagnostic clear request, and the DTC
+that caused it is reported.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from dbc import PositionSensorCharacteristic
+from ecu.calibration import EcuCalibration
+from ecu.control import ControlInputs, ControlLaw, ControlOutputs
+
+POSITION_TIMEOUT = "PositionTimeout"
+SETPOINT_TIMEOUT = "SetpointTimeout"
+TPS_DISAGREE = "TpsDisagree"
+TPS_RANGE = "TpsRange"
+ACTUATOR_FAULT = "ActuatorFault"
+
+DTCS = (POSITION_TIMEOUT, SETPOINT_TIMEOUT, TPS_DISAGREE, TPS_RANGE, ACTUATOR_FAULT)
+"""The DTCs this task sets; each is a ``DTC_<name>`` flag and a ``LimpHomeCause`` in the DBC."""
+LIMP_HOME_DTCS = frozenset({POSITION_TIMEOUT, TPS_DISAGREE, TPS_RANGE})
+"""DTCs that latch limp-home. A setpoint timeout only makes the ECU hold the limp-home target."""
+
+MODE_INIT = "Init"
+MODE_NOMINAL = "Nominal"
+MODE_FAULT_ACCOMMODATED = "FaultAccommodated"
+MODE_LIMP_HOME = "LimpHome"
+
+
+@dataclass(frozen=True)
+class PositionSample:
+    """One valid ``TB_Sensors`` frame."""
+
+    tps1_counts: int
+    tps2_counts: int
+    motor_current_a: float
+    supply_voltage_v: float
+
+
+@dataclass(frozen=True)
+class EcuInputs:
+    position: PositionSample | None
+    """The latest valid sensor frame, None before the first one or after its timeout."""
+    position_timed_out: bool
+    setpoint_rad: float | None
+    """The latest valid target, None before the first one or after its timeout."""
+    setpoint_timed_out: bool
+    clear_faults: bool = False
+
+
+@dataclass(frozen=True)
+class EcuOutputs:
+    duty_pct: float
+    bridge_enabled: bool
+    mode: str
+    dtcs: frozenset[str]
+    limp_home_cause: str | None
+    target_rad: float
+    measured_angle_rad: float | None
+    estimates: ControlOutputs | None
+
+
+class ThrottleControlTask:
+    def __init__(
+        self,
+        law: ControlLaw,
+        calibration: EcuCalibration,
+        tps1: PositionSensorCharacteristic,
+        tps2: PositionSensorCharacteristic,
+    ) -> None:
+        self.law = law
+        self.calibration = calibration
+        self.tps1 = tps1
+        self.tps2 = tps2
+        self.period_s = law.period_s
+        self._latched: set[str] = set()
+        self._limp_home_cause: str | None = None
+        self._disagree_steps = 0
+        self._disagree_debounce_steps = max(1, round(calibration.tps_disagree_debounce_s / law.period_s))
+        self._law_running = False
+
+    @property
+    def in_limp_home(self) -> bool:
+        return self._limp_home_cause is not None
+
+    def _latch(self, dtc: str) -> None:
+        self._latched.add(dtc)
+        if dtc in LIMP_HOME_DTCS and self._limp_home_cause is None:
+            self._limp_home_cause = dtc
+
+    def _clear_latched(self) -> None:
+        self._latched.clear()
+        self._limp_home_cause = None
+
+    def _in_range(self, characteristic: PositionSensorCharacteristic, counts: int) -> bool:
+        span = abs(characteristic.counts_at_open - characteristic.counts_at_closed)
+        margin = self.calibration.tps_range_margin_fraction * span
+        low = min(characteristic.counts_at_open, characteristic.counts_at_closed) - margin
+        high = max(characteristic.counts_at_open, characteristic.counts_at_closed) + margin
+        return low <= counts <= high
+
+    def _check_sensors(self, position: PositionSample) -> float:
+        """Range and agreement of the two TPS (latching their DTCs); returns the plate angle."""
+        angle1 = self.tps1.angle_from_counts(position.tps1_counts)
+        angle2 = self.tps2.angle_from_counts(position.tps2_counts)
+        if not (
+            self._in_range(self.tps1, position.tps1_counts)
+            and self._in_range(self.tps2, position.tps2_counts)
+        ):
+            self._latch(TPS_RANGE)
+        if abs(angle1 - angle2) > self.calibration.tps_disagree_fraction * self.tps1.travel_rad:
+            self._disagree_steps += 1
+            if self._disagree_steps >= self._disagree_debounce_steps:
+                self._latch(TPS_DISAGREE)
+        else:
+            self._disagree_steps = 0
+        return 0.5 * (angle1 + angle2)
+
+    def _target(self, inputs: EcuInputs) -> float:
+        if inputs.setpoint_rad is None:
+            return self.calibration.limp_home_angle_rad
+        return self.calibration.clamp_target(inputs.setpoint_rad)
+
+    def step(self, inputs: EcuInputs) -> EcuOutputs:
+        if inputs.clear_faults:
+            self._clear_latched()
+        if inputs.position_timed_out:
+            self._latch(POSITION_TIMEOUT)
+        target = self._target(inputs)
+        active = set(self._latched)
+        if inputs.setpoint_timed_out:
+            active.add(SETPOINT_TIMEOUT)
+
+        position = inputs.position
+        if position is None:
+            mode = MODE_LIMP_HOME if self.in_limp_home else MODE_INIT
+            return self._bridge_off(mode, active, target, None)
+        angle = self._check_sensors(position)
+        active |= self._latched
+        if self.in_limp_home:
+            return self._bridge_off(MODE_LIMP_HOME, active, target, angle)
+
+        if not self._law_running:
+            self.law.reset(angle)
+            self._law_running = True
+        estimates = self.law.step(
+            ControlInputs(
+                target_rad=target,
+                angle_rad=angle,
+                tps1_counts=position.tps1_counts,
+                tps2_counts=position.tps2_counts,
+                motor_current_a=position.motor_current_a,
+                supply_voltage_v=position.supply_voltage_v,
+            )
+        )
+        if estimates.actuator_fault_detected:
+            active.add(ACTUATOR_FAULT)
+        limit = self.calibration.duty_limit_pct
+        return EcuOutputs(
+            duty_pct=min(max(estimates.duty_pct, -limit), limit),
+            bridge_enabled=True,
+            mode=MODE_FAULT_ACCOMMODATED if estimates.actuator_fault_detected else MODE_NOMINAL,
+            dtcs=frozenset(active),
+            limp_home_cause=None,
+            target_rad=target,
+            measured_angle_rad=angle,
+            estimates=estimates,
+        )
+
+    def _bridge_off(self, mode: str, active: set[str], target: float, angle: float | None) -> EcuOutputs:
+        self._law_running = False
+        return EcuOutputs(
+            duty_pct=0.0,
+            bridge_enabled=False,
+            mode=mode,
+            dtcs=frozenset(active),
+            limp_home_cause=self._limp_home_cause,
+            target_rad=target,
+            measured_angle_rad=angle,
+            estimates=None,
+        )

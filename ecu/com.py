@@ -1,0 +1,99 @@
+"""The ECU's signals on the DBC's frames, through the shared COM layer (``dbc.com``).
+
+Receives ``TB_Sensors``, ``Bench_Setpoint`` and ``Bench_DiagRequest``; sends ``ECU_Command``,
+``ECU_Status`` and ``ECU_Estimates`` on their DBC cycles. Only frames that pass the COM checks
+(length, E2E, counter, ranges) ever reach the control task.
+"""
+
+from __future__ import annotations
+
+import can
+
+from dbc import choice_names
+from dbc.com import Com
+from ecu.application import DTCS, EcuInputs, EcuOutputs, PositionSample
+
+NODE_NAME = "ECU"
+
+
+class EcuCom:
+    def __init__(self, period_s: float, controller_type: str, com: Com | None = None) -> None:
+        self.com = com or Com(NODE_NAME, period_s)
+        database = self.com.database
+        self._modes = choice_names(database, "ECU_Status", "OperatingMode")
+        self._causes = choice_names(database, "ECU_Status", "LimpHomeCause")
+        controller_types = choice_names(database, "ECU_Status", "ControllerType")
+        if controller_type not in controller_types:
+            raise ValueError(f"controller type {controller_type!r} is not in the DBC's ControllerType table")
+        self._controller_type = controller_types[controller_type]
+        status_signals = [signal.name for signal in database.get_message_by_name("ECU_Status").signals]
+        self._dtc_signals = [name for name in status_signals if name.startswith("DTC_")]
+        missing = [dtc for dtc in DTCS if f"DTC_{dtc}" not in status_signals or dtc not in self._causes]
+        if missing:
+            raise ValueError(f"DTCs without a DTC_ flag or LimpHomeCause entry in the DBC: {missing}")
+
+    def receive(self, frame: can.Message, step: int) -> str | None:
+        return self.com.receive(frame, step)
+
+    def setpoint_due(self, step: int) -> bool:
+        """Whether the setpoint's cycle has a frame for this step (the lockstep barrier)."""
+        steps = self.com.rx["Bench_Setpoint"].steps_per_cycle
+        return steps > 0 and step % steps == 0
+
+    def inputs(self, step: int) -> EcuInputs:
+        sensors = self.com.latest("TB_Sensors", step)
+        setpoint = self.com.latest("Bench_Setpoint", step)
+        clear = self.com.take_fresh("Bench_DiagRequest") and bool(
+            self.com.rx["Bench_DiagRequest"].signals["DiagService"]  # type: ignore[index]
+        )
+        self.com.take_fresh("TB_Sensors")
+        self.com.take_fresh("Bench_Setpoint")
+        position = None
+        if sensors is not None:
+            position = PositionSample(
+                int(sensors["TPS1_Raw"]),
+                int(sensors["TPS2_Raw"]),
+                sensors["MotorCurrent"],
+                sensors["SupplyVoltage"],
+            )
+        return EcuInputs(
+            position=position,
+            position_timed_out=self.com.timed_out("TB_Sensors", step),
+            setpoint_rad=None if setpoint is None else setpoint["TargetAngle"],
+            setpoint_timed_out=self.com.timed_out("Bench_Setpoint", step),
+            clear_faults=clear,
+        )
+
+    def frames(self, outputs: EcuOutputs, step: int, deadline_misses: int) -> list[can.Message]:
+        frames = [
+            self.com.encode(
+                "ECU_Command",
+                {"HBridgeEnable": int(outputs.bridge_enabled), "DutyCycle": outputs.duty_pct},
+            )
+        ]
+        if self.com.scheduled("ECU_Estimates", step):
+            estimates = outputs.estimates
+            angle = outputs.measured_angle_rad or 0.0
+            frames.append(
+                self.com.encode(
+                    "ECU_Estimates",
+                    {
+                        "EstAngle": estimates.estimated_angle_rad if estimates else angle,
+                        "EstSpeed": estimates.estimated_speed_rad_s if estimates else 0.0,
+                        "EstFault": estimates.estimated_fault_v if estimates else 0.0,
+                        "TargetAngle": outputs.target_rad,
+                    },
+                )
+            )
+        if self.com.scheduled("ECU_Status", step):
+            status: dict[str, float] = {
+                name: int(name.removeprefix("DTC_") in outputs.dtcs) for name in self._dtc_signals
+            }
+            status |= {
+                "OperatingMode": self._modes[outputs.mode],
+                "ControllerType": self._controller_type,
+                "LimpHomeCause": self._causes[outputs.limp_home_cause or "None"],
+                "DeadlineMisses": deadline_misses,
+            }
+            frames.append(self.com.encode("ECU_Status", status))
+        return frames

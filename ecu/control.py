@@ -1,0 +1,45 @@
+"""The control-task interface every throttle control law implements.
+
+A control law is pure: it gets the conditioned measurements of one control period and returns the
+command of that period. It reads no bus and no clock; time is its fixed ``period_s``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+
+@dataclass(frozen=True)
+class ControlInputs:
+    target_rad: float
+    """Target plate angle after the ECU's clamp."""
+    angle_rad: float
+    """Plate angle from the two position sensors."""
+    tps1_counts: int
+    tps2_counts: int
+    motor_current_a: float
+    supply_voltage_v: float
+
+
+@dataclass(frozen=True)
+class ControlOutputs:
+    duty_pct: float
+    """Signed H-bridge duty, within the law's duty clamp."""
+    estimated_angle_rad: float
+    estimated_speed_rad_s: float
+    estimated_fault_v: float = 0.0
+    """Estimated additive actuator fault; 0 for laws without a fault estimate."""
+    actuator_fault_detected: bool = False
+
+
+class ControlLaw(Protocol):
+    controller_type: str
+    """The law's name in the DBC's ``ControllerType`` value table."""
+    period_s: float
+
+    def reset(self, angle_rad: float) -> None:
+        """Forget all state; start again from a plate at rest at ``angle_rad``."""
+        ...
+
+    def step(self, inputs: ControlInputs) -> ControlOutputs: ...

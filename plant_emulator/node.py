@@ -1,0 +1,91 @@
+"""The throttle body's CAN node: ECU commands in, sensor and ground-truth frames out.
+
+In lockstep the plant advances one control period per valid ``ECU_Command`` frame. Its watchdog is
+the COM deadline of ``ECU_Command`` (``RxTimeoutCycles`` in the DBC): without a valid command for
+that long, or before the first one, the H-bridge is off and the return spring drives the plate.
+"""
+
+from __future__ import annotations
+
+import can
+
+from dbc.com import Com
+from plant_emulator.emulator import ThrottleEmulator
+
+NODE_NAME = "ThrottleBody"
+
+
+class PlantNode:
+    def __init__(self, emulator: ThrottleEmulator, com: Com | None = None) -> None:
+        self.emulator = emulator
+        self.com = com or Com(NODE_NAME, emulator.period_s)
+
+    @property
+    def step_index(self) -> int:
+        return self.emulator.step_index
+
+    @property
+    def finished(self) -> bool:
+        return False
+
+    def start(self) -> list[can.Message]:
+        return self._publish()
+
+    def on_frame(self, frame: can.Message) -> None:
+        name = self.com.receive(frame, self.step_index)
+        if name == "Bench_FaultInject":
+            signals = self.com.rx[name].signals
+            assert signals is not None
+            self.emulator.faults.command(
+                int(signals["FaultKind"]), bool(signals["FaultActive"]), signals["FaultValue"]
+            )
+
+    def ready(self) -> bool:
+        return self.com.is_fresh("ECU_Command")
+
+    def _command(self) -> tuple[float, bool]:
+        command = self.com.latest("ECU_Command", self.step_index)
+        if command is None:
+            return 0.0, False
+        return command["DutyCycle"], bool(command["HBridgeEnable"])
+
+    def step(self) -> list[can.Message]:
+        self.com.take_fresh("ECU_Command")
+        self.emulator.advance(*self._command())
+        return self._publish()
+
+    def statistics(self) -> dict[str, object]:
+        return self.com.statistics()
+
+    def skip(self, periods: int) -> None:
+        for _ in range(periods):
+            self.emulator.sample()
+            self.emulator.advance(*self._command())
+
+    def _publish(self) -> list[can.Message]:
+        readings, truth = self.emulator.sample()
+        frames = [
+            self.com.encode(
+                "TB_Sensors",
+                {
+                    "TPS1_Raw": readings.tps1_counts,
+                    "TPS2_Raw": readings.tps2_counts,
+                    "MotorCurrent": readings.motor_current_a,
+                    "SupplyVoltage": readings.supply_voltage_v,
+                },
+            ),
+            self.com.encode(
+                "TB_Truth",
+                {
+                    "TrueAngle": truth.angle_rad,
+                    "TrueSpeed": truth.speed_rad_s,
+                    "TrueCurrent": truth.current_a,
+                    "AppliedFaultVoltage": truth.actuator_fault_v,
+                    "FaultActuatorVoltage": int(truth.faults.actuator_voltage_v != 0.0),
+                    "FaultActuatorEffectiveness": int(truth.faults.actuator_effectiveness_loss != 0.0),
+                    "FaultStuckPlate": int(truth.faults.stuck_plate),
+                    "FaultSensor": int(truth.faults.sensor_fault),
+                },
+            ),
+        ]
+        return frames

@@ -1,0 +1,1 @@
+"""The HIL infrastructure: bus access, schedulers, loopback hub, test bench, scenarios, the CLI."""

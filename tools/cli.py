@@ -1,0 +1,256 @@
+"""``etv-hil``: the command line of the HIL emulator."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import signal
+import sys
+import threading
+from collections.abc import Sequence
+from pathlib import Path
+
+from dbc import ContractError
+from ecu.controllers import CONTROLLERS
+from plant_emulator.profiles import DEFAULT_PROFILE, PROFILES, ProfileError
+from tools.bench import TestBench
+from tools.bus import LOOPBACK_HOST, BusOpenError, add_bus_arguments, settings_from_args
+from tools.hub import Hub
+from tools.nodes import MODES, build_ecu, build_plant, serve
+from tools.orchestrator import RunError, RunResult, run_in_process, run_processes
+from tools.scenario import ScenarioError, builtin_scenario, load_scenario, parse_scenario
+
+EXIT_USAGE = 2
+EXIT_FAILURE = 1
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return value
+
+
+def _port(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a TCP port number, got {text!r}") from None
+    if not 0 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"expected a TCP port 0..65535, got {text!r}")
+    return value
+
+
+class _Progress:
+    """A one-line progress display on stderr (a line per 10 % when stderr is not a terminal)."""
+
+    def __init__(self) -> None:
+        self.interactive = sys.stderr.isatty()
+        self.shown = -1
+
+    def __call__(self, step: int, total: int, bench: TestBench) -> None:
+        fraction = step / total
+        if self.interactive:
+            if step % 100 and step != total:
+                return
+            bar = "#" * int(30 * fraction)
+            time_s = step * bench.period_s
+            print(
+                f"\r  t = {time_s:6.2f} / {total * bench.period_s:.2f} s  [{bar:<30}]",
+                end="",
+                file=sys.stderr,
+            )
+            if step == total:
+                print(file=sys.stderr)
+        elif int(fraction * 10) > self.shown:
+            self.shown = int(fraction * 10)
+            print(f"  {self.shown * 10:3d} % of {total * bench.period_s:g} s", file=sys.stderr, flush=True)
+
+
+def _format(value: object, scale: float = 1.0, digits: int = 3) -> str:
+    return "-" if value is None else f"{float(value) * scale:.{digits}f}"  # type: ignore[arg-type]
+
+
+def print_summary(result: RunResult) -> None:
+    m = result.metrics
+    print(f"\nrun folder: {result.folder}")
+    print(
+        f"scenario {m['scenario']}, controller {m['controller']}, {m['mode']} over {m['transport']}, "
+        f"{m['duration_s']:g} s simulated in {m['wall_time_s']:.1f} s ({m['realtime_factor']:.1f}x real time)"
+    )
+    print(
+        f"\n{'step at [s]':>11} {'from [rad]':>10} {'to [rad]':>9} {'t90 [s]':>8} {'overshoot [deg]':>15} "
+        f"{'steady err [deg]':>16}"
+    )
+    for step in m["steps"]:  # type: ignore[attr-defined]
+        print(
+            f"{step['t_start_s']:11.3f} {step['from_rad']:10.3f} {step['to_rad']:9.3f} "
+            f"{_format(step['t90_s']):>8} "
+            f"{_format(step['overshoot_rad'], math.degrees(1), 2):>15} "
+            f"{_format(step['steady_state_error_rad'], math.degrees(1), 2):>16}"
+        )
+    print(
+        f"\nRMS tracking error {_format(m['rms_error_rad'], math.degrees(1), 2)} deg; "
+        f"ECU frames received {m['frames_rx']}, rejected {m['frames_rejected']}; "
+        f"deadline misses {m['deadline_misses']}"
+    )
+
+
+def _run(args: argparse.Namespace, scenario_source: str | None) -> int:
+    scenario = builtin_scenario("paper") if scenario_source is None else load_scenario(scenario_source)
+    out = Path(args.out) if args.out else None
+    if args.in_process:
+        if args.mode != "lockstep":
+            raise ScenarioError("--in-process runs in lockstep only")
+        result = run_in_process(scenario, out, args.controller, _Progress())
+    else:
+        result = run_processes(scenario, args.mode, out, args.controller, _Progress())
+    print_summary(result)
+    return 0
+
+
+def _ecu(args: argparse.Namespace) -> int:
+    node = build_ecu(
+        args.controller, args.profile, args.period, wait_for_setpoint=not args.no_setpoint_barrier
+    )
+    serve("ecu", node, settings_from_args(args), args.mode, args.period, args.announce)
+    return 0
+
+
+def _plant(args: argparse.Namespace) -> int:
+    if args.scenario:
+        scenario = load_scenario(args.scenario)
+    else:
+        # A plant started alone needs no reference; the scenario only carries profile and defaults.
+        defaults = f'duration_s = 1.0\n[reference]\nkind = "step"\nfinal_rad = 0.0\n[plant]\nprofile = "{args.profile}"\n'
+        scenario = parse_scenario(
+            defaults,
+            "<etv-hil plant defaults>",
+        )
+    if args.period is not None:
+        scenario = dataclasses.replace(scenario, control_period_s=args.period)
+    serve(
+        "plant",
+        build_plant(scenario),
+        settings_from_args(args),
+        args.mode,
+        scenario.control_period_s,
+        args.announce,
+    )
+    return 0
+
+
+def _hub(args: argparse.Namespace) -> int:
+    hub = Hub(args.host, args.port, args.hub_channel)
+    stop = threading.Event()
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: stop.set())
+    hub.start()
+    if args.announce:
+        print(json.dumps({"event": "ready", "node": "hub", "url": hub.url}), flush=True)
+    else:
+        print(
+            f"etv-hil hub: serving {hub.url} (python-can interface=remote channel={hub.url}); Ctrl-C to stop",
+            file=sys.stderr,
+            flush=True,
+        )
+    stop.wait()
+    hub.stop()
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="etv-hil",
+        description="CAN-bus hardware-in-the-loop emulator of an electronic throttle, with a virtual ECU.",
+    )
+    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    def run_options(command: argparse.ArgumentParser) -> None:
+        command.add_argument(
+            "--mode", choices=MODES, default="lockstep", help="lockstep (default) or realtime"
+        )
+        command.add_argument(
+            "--controller", choices=tuple(CONTROLLERS), help="override the scenario's controller"
+        )
+        command.add_argument("--out", help="run folder (default runs/<time>-<scenario>)")
+        command.add_argument(
+            "--in-process",
+            action="store_true",
+            help="all nodes in this process on the python-can virtual bus",
+        )
+
+    demo = commands.add_parser("demo", help="run the paper's scenario: hub, plant and ECU processes, bench")
+    run_options(demo)
+    run = commands.add_parser("run", help="run a scenario file")
+    run.add_argument("scenario", help="scenario TOML file")
+    run_options(run)
+
+    def node_options(command: argparse.ArgumentParser, default_mode: str) -> None:
+        command.add_argument("--mode", choices=MODES, default=default_mode, help=f"default {default_mode}")
+        command.add_argument(
+            "--announce", action="store_true", help="print JSON ready/stopped lines on stdout"
+        )
+        add_bus_arguments(command)
+
+    ecu = commands.add_parser("ecu", help="run the virtual ECU alone on a bus until SIGINT/SIGTERM")
+    ecu.add_argument("--controller", choices=tuple(CONTROLLERS), default="pid")
+    ecu.add_argument(
+        "--profile", choices=tuple(PROFILES), default=DEFAULT_PROFILE, help="throttle it is calibrated for"
+    )
+    ecu.add_argument(
+        "--period", type=_positive_float, default=0.001, help="control period in s (default 0.001)"
+    )
+    ecu.add_argument(
+        "--no-setpoint-barrier",
+        action="store_true",
+        help="lockstep: step on the sensor frame alone, using the latest setpoint",
+    )
+    node_options(ecu, "realtime")
+
+    plant = commands.add_parser(
+        "plant", help="run the throttle body emulator alone on a bus until SIGINT/SIGTERM"
+    )
+    plant.add_argument("--scenario", help="scenario file for the plant profile, faults, noise and seed")
+    plant.add_argument("--profile", choices=tuple(PROFILES), default=DEFAULT_PROFILE)
+    plant.add_argument("--period", type=_positive_float, help="control period in s (default: the scenario's)")
+    node_options(plant, "realtime")
+
+    hub = commands.add_parser("hub", help="run the loopback hub (python-can-remote server, virtual backend)")
+    hub.add_argument("--host", default=LOOPBACK_HOST, help="address to bind (default 127.0.0.1)")
+    hub.add_argument("--port", type=_port, default=54701, help="TCP port (default 54701; 0 picks a free one)")
+    hub.add_argument("--hub-channel", default="etv-hil", help="virtual channel behind the hub")
+    hub.add_argument("--announce", action="store_true", help="print a JSON ready line on stdout")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        if args.command == "demo":
+            return _run(args, None)
+        if args.command == "run":
+            return _run(args, args.scenario)
+        if args.command == "ecu":
+            return _ecu(args)
+        if args.command == "plant":
+            return _plant(args)
+        return _hub(args)
+    except (ScenarioError, ProfileError, ContractError) as exc:
+        print(f"etv-hil: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except (BusOpenError, RunError) as exc:
+        print(f"etv-hil: error: {exc}", file=sys.stderr)
+        return EXIT_FAILURE
+    except KeyboardInterrupt:
+        print("etv-hil: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,53 @@
+"""The embedded loopback hub: python-can-remote's server on 127.0.0.1 with a virtual backend.
+
+Every client (``interface="remote"``, ``channel="ws://127.0.0.1:PORT/"``) gets its own virtual bus
+on one shared channel, so a frame one process sends reaches every other process, never itself.
+The hub binds the loopback address only unless told otherwise.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+
+from can_remote import RemoteServer
+
+from tools.bus import LOOPBACK_HOST
+
+HUB_CHANNEL = "etv-hil"
+
+
+class Hub:
+    """A running hub; ``url`` is the channel clients connect to."""
+
+    def __init__(self, host: str = LOOPBACK_HOST, port: int = 0, channel: str = HUB_CHANNEL) -> None:
+        # can_remote logs every connection at INFO; the nodes report what matters themselves.
+        logging.getLogger("can_remote").setLevel(logging.WARNING)
+        self._server = RemoteServer(host, port, interface="virtual", channel=channel)
+        self.host = host
+        self.port = int(self._server.server_port)
+        self._thread: threading.Thread | None = None
+
+    @property
+    def url(self) -> str:
+        return f"ws://{self.host}:{self.port}/"
+
+    def serve_forever(self) -> None:
+        self._server.serve_forever(poll_interval=0.05)
+
+    def start(self) -> Hub:
+        self._thread = threading.Thread(target=self.serve_forever, name="etv-hil-hub", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._server.shutdown()
+        self._server.server_close()
+        if self._thread is not None:
+            self._thread.join(timeout=2)
+
+    def __enter__(self) -> Hub:
+        return self.start()
+
+    def __exit__(self, *_: object) -> None:
+        self.stop()

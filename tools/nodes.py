@@ -1,0 +1,91 @@
+"""Putting the nodes together from a scenario, and running one node as a process on any bus."""
+
+from __future__ import annotations
+
+import json
+import signal
+import sys
+import threading
+from typing import TextIO
+
+from ecu.controllers import build_control_task
+from ecu.node import EcuNode
+from plant_emulator.emulator import ThrottleEmulator
+from plant_emulator.node import PlantNode
+from plant_emulator.profiles import get_profile
+from tools.bus import BusSettings, open_bus
+from tools.runtime import SchedulerStatistics, run_lockstep, run_realtime
+from tools.scenario import Scenario
+
+MODES = ("lockstep", "realtime")
+
+
+def build_plant(scenario: Scenario) -> PlantNode:
+    emulator = ThrottleEmulator(
+        scenario.plant_parameters(),
+        scenario.control_period_s,
+        friction=scenario.friction,  # type: ignore[arg-type]
+        substep_rate_hz=scenario.substep_rate_hz,
+        initial_angle_rad=scenario.initial_angle_rad,
+        seed=scenario.seed,
+        tps_noise_counts=scenario.tps_noise_counts,
+        current_noise_a=scenario.current_noise_a,
+        schedule=list(scenario.faults),
+    )
+    return PlantNode(emulator)
+
+
+def build_ecu(controller: str, profile: str, period_s: float, wait_for_setpoint: bool = True) -> EcuNode:
+    """The ECU calibrated for the nominal throttle of ``profile``; it does not know a scenario's overrides."""
+    return EcuNode(build_control_task(controller, get_profile(profile), period_s), wait_for_setpoint)
+
+
+def node_statistics(node: EcuNode | PlantNode, scheduler: SchedulerStatistics) -> dict[str, object]:
+    return {
+        "steps": scheduler.steps,
+        "deadline_misses": scheduler.deadline_misses,
+        "max_lateness_s": scheduler.max_lateness_s,
+        **node.statistics(),
+    }
+
+
+def serve(
+    name: str,
+    node: EcuNode | PlantNode,
+    settings: BusSettings,
+    mode: str,
+    period_s: float,
+    announce: bool,
+    out: TextIO = sys.stdout,
+) -> dict[str, object]:
+    """Run one node until SIGINT/SIGTERM; with ``announce``, JSON ready/stopped lines go to ``out``."""
+    stop = threading.Event()
+
+    def request_stop(signum: int, _frame: object) -> None:
+        stop.set()
+
+    previous = {s: signal.signal(s, request_stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    bus = open_bus(settings)
+    try:
+        if announce:
+            print(
+                json.dumps({"event": "ready", "node": name, "channel": bus.channel_info}),
+                file=out,
+                flush=True,
+            )
+        else:
+            print(
+                f"etv-hil {name}: {mode} on {bus.channel_info}; Ctrl-C to stop", file=sys.stderr, flush=True
+            )
+        if mode == "lockstep":
+            scheduler = run_lockstep(bus, node, stop)
+        else:
+            scheduler = run_realtime(bus, node, period_s, stop)
+    finally:
+        bus.shutdown()
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+    statistics = node_statistics(node, scheduler)
+    if announce:
+        print(json.dumps({"event": "stopped", "node": name, "statistics": statistics}), file=out, flush=True)
+    return statistics
