@@ -127,11 +127,17 @@ def _plant(args: argparse.Namespace) -> int:
         scenario = load_scenario(args.scenario)
     else:
         # A plant started alone needs no reference; the scenario only carries profile and defaults.
-        defaults = f'duration_s = 1.0\n[reference]\nkind = "step"\nfinal_rad = 0.0\n[plant]\nprofile = "{args.profile}"\n'
-        scenario = parse_scenario(
-            defaults,
-            "<etv-hil plant defaults>",
+        defaults = "\n".join(
+            [
+                "duration_s = 1.0",
+                "[reference]",
+                'kind = "step"',
+                "final_rad = 0.0",
+                "[plant]",
+                f'profile = "{args.profile}"',
+            ]
         )
+        scenario = parse_scenario(defaults, "<etv-hil plant defaults>")
     if args.period is not None:
         scenario = dataclasses.replace(scenario, control_period_s=args.period)
     serve(
