@@ -9,6 +9,7 @@ connect to the embedded loopback hub on ``127.0.0.1``.
 from __future__ import annotations
 
 import argparse
+import socket
 from dataclasses import dataclass
 
 import can
@@ -83,8 +84,18 @@ def open_bus(settings: BusSettings | None = None, **overrides: object) -> can.Bu
     settings = settings or BusSettings()
     config = resolve_config(settings) | overrides
     try:
-        return can.Bus(**config)
+        bus = can.Bus(**config)
     except Exception as exc:  # python-can backends raise anything from OSError to their own errors
         raise BusOpenError(
             f"cannot open CAN bus interface={config.get('interface')} channel={config.get('channel')}: {exc}"
         ) from None
+    _disable_nagle(bus)
+    return bus
+
+
+def _disable_nagle(bus: can.BusABC) -> None:
+    """python-can-remote's client leaves Nagle's algorithm on: small frames then wait for the peer's
+    delayed ACK, stalling a 1 ms loop by up to 40 ms. Its server side already sets TCP_NODELAY."""
+    connection = getattr(bus, "socket", None)
+    if isinstance(connection, socket.socket) and connection.family in (socket.AF_INET, socket.AF_INET6):
+        connection.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)

@@ -8,6 +8,7 @@ The hub binds the loopback address only unless told otherwise.
 from __future__ import annotations
 
 import logging
+import sys
 import threading
 
 from can_remote import RemoteServer
@@ -15,6 +16,7 @@ from can_remote import RemoteServer
 from tools.bus import LOOPBACK_HOST
 
 HUB_CHANNEL = "etv-hil"
+GIL_SWITCH_INTERVAL_S = 1e-4
 
 
 class Hub:
@@ -23,6 +25,9 @@ class Hub:
     def __init__(self, host: str = LOOPBACK_HOST, port: int = 0, channel: str = HUB_CHANNEL) -> None:
         # can_remote logs every connection at INFO; the nodes report what matters themselves.
         logging.getLogger("can_remote").setLevel(logging.WARNING)
+        # The server relays each frame through two threads per client; with the default 5 ms GIL
+        # switch interval a frame can wait several ms for a thread to run.
+        sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
         self._server = RemoteServer(host, port, interface="virtual", channel=channel)
         self.host = host
         self.port = int(self._server.server_port)

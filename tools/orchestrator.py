@@ -29,7 +29,6 @@ import numpy as np
 from tools.bench import TestBench
 from tools.bus import BusSettings, open_bus
 from tools.figures import write_figures
-from tools.hub import Hub
 from tools.metrics import run_metrics
 from tools.nodes import build_ecu, build_plant, node_statistics
 from tools.recorder import write_csv
@@ -145,7 +144,7 @@ class _Child:
                 self.stopped = event
             self.events.put(event)
 
-    def wait_ready(self, timeout_s: float) -> None:
+    def wait_ready(self, timeout_s: float) -> dict[str, object]:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             if self.process.poll() is not None:
@@ -157,7 +156,7 @@ class _Child:
             except queue.Empty:
                 continue
             if event.get("event") == "ready":
-                return
+                return event
         raise RunError(f"{self.name} process did not get ready within {timeout_s:g} s")
 
     def stop(self) -> int:
@@ -184,7 +183,7 @@ def run_processes(
     controller: str | None = None,
     progress: Progress | None = None,
 ) -> RunResult:
-    """Hub, ECU process, bench (here) and plant process; the ECU and plant talk only over CAN."""
+    """Hub, ECU and plant processes, the bench here; the ECU and plant talk only over CAN."""
     controller = controller or scenario.controller
     folder = _prepare_folder(out_dir or default_run_folder(scenario), scenario)
     scenario_path = Path(scenario.source) if Path(scenario.source).is_file() else folder / "scenario.toml"
@@ -206,11 +205,15 @@ def run_processes(
                     return
             time.sleep(0.05)
 
-    hub = Hub().start()
     bench_bus: can.BusABC | None = None
     started = time.perf_counter()
     try:
-        common = ["--mode", mode, "--period", repr(scenario.control_period_s), *_bus_arguments(hub.url)]
+        # The hub gets a process of its own: it relays every frame to every node, and must not share
+        # an interpreter lock with the bench's recorder.
+        hub = _Child("hub", ["hub", "--port", "0", "--announce"], folder / "hub.log")
+        children.append(hub)
+        hub_url = str(hub.wait_ready(START_TIMEOUT_S)["url"])
+        common = ["--mode", mode, "--period", repr(scenario.control_period_s), *_bus_arguments(hub_url)]
         children.append(
             _Child(
                 "ECU",
@@ -219,7 +222,7 @@ def run_processes(
             )
         )
         children[-1].wait_ready(START_TIMEOUT_S)
-        bench_bus = open_bus(BusSettings(interface="remote", channel=hub.url))
+        bench_bus = open_bus(BusSettings(interface="remote", channel=hub_url))
         children.append(
             _Child("plant", ["plant", "--scenario", str(scenario_path), *common], folder / "plant.log")
         )
@@ -238,16 +241,15 @@ def run_processes(
         if bench_bus is not None:
             bench_bus.shutdown()
         bench.recorder.close()
-        statuses = {child.name: child.stop() for child in children}
-        hub.stop()
+        statuses = {child.name: child.stop() for child in reversed(children)}
     wall_time = time.perf_counter() - started
     if failure:
         raise RunError(f"{failure[0]}; the log and signals up to here are in {folder}")
     bad = {name: code for name, code in statuses.items() if code != 0}
     if bad:
         raise RunError(f"processes exited abnormally: {bad}; logs in {folder}")
-    ecu_stats = (children[0].stopped or {}).get("statistics", {})
-    plant_stats = (children[1].stopped or {}).get("statistics", {})
+    ecu_stats = (children[1].stopped or {}).get("statistics", {})
+    plant_stats = (children[2].stopped or {}).get("statistics", {})
     return _finish(
         scenario,
         bench,

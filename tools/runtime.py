@@ -9,6 +9,9 @@ and the clock, the node owns neither.
   advances one control period per step, so runs are exactly repeatable and as fast as the bus.
 * Real time: a node steps every control period on its own clock, with whatever frames arrived.
   A step that starts more than one period late is a deadline miss; the missed periods are skipped.
+  On a host without a real-time kernel (a shared VM) the process can be descheduled for tens of
+  milliseconds; the statistics count those misses, and the ECU's deadline monitoring reacts to a
+  peer that went quiet exactly as it would on a real bus.
 """
 
 from __future__ import annotations
@@ -163,6 +166,10 @@ def run_realtime(
             frame = bus.recv(timeout=min(remaining, RECEIVE_POLL_S))
             if frame is not None:
                 node.on_frame(frame)
+        # Like a COM main function, take every frame already received before the task runs: after
+        # a late wake-up the peer's frames are waiting, and are not missing.
+        while (frame := bus.recv(timeout=0)) is not None:
+            node.on_frame(frame)
         lateness, missed = timer.next_period()
         stats.deadline_misses += missed
         stats.max_lateness_s = max(stats.max_lateness_s, lateness)

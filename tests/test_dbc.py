@@ -1,0 +1,101 @@
+"""The DBC is a complete, strict contract and every message survives the COM layer both ways."""
+
+from __future__ import annotations
+
+import random
+
+import pytest
+
+from dbc import (
+    DBC_PATH,
+    ContractError,
+    e2e_profile,
+    load_database,
+    message_attribute,
+    position_sensor_characteristics,
+)
+from dbc.com import Com
+
+DATABASE = load_database()
+
+
+def test_every_message_documents_sender_cycle_and_comment():
+    nodes = {node.name for node in DATABASE.nodes}
+    assert nodes == {"ECU", "ThrottleBody", "TestBench"}
+    for message in DATABASE.messages:
+        assert message.senders and set(message.senders) <= nodes, message.name
+        assert message.comment, message.name
+        assert message.send_type in ("Cyclic", "Event"), message.name
+        if message.send_type == "Cyclic":
+            assert message.cycle_time and message.cycle_time > 0, message.name
+        for signal in message.signals:
+            assert signal.comment, f"{message.name}.{signal.name}"
+            assert signal.minimum is not None and signal.maximum is not None, f"{message.name}.{signal.name}"
+            assert signal.receivers, f"{message.name}.{signal.name}"
+
+
+def test_safety_messages_are_e2e_protected_with_unique_data_ids():
+    protected = [m for m in DATABASE.messages if e2e_profile(m) == "P01"]
+    assert {m.name for m in protected} >= {
+        "ECU_Command",
+        "TB_Sensors",
+        "Bench_Setpoint",
+        "Bench_DiagRequest",
+        "Bench_FaultInject",
+        "ECU_Status",
+    }
+    data_ids = [message_attribute(m, "E2EDataID") for m in protected]
+    assert len(set(data_ids)) == len(data_ids)
+    for message in protected:
+        crc = message.get_signal_by_name("CRC")
+        counter = message.get_signal_by_name("AliveCounter")
+        assert (crc.start, crc.length) == (0, 8)
+        assert (counter.start, counter.length, counter.maximum) == (8, 4, 14)
+
+
+def test_position_sensors_have_opposite_slopes_over_the_travel():
+    tps1, tps2 = position_sensor_characteristics()
+    assert tps1.counts_per_rad > 0 > tps2.counts_per_rad
+    assert tps1.counts_from_angle(0.0) == pytest.approx(tps2.counts_from_angle(tps2.travel_rad))
+    assert tps1.angle_from_counts(tps1.counts_from_angle(0.7)) == pytest.approx(0.7)
+
+
+def _random_signals(message, rng: random.Random) -> dict[str, float]:
+    values = {}
+    for signal in message.signals:
+        if signal.name in ("CRC", "AliveCounter"):
+            continue
+        raw_low = round((signal.minimum - signal.offset) / signal.scale)
+        raw_high = round((signal.maximum - signal.offset) / signal.scale)
+        values[signal.name] = rng.randint(raw_low, raw_high) * signal.scale + signal.offset
+    return values
+
+
+@pytest.mark.parametrize("message", DATABASE.messages, ids=lambda m: m.name)
+def test_every_message_round_trips_through_the_com_layer(message):
+    rng = random.Random(message.frame_id)
+    sender = Com(message.senders[0], 0.001)
+    receiver_node = next(iter(message.signals[-1].receivers))
+    receiver = Com(receiver_node, 0.001)
+    for step in range(20):
+        sent = _random_signals(message, rng)
+        frame = sender.encode(message.name, sent)
+        assert receiver.receive(frame, step) == message.name
+        received = receiver.rx[message.name].signals
+        for name, value in sent.items():
+            assert received[name] == pytest.approx(value, abs=abs(message.get_signal_by_name(name).scale) / 2)
+
+
+def test_a_broken_dbc_is_refused_with_its_file_name(tmp_path):
+    broken = tmp_path / "broken.dbc"
+    broken.write_text('VERSION ""\nBO_ 1 M: 1 X\n SG_ S : 0|16@1+ (1,0) [0|1] "" X\n')
+    with pytest.raises(ContractError, match=r"broken\.dbc"):
+        load_database(broken)
+    with pytest.raises(ContractError, match=r"missing\.dbc: DBC file not found"):
+        load_database(tmp_path / "missing.dbc")
+
+
+def test_the_readme_documents_every_message_of_the_dbc():
+    readme = (DBC_PATH.parent.parent / "README.md").read_text()
+    for message in DATABASE.messages:
+        assert f"| `{message.name}` | 0x{message.frame_id:03X} |" in readme, message.name

@@ -1,0 +1,109 @@
+"""The nodes as separate processes on the loopback hub, as ``etv-hil demo`` and users run them."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+
+import can
+import numpy as np
+
+from dbc.com import Com
+from tools.hub import Hub
+from tools.orchestrator import run_in_process, run_processes
+
+from .conftest import step_scenario
+
+
+def test_a_lockstep_run_across_processes_equals_the_in_process_run(tmp_path):
+    scenario = step_scenario(final_rad=0.9, duration_s=0.5)
+    across = run_processes(scenario, "lockstep", tmp_path / "hub")
+    alone = run_in_process(scenario, tmp_path / "virtual", figures=False)
+    assert across.metrics["transport"] == "hub" and across.metrics["frames_rejected"] == 0
+    for column in ("true_angle_rad", "duty_pct", "tps1_counts", "target_rad"):
+        assert np.array_equal(across.table[column], alone.table[column]), column
+    assert (tmp_path / "hub" / "figures" / "tracking.png").exists()
+    assert (tmp_path / "hub" / "ecu.log").exists() and (tmp_path / "hub" / "plant.log").exists()
+
+
+def test_a_real_time_run_across_processes_exchanges_frames_and_counts_deadline_misses(tmp_path):
+    """Real time on a shared, non-real-time host: the loop runs; misses are counted, not hidden."""
+    result = run_processes(step_scenario(final_rad=0.9, duration_s=1.0), "realtime", tmp_path)
+    metrics = result.metrics
+    assert metrics["mode"] == "realtime" and metrics["frames_rejected"] == 0
+    assert metrics["frames_rx"] > 500
+    assert isinstance(metrics["deadline_misses"], int) and metrics["deadline_misses"] >= 0
+    modes = result.table["mode"][np.isfinite(result.table["mode"])]
+    assert modes.size and set(modes.tolist()) <= {0.0, 1.0, 3.0}  # Init, Nominal, LimpHome
+
+
+def _start(*arguments: str) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "tools.cli", *arguments, "--announce"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
+def _wait_ready(process: subprocess.Popen) -> None:
+    line = process.stdout.readline()
+    assert '"ready"' in line, process.stderr.read()
+
+
+def _listen(url: str, frames_wanted: int) -> tuple[list[float], list[float]]:
+    """Operating modes from ECU_Status and plate angles from TB_Truth, as a bench would see them."""
+    listener = can.Bus(interface="remote", channel=url)
+    com = Com("TestBench", 0.001)
+    modes, angles = [], []
+    try:
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and len(angles) < frames_wanted:
+            frame = listener.recv(timeout=0.5)
+            name = None if frame is None else com.receive(frame, 0)
+            if name == "ECU_Status":
+                modes.append(com.rx[name].signals["OperatingMode"])
+            elif name == "TB_Truth":
+                angles.append(com.rx[name].signals["TrueAngle"])
+    finally:
+        listener.shutdown()
+    return modes, angles
+
+
+def _stop(*processes: subprocess.Popen) -> list[int]:
+    for process in processes:
+        process.send_signal(signal.SIGTERM)
+    return [process.wait(timeout=20) for process in processes]
+
+
+def test_ecu_and_plant_started_by_hand_on_a_hub_hold_the_default_target_in_lockstep():
+    with Hub() as hub:
+        bus_args = ("--interface", "remote", "--channel", hub.url, "--mode", "lockstep")
+        ecu = _start("ecu", *bus_args, "--no-setpoint-barrier")
+        _wait_ready(ecu)
+        plant = _start("plant", *bus_args)
+        _wait_ready(plant)
+        listener_modes, angles = _listen(hub.url, 1500)
+        codes = _stop(ecu, plant)
+    assert codes == [0, 0]
+    assert listener_modes and set(listener_modes) == {1}  # Nominal throughout
+    assert len(angles) >= 1500
+    # No setpoint was ever sent: the ECU holds its default target, the limp-home angle.
+    assert abs(np.mean(angles[-200:]) - np.radians(6.5)) < np.radians(0.5)
+
+
+def test_ecu_and_plant_started_by_hand_run_in_real_time_and_stop_cleanly():
+    with Hub() as hub:
+        bus_args = ("--interface", "remote", "--channel", hub.url)
+        ecu = _start("ecu", *bus_args)
+        plant = _start("plant", *bus_args)
+        _wait_ready(ecu)
+        _wait_ready(plant)
+        modes, angles = _listen(hub.url, 500)
+        codes = _stop(ecu, plant)
+        outputs = [process.stdout.read() for process in (ecu, plant)]
+    assert codes == [0, 0]
+    assert len(angles) >= 500 and modes
+    assert all('"stopped"' in output for output in outputs)

@@ -1,0 +1,106 @@
+"""The schedulers: real-time deadline accounting on an injected clock, lockstep barriers."""
+
+from __future__ import annotations
+
+import threading
+
+import can
+
+from tools.runtime import PeriodicTimer, run_realtime
+
+PERIOD_S = 0.001
+
+
+class FakeClock:
+    def __init__(self) -> None:
+        self.now = 0.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+class FakeBus:
+    """A bus whose receive waits on the fake clock and hands out queued frames."""
+
+    def __init__(self, clock: FakeClock) -> None:
+        self.clock = clock
+        self.queued: list[can.Message] = []
+        self.sent: list[can.Message] = []
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        if self.queued:
+            return self.queued.pop(0)
+        self.clock.now += timeout or 0.0
+        return None
+
+    def send(self, frame: can.Message) -> None:
+        self.sent.append(frame)
+
+
+class CountingNode:
+    def __init__(self, clock: FakeClock, stop: threading.Event, stall_at: int, steps: int) -> None:
+        self.clock, self.stop, self.stall_at, self.steps = clock, stop, stall_at, steps
+        self.step_index = 0
+        self.skipped = 0
+        self.frames_seen_before_step: list[int] = []
+        self.frames = 0
+        self.finished = False
+
+    def start(self) -> list[can.Message]:
+        return []
+
+    def on_frame(self, frame: can.Message) -> None:
+        self.frames += 1
+
+    def ready(self) -> bool:
+        return True
+
+    def step(self) -> list[can.Message]:
+        self.frames_seen_before_step.append(self.frames)
+        self.step_index += 1
+        if self.step_index == self.stall_at:
+            self.clock.now += 3.5 * PERIOD_S  # the process was descheduled
+        if self.step_index >= self.steps:
+            self.stop.set()
+        return [can.Message(arbitration_id=1)]
+
+    def skip(self, periods: int) -> None:
+        self.skipped += periods
+        self.step_index += periods
+
+
+def test_a_late_wake_up_counts_the_missed_periods_and_skips_them():
+    clock = FakeClock()
+    stop = threading.Event()
+    node = CountingNode(clock, stop, stall_at=5, steps=20)
+    stats = run_realtime(FakeBus(clock), node, PERIOD_S, stop, clock=clock)
+    # Stalled 3.5 periods from step 5's deadline: the next step starts 2.5 periods late, so the
+    # periods of steps 6 and 7 are lost and step 8 runs half a period late.
+    assert stats.deadline_misses == 2 and node.skipped == 2
+    assert stats.max_lateness_s == pytest_approx(2.5 * PERIOD_S)
+    assert stats.steps == 20 - 2
+
+
+def test_frames_waiting_after_a_late_wake_up_are_taken_before_the_step():
+    clock = FakeClock()
+    stop = threading.Event()
+    node = CountingNode(clock, stop, stall_at=0, steps=2)
+    bus = FakeBus(clock)
+    clock.now = 5 * PERIOD_S  # woke up late with three frames queued
+    bus.queued = [can.Message(arbitration_id=2) for _ in range(3)]
+    run_realtime(bus, node, PERIOD_S, stop, clock=clock)
+    assert node.frames_seen_before_step[0] == 3
+
+
+def test_the_periodic_timer_reports_lateness_without_drift():
+    clock = FakeClock()
+    timer = PeriodicTimer(PERIOD_S, clock)
+    clock.now = 0.0012
+    assert timer.next_period() == (pytest_approx(0.0002), 0)
+    assert timer.deadline == pytest_approx(0.002)
+
+
+def pytest_approx(value: float):
+    import pytest
+
+    return pytest.approx(value, abs=1e-12)
