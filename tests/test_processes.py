@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import signal
 import subprocess
 import sys
@@ -79,14 +80,18 @@ def _stop(*processes: subprocess.Popen) -> list[int]:
 
 
 def test_ecu_and_plant_started_by_hand_on_a_hub_hold_the_default_target_in_lockstep():
-    with Hub() as hub:
-        bus_args = ("--interface", "remote", "--channel", hub.url, "--mode", "lockstep")
+    hub = _start("hub", "--port", "0")
+    url = json.loads(hub.stdout.readline())["url"]
+    try:
+        bus_args = ("--interface", "remote", "--channel", url, "--mode", "lockstep")
         ecu = _start("ecu", *bus_args, "--no-setpoint-barrier")
         _wait_ready(ecu)
         plant = _start("plant", *bus_args)
         _wait_ready(plant)
-        listener_modes, angles = _listen(hub.url, 1500)
+        listener_modes, angles = _listen(url, 1500)
         codes = _stop(ecu, plant)
+    finally:
+        assert _stop(hub) == [0]
     assert codes == [0, 0]
     assert listener_modes and set(listener_modes) == {1}  # Nominal throughout
     assert len(angles) >= 1500

@@ -86,9 +86,11 @@ def open_bus(settings: BusSettings | None = None, **overrides: object) -> can.Bu
     try:
         bus = can.Bus(**config)
     except Exception as exc:  # python-can backends raise anything from OSError to their own errors
-        raise BusOpenError(
-            f"cannot open CAN bus interface={config.get('interface')} channel={config.get('channel')}: {exc}"
-        ) from None
+        hint = (
+            " (is a hub running? start one with `etv-hil hub`)" if config.get("interface") == "remote" else ""
+        )
+        where = f"interface={config.get('interface')} channel={config.get('channel')}"
+        raise BusOpenError(f"cannot open CAN bus {where}: {exc}{hint}") from None
     _disable_nagle(bus)
     return bus
 
