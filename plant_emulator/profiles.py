@@ -47,10 +47,14 @@ class ThrottleParameters:
     min_angle_rad: float = 0.0
     max_angle_rad: float = math.pi / 2
     supply_voltage_v: float = 12.0
-    friction_smoothing_s_per_rad: float = 100.0
-    """varpi of the paper's eq. (12) for sgn(th'), used by the ``smooth`` friction model."""
-    spring_smoothing_per_rad: float = 1000.0
-    """varpi of eq. (12) for sgn(th - th0), used by the ``smooth`` friction model."""
+    friction_smoothing_s_per_rad: float = 5.0
+    """varpi of the paper's eq. (12) for sgn(th'), in the ``smooth`` model and the T-S design.
+
+    The paper gives no value. 5 s/rad keeps the friction's slope at zero speed, (2 mu / pi) varpi,
+    below 0.5 / Ts at 1 ms, so that the discrete T-S rule blend stays accurate; a real throttle's
+    friction switches far more sharply, which is why ``stiction`` is the default plant model."""
+    spring_smoothing_per_rad: float = 50.0
+    """varpi of eq. (12) for sgn(th - th0), in the ``smooth`` model and the T-S design (same reason)."""
     limp_home_transition_rad: float = 1e-3
     """Half width of the stiff preload contact at th0 in the ``stiction`` model (finite stiffness)."""
     backlash_rad: float = 0.0

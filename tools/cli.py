@@ -14,7 +14,8 @@ from pathlib import Path
 
 from dbc import ContractError
 from ecu.controllers import CONTROLLERS
-from plant_emulator.profiles import DEFAULT_PROFILE, PROFILES, ProfileError
+from ecu.fftc_calibration import CalibrationError
+from plant_emulator.profiles import DEFAULT_PROFILE, PROFILES, ProfileError, get_profile
 from tools.bench import TestBench
 from tools.bus import LOOPBACK_HOST, BusOpenError, add_bus_arguments, settings_from_args
 from tools.hub import Hub
@@ -170,6 +171,32 @@ def _hub(args: argparse.Namespace) -> int:
     return 0
 
 
+def _design(args: argparse.Namespace) -> int:
+    # cvxpy is imported only here: no other command pays for it.
+    from tools.design import DesignError, DesignSettings, design_fftc
+    from tools.design_export import (
+        c_header,
+        calibration_document,
+        design_report,
+        format_report,
+        write_calibration,
+    )
+
+    try:
+        design = design_fftc(get_profile(args.profile), DesignSettings(period_s=args.period))
+    except DesignError as exc:
+        print(f"etv-hil: error: design for {args.profile} at {args.period:g} s: {exc}", file=sys.stderr)
+        return EXIT_FAILURE
+    document = calibration_document(design)
+    out = Path(args.out) if args.out else Path(f"fftc-{args.profile}-{args.period * 1e3:g}ms.json")
+    write_calibration(document, out)
+    if args.header:
+        Path(args.header).write_text(c_header(document))
+    report = design_report(design) | {"calibration": str(out), "sha256": document["sha256"]}
+    print(json.dumps(report, indent=2) if args.json else format_report(report, out))
+    return 0 if report["corrected_status"] == "certified" else EXIT_FAILURE
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="etv-hil",
@@ -232,6 +259,14 @@ def build_parser() -> argparse.ArgumentParser:
     hub.add_argument("--port", type=_port, default=54701, help="TCP port (default 54701; 0 picks a free one)")
     hub.add_argument("--hub-channel", default="etv-hil", help="virtual channel behind the hub")
     hub.add_argument("--announce", action="store_true", help="print a JSON ready line on stdout")
+    design = commands.add_parser(
+        "design", help="T-S model and certified LMI synthesis of the FFTC calibration"
+    )
+    design.add_argument("--profile", choices=tuple(PROFILES), default=DEFAULT_PROFILE)
+    design.add_argument("--period", type=_positive_float, default=0.001, help="ECU control period in s")
+    design.add_argument("--out", help="calibration file (default fftc-<profile>-<period>ms.json)")
+    design.add_argument("--header", help="also write the gains as a C header")
+    design.add_argument("--json", action="store_true", help="print the report as JSON")
     return parser
 
 
@@ -246,8 +281,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _ecu(args)
         if args.command == "plant":
             return _plant(args)
+        if args.command == "design":
+            return _design(args)
         return _hub(args)
-    except (ScenarioError, ProfileError, ContractError) as exc:
+    except (ScenarioError, ProfileError, ContractError, CalibrationError) as exc:
         print(f"etv-hil: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except (BusOpenError, RunError) as exc:

@@ -1,0 +1,165 @@
+"""The FFTC calibration the ECU runs: a versioned JSON file with a content hash and a certificate.
+
+``etv-hil design`` writes it; the ECU loads it with ``load_fftc_calibration``, which refuses a file
+whose format, hash, model or certificate does not check: the hash must match the content, the T-S
+rules must be those of the named throttle profile at the stated period, and every LMI of the design
+is rebuilt from the stored numbers (``ecu.lmi``) and must hold, with every vertex loop stable.
+A calibration for the default profile and period ships in ``ecu/calibrations/``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ecu import lmi
+from ecu.ts_model import DiscreteTSModel, TSModel
+from plant_emulator.profiles import ProfileError, get_profile
+
+FORMAT = "etv-hil/fftc-calibration"
+VERSION = 1
+CALIBRATION_DIR = Path(__file__).with_name("calibrations")
+DEFAULT_CALIBRATION = CALIBRATION_DIR / "fftc-loh2013-1ms.json"
+BOUND_TOLERANCE = 1e-6
+"""Non-strict LMIs (ellipsoid, input bound) are active at the optimum; they may read -1e-9 or so."""
+MODEL_TOLERANCE = 1e-9
+
+
+class CalibrationError(ValueError):
+    """A calibration the ECU must not run; the message names the file and the failed check."""
+
+
+def content_hash(document: dict) -> str:
+    """SHA-256 of the canonical JSON of everything but the hash itself."""
+    content = {key: value for key, value in document.items() if key != "sha256"}
+    return hashlib.sha256(json.dumps(content, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+
+
+def _arrays(values: list) -> list[np.ndarray]:
+    return [np.asarray(v, dtype=float) for v in values]
+
+
+@dataclass(frozen=True)
+class FftcCalibration:
+    """Everything the FFTC control law needs, as checked numbers."""
+
+    source: str
+    profile: str
+    period_s: float
+    supply_voltage_v: float
+    model: TSModel
+    a: list[np.ndarray]
+    b: list[np.ndarray]
+    controller_gains: list[np.ndarray]
+    tracking_gains: list[np.ndarray]
+    fault_compensation: list[float]
+    observer_state_gains: list[np.ndarray]
+    observer_fault_gains: list[np.ndarray]
+    document: dict
+
+
+def _require(condition: bool, source: str, message: str) -> None:
+    if not condition:
+        raise CalibrationError(f"{source}: {message}")
+
+
+def verify(document: dict, source: str) -> FftcCalibration:
+    """Check a calibration document completely; return it as numbers."""
+    _require(
+        document.get("format") == FORMAT, source, f"not an {FORMAT} file (format={document.get('format')!r})"
+    )
+    _require(
+        document.get("version") == VERSION, source, f"version {document.get('version')!r}, expected {VERSION}"
+    )
+    _require(
+        document.get("sha256") == content_hash(document), source, "content hash does not match (file changed)"
+    )
+    try:
+        profile = get_profile(document["profile"])
+        period = float(document["period_s"])
+        model_data = document["model"]
+        model = TSModel.from_parameters(profile, float(model_data["speed_limit_rad_s"]))
+        rules = document["rules"]
+        a, b = _arrays(rules["A"]), _arrays(rules["B"])
+        controller, tracking, observer = document["controller"], document["tracking"], document["observer"]
+        f_gains, g_gains = _arrays(controller["F"]), _arrays(tracking["G"])
+        k_gains, l_gains = _arrays(observer["K"]), _arrays(observer["L"])
+    except ProfileError as exc:
+        raise CalibrationError(f"{source}: profile: {exc}") from None
+    except (KeyError, TypeError, ValueError) as exc:
+        raise CalibrationError(f"{source}: missing or malformed entry {exc}") from None
+
+    expected = DiscreteTSModel.from_model(model, period, samples=0)
+    for index, (ai, bi) in enumerate(zip(a, b, strict=True)):
+        _require(
+            np.allclose(ai, expected.A[index], rtol=MODEL_TOLERANCE, atol=0)
+            and np.allclose(bi, expected.B[index], rtol=MODEL_TOLERANCE, atol=0),
+            source,
+            f"rule {index + 1} is not the T-S model of profile {profile.name} at {period} s",
+        )
+
+    for name, section, gains in (("controller", controller, f_gains), ("tracking", tracking, g_gains)):
+        certificate = lmi.state_feedback_certificate(
+            a,
+            b,
+            gains,
+            np.asarray(section["X"]),
+            float(section["radius"]),
+            False,
+            float(document["supply_voltage_v"]),
+            _arrays(section["region_points"]),
+        )
+        _require(
+            certificate.min_eigenvalue > 0,
+            source,
+            f"{name} certificate fails: min eigenvalue {certificate.min_eigenvalue:.3g} <= 0",
+        )
+        _require(
+            certificate.min_bound_eigenvalue >= -BOUND_TOLERANCE,
+            source,
+            f"{name} input bound fails: min eigenvalue {certificate.min_bound_eigenvalue:.3g}",
+        )
+        _require(max(certificate.vertex_spectral_radii) < 1, source, f"{name} has an unstable vertex loop")
+    observer_gains = [np.vstack([k, fault]) for k, fault in zip(k_gains, l_gains, strict=True)]
+    observed = lmi.observer_certificate(
+        a, b, observer_gains, np.asarray(observer["P"]), float(observer["center"]), float(observer["radius"])
+    )
+    _require(
+        observed.min_eigenvalue > 0,
+        source,
+        f"observer certificate fails: min eigenvalue {observed.min_eigenvalue:.3g} <= 0",
+    )
+    _require(max(observed.vertex_spectral_radii) < 1, source, "observer has an unstable vertex loop")
+
+    return FftcCalibration(
+        source=source,
+        profile=profile.name,
+        period_s=period,
+        supply_voltage_v=float(document["supply_voltage_v"]),
+        model=model,
+        a=a,
+        b=b,
+        controller_gains=f_gains,
+        tracking_gains=g_gains,
+        fault_compensation=[float(s) for s in document["fault_compensation"]["S"]],
+        observer_state_gains=k_gains,
+        observer_fault_gains=l_gains,
+        document=document,
+    )
+
+
+def load_fftc_calibration(path: str | Path | None = None) -> FftcCalibration:
+    path = Path(path) if path is not None else DEFAULT_CALIBRATION
+    try:
+        document = json.loads(path.read_text())
+    except OSError as exc:
+        raise CalibrationError(f"{path}: cannot read calibration: {exc.strerror}") from None
+    except json.JSONDecodeError as exc:
+        raise CalibrationError(f"{path}: not valid JSON: {exc}") from None
+    if not isinstance(document, dict):
+        raise CalibrationError(f"{path}: not a calibration document")
+    return verify(document, str(path))

@@ -1,0 +1,135 @@
+"""The FFTC synthesis: the paper's LMI fails for the stated reason; the corrected design certifies."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from ecu.fftc_calibration import DEFAULT_CALIBRATION, CalibrationError, content_hash, load_fftc_calibration
+from plant_emulator.profiles import get_profile
+from tools.design import design_fftc
+from tools.design_export import c_header, calibration_document, design_report
+
+
+@pytest.fixture(scope="module")
+def design():
+    return design_fftc(get_profile("loh2013"))
+
+
+def test_the_papers_lmi_37_is_infeasible_with_its_own_data_and_says_why(design):
+    assert design.paper_lmi["status"] == "infeasible"
+    assert "block (3,3) of LMI (37) is 0 while block (1,3) is -E_i" in design.paper_lmi["reason"]
+    # With the corrected T-S model the structure, and so the verdict, is the same.
+    assert design.paper_form_corrected_model["status"] not in ("optimal", "optimal_inaccurate")
+
+
+def test_the_corrected_design_is_certified_by_the_independent_check(design):
+    report = design_report(design)
+    assert report["corrected_status"] == "certified"
+    for loop in (design.controller, design.tracking):
+        assert loop.certificate.min_eigenvalue > 0
+        assert loop.certificate.min_bound_eigenvalue > -1e-6
+        assert max(loop.certificate.vertex_spectral_radii) < 1
+    assert design.observer.certificate.min_eigenvalue > 0
+    assert max(design.observer.certificate.vertex_spectral_radii) < design.observer.radius + 1e-9
+
+
+def test_the_input_bound_holds_on_the_region(design):
+    """|F_i x| <= 12 V for every x of the invariant ellipsoid, i.e. sqrt(F X F^T) <= 12 V."""
+    x = design.controller.lyapunov_x
+    for gain in design.controller.gains:
+        assert float(np.sqrt((gain @ x @ gain.T).item())) <= 12.0 + 1e-6
+    for point in design.controller.region_points:
+        assert float(point @ np.linalg.solve(x, point)) <= 1 + 1e-6
+
+
+def test_the_discrete_and_continuous_designs_agree_on_the_decay_rate(design):
+    assert design.continuous.decay_rate_per_s == pytest.approx(design.controller.decay_rate_per_s, rel=0.1)
+    # Asking for no saturation over the full travel leaves little: the reason for shaping targets.
+    assert design.full_travel.decay_rate_per_s < design.controller.decay_rate_per_s
+
+
+def test_the_shipped_calibration_is_what_the_design_produces(design):
+    shipped = json.loads(DEFAULT_CALIBRATION.read_text())
+    regenerated = calibration_document(design)
+    for section, key in (("controller", "F"), ("tracking", "G"), ("observer", "K"), ("observer", "L")):
+        assert np.allclose(regenerated[section][key], shipped[section][key], rtol=1e-6, atol=1e-9), key
+    assert np.allclose(regenerated["rules"]["A"], shipped["rules"]["A"], rtol=1e-12)
+
+
+def test_the_ecu_loads_the_shipped_calibration():
+    calibration = load_fftc_calibration()
+    assert calibration.profile == "loh2013" and calibration.period_s == 0.001
+    assert len(calibration.controller_gains) == 4 and calibration.fault_compensation == [1.0] * 4
+
+
+def test_the_ecu_refuses_a_changed_file(tmp_path):
+    document = json.loads(DEFAULT_CALIBRATION.read_text())
+    document["controller"]["F"][0][0][0] *= 1.01
+    path = tmp_path / "edited.json"
+    path.write_text(json.dumps(document))
+    with pytest.raises(CalibrationError, match=r"edited\.json: content hash does not match"):
+        load_fftc_calibration(path)
+
+
+def test_the_ecu_refuses_a_rehashed_calibration_whose_certificate_fails(tmp_path):
+    document = json.loads(DEFAULT_CALIBRATION.read_text())
+    document["controller"]["F"][2][0][0] = -40.0  # destabilises a vertex
+    document["sha256"] = content_hash(document)
+    path = tmp_path / "bad.json"
+    path.write_text(json.dumps(document))
+    with pytest.raises(CalibrationError, match=r"bad\.json: controller (certificate|has an unstable)"):
+        load_fftc_calibration(path)
+
+
+def test_the_ecu_refuses_a_calibration_for_another_model(tmp_path):
+    document = json.loads(DEFAULT_CALIBRATION.read_text())
+    document["period_s"] = 0.002
+    document["sha256"] = content_hash(document)
+    path = tmp_path / "period.json"
+    path.write_text(json.dumps(document))
+    with pytest.raises(CalibrationError, match=r"rule 1 is not the T-S model of profile loh2013 at 0\.002 s"):
+        load_fftc_calibration(path)
+
+
+def test_the_c_header_compiles(tmp_path):
+    compiler = shutil.which("cc") or shutil.which("gcc")
+    if compiler is None:
+        pytest.skip("no C compiler on this machine")
+    (tmp_path / "fftc.h").write_text(c_header(json.loads(DEFAULT_CALIBRATION.read_text())))
+    (tmp_path / "main.c").write_text(
+        '#include "fftc.h"\nint main(void) { return etv_fftc_F[0][0] > 0.0f ? 0 : 1; }\n'
+    )
+    subprocess.run(
+        [compiler, "-std=c99", "-Wall", "-Werror", "-Wno-unused-const-variable", "main.c", "-o", "main"],
+        cwd=tmp_path,
+        check=True,
+    )
+    assert subprocess.run([str(tmp_path / "main")]).returncode == 0
+
+
+def test_the_design_command_reports_json_with_the_documented_keys(tmp_path):
+    result = subprocess.run(
+        [sys.executable, "-m", "tools.cli", "design", "--json", "--out", str(tmp_path / "c.json")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert result.returncode == 0, result.stderr
+    report = json.loads(result.stdout)
+    for key in (
+        "paper_lmi_status",
+        "corrected_status",
+        "min_lmi_eigenvalue",
+        "max_spectral_radius_controller",
+        "max_spectral_radius_observer",
+        "solve_time_s",
+    ):
+        assert key in report
+    assert report["paper_lmi_status"] == "infeasible" and report["corrected_status"] == "certified"
+    load_fftc_calibration(tmp_path / "c.json")
