@@ -6,8 +6,10 @@ from collections.abc import Callable
 
 from dbc import position_sensor_characteristics, travel_rad
 from ecu.application import ThrottleControlTask
-from ecu.calibration import EcuCalibration
+from ecu.calibration import TARGET_MARGIN_RAD, EcuCalibration
 from ecu.control import ControlLaw
+from ecu.fftc import FftcController, FftcSettings
+from ecu.fftc_calibration import calibration_path, load_fftc_calibration
 from ecu.pid import PidCalibration, PidController
 from plant_emulator.profiles import ThrottleParameters
 
@@ -16,7 +18,42 @@ def _pid(parameters: ThrottleParameters, calibration: EcuCalibration, period_s: 
     return PidController(PidCalibration.for_throttle(parameters, calibration.duty_limit_pct), period_s)
 
 
-CONTROLLERS: dict[str, Callable[[ThrottleParameters, EcuCalibration, float], ControlLaw]] = {"pid": _pid}
+def _fftc_settings(
+    parameters: ThrottleParameters, calibration: EcuCalibration, compensate: bool
+) -> FftcSettings:
+    stiction_band_v = (
+        parameters.breakaway_static_nm * parameters.resistance_ohm / parameters.torque_constant_nm_per_a
+    )
+    return FftcSettings(
+        duty_limit_pct=calibration.duty_limit_pct,
+        compensate_faults=compensate,
+        detect_on_v=stiction_band_v + DETECTION_NOISE_MARGIN_V,
+        detect_off_v=0.6 * (stiction_band_v + DETECTION_NOISE_MARGIN_V),
+        travel_rad=(
+            calibration.target_min_rad - TARGET_MARGIN_RAD,
+            calibration.target_max_rad + TARGET_MARGIN_RAD,
+        ),
+    )
+
+
+def _fftc(parameters: ThrottleParameters, calibration: EcuCalibration, period_s: float) -> ControlLaw:
+    fftc = load_fftc_calibration(calibration_path(parameters.name, period_s))
+    return FftcController(fftc, _fftc_settings(parameters, calibration, compensate=True))
+
+
+def _pdc(parameters: ThrottleParameters, calibration: EcuCalibration, period_s: float) -> ControlLaw:
+    fftc = load_fftc_calibration(calibration_path(parameters.name, period_s))
+    return FftcController(fftc, _fftc_settings(parameters, calibration, compensate=False))
+
+
+DETECTION_NOISE_MARGIN_V = 0.3
+"""Fault-estimate noise above the stiction band (measured: 0.15 V with smooth friction)."""
+
+CONTROLLERS: dict[str, Callable[[ThrottleParameters, EcuCalibration, float], ControlLaw]] = {
+    "pid": _pid,
+    "fftc": _fftc,
+    "pdc": _pdc,
+}
 
 
 def build_control_task(

@@ -152,6 +152,17 @@ def verify(document: dict, source: str) -> FftcCalibration:
     )
 
 
+def calibration_path(profile: str, period_s: float) -> Path:
+    """The shipped calibration of a profile and period, named as ``etv-hil design`` names it."""
+    path = CALIBRATION_DIR / f"fftc-{profile}-{period_s * 1e3:g}ms.json"
+    if not path.is_file():
+        raise CalibrationError(
+            f"{path}: no FFTC calibration for profile {profile} at {period_s:g} s; "
+            f"create it with `etv-hil design --profile {profile} --period {period_s:g} --out {path}`"
+        )
+    return path
+
+
 def load_fftc_calibration(path: str | Path | None = None) -> FftcCalibration:
     path = Path(path) if path is not None else DEFAULT_CALIBRATION
     try:

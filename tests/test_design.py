@@ -36,7 +36,10 @@ def test_the_corrected_design_is_certified_by_the_independent_check(design):
         assert loop.certificate.min_bound_eigenvalue > -1e-6
         assert max(loop.certificate.vertex_spectral_radii) < 1
     assert design.observer.certificate.min_eigenvalue > 0
-    assert max(design.observer.certificate.vertex_spectral_radii) < design.observer.radius + 1e-9
+    assert (
+        max(design.observer.certificate.vertex_spectral_radii)
+        < design.observer.center + design.observer.radius
+    )
 
 
 def test_the_input_bound_holds_on_the_region(design):

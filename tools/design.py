@@ -61,9 +61,11 @@ class DesignError(RuntimeError):
 @dataclass(frozen=True)
 class DesignSettings:
     period_s: float = 0.001
-    observer_center: float = 0.0
-    observer_radius: float = 0.95
-    """Observer poles in ``|z| < 0.95`` (decay >= 51 1/s at 1 ms): faster than the loops it serves."""
+    observer_center: float = 0.5
+    observer_radius: float = 0.48
+    """Observer poles in ``|z - 0.5| < 0.48``: decay >= 20 1/s (faster than the loops it serves), and
+    kept away from 0 so that the gains do not turn the 1-count TPS noise into volts of fault
+    estimate (a disk at 0 of radius 0.95 gives 5x the fault gain and 5x the noise, measured)."""
     speed_limit_rad_s: float = 80.0
     """Speed bound of the T-S region (the paper's 80 rad/s)."""
     reference_angle_rad: float = 0.25

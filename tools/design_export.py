@@ -160,6 +160,7 @@ def design_report(design: Design) -> dict[str, object]:
         "tracking_decay_rate_per_s": design.tracking.decay_rate_per_s,
         "continuous_decay_rate_per_s": design.continuous.decay_rate_per_s,
         "full_travel_decay_rate_per_s": design.full_travel.decay_rate_per_s,
+        "observer_center": design.observer.center,
         "observer_radius": design.observer.radius,
         "max_spectral_radius_controller": max(design.controller.certificate.vertex_spectral_radii),
         "max_spectral_radius_tracking": max(design.tracking.certificate.vertex_spectral_radii),
@@ -184,7 +185,7 @@ def format_report(report: dict[str, object], calibration: Path | None) -> str:
         f"vertex spectral radius <= {r['max_spectral_radius_controller']:.4f}",
         f"  FTC tracking G_j:  decay >= {r['tracking_decay_rate_per_s']:.2f} 1/s, "
         f"vertex spectral radius <= {r['max_spectral_radius_tracking']:.4f}",
-        f"  observer K_i, L_i: poles in |z| < {r['observer_radius']:g}, "
+        f"  observer K_i, L_i: poles in |z - {r['observer_center']:g}| < {r['observer_radius']:g}, "
         f"vertex spectral radius <= {r['max_spectral_radius_observer']:.4f}",
         f"  continuous-time counterpart: decay >= {r['continuous_decay_rate_per_s']:.2f} 1/s",
         f"  full travel without saturation at 12 V: decay >= {r['full_travel_decay_rate_per_s']:.2f} 1/s",

@@ -18,6 +18,9 @@ import math
 
 import numpy as np
 
+from plant_emulator.physics import ThrottleBody
+from plant_emulator.profiles import ThrottleParameters
+
 STEP_THRESHOLD_RAD = 0.05
 
 
@@ -78,3 +81,93 @@ def run_metrics(table: dict[str, np.ndarray], settle_window_s: float) -> dict[st
         "settle_window_s": settle_window_s,
         "steps": steps,
     }
+
+
+FAULT_SETTLE_S = 0.1
+"""Fault-estimate accuracy is judged from this long after the applied fault changes."""
+
+
+def _rising_edges(flags: np.ndarray) -> np.ndarray:
+    flags = flags.astype(bool)
+    return np.flatnonzero(flags & ~np.concatenate([[False], flags[:-1]]))
+
+
+def hold_phases(table: dict[str, np.ndarray], settle_window_s: float) -> np.ndarray:
+    """Samples where the target is held (``settle_window_s`` after a step) and the applied fault
+    has not changed for ``FAULT_SETTLE_S``."""
+    time_s = table["time_s"]
+    mask = np.isfinite(table["target_rad"]) & np.isfinite(table["est_fault_v"])
+    target_changes = np.flatnonzero(np.abs(np.diff(table["target_rad"])) > STEP_THRESHOLD_RAD) + 1
+    fault_changes = np.flatnonzero(np.abs(np.diff(table["applied_fault_v"])) > 1e-9) + 1
+    for index, window in [(i, settle_window_s) for i in target_changes] + [
+        (i, FAULT_SETTLE_S) for i in fault_changes
+    ]:
+        mask &= ~((time_s >= time_s[index]) & (time_s < time_s[index] + window))
+    if time_s.size:
+        mask &= time_s >= settle_window_s
+    return mask
+
+
+def fault_metrics(
+    table: dict[str, np.ndarray], settle_window_s: float, accommodated_mode: int
+) -> dict[str, object]:
+    """Fault estimation and detection against the applied actuator fault (the plant's ground truth).
+
+    * ``fault_estimate_error_v_max``: largest ``|f_hat - f|`` over the hold phases;
+    * ``detection_delay_s``: for each onset of an applied fault, the time until the ECU reports the
+      fault-accommodated mode (None if it does not before the fault ends);
+    * ``false_detections``: entries into that mode while no fault is applied;
+    * ``rms_error_during_faults_rad``: RMS tracking error while a fault is applied, and
+      ``rms_error_during_faults_hold_rad`` the same over the hold phases only.
+    """
+    time_s = table["time_s"]
+    fault = table["applied_fault_v"]
+    detected = table["mode"] == accommodated_mode
+    hold = hold_phases(table, settle_window_s)
+    error = np.abs(table["est_fault_v"] - fault)[hold]
+    faulty = np.abs(fault) > 1e-9
+    delays: list[float | None] = []
+    for onset in _rising_edges(faulty):
+        end = onset + int(np.argmin(faulty[onset:])) if not faulty[onset:].all() else len(time_s)
+        hits = np.flatnonzero(detected[onset:end])
+        delays.append(float(time_s[onset + hits[0]] - time_s[onset]) if hits.size else None)
+    false = [edge for edge in _rising_edges(detected) if not faulty[edge]]
+    tracking = (table["target_rad"] - table["true_angle_rad"])[faulty]
+    tracking = tracking[np.isfinite(tracking)]
+    return {
+        "fault_estimate_error_v_max": float(error.max()) if error.size else None,
+        "detection_delay_s": delays,
+        "false_detections": len(false),
+        "rms_error_during_faults_rad": float(np.sqrt(np.mean(tracking**2))) if tracking.size else None,
+        "rms_error_during_faults_hold_rad": hold_rms_error_during_faults_rad(table, settle_window_s),
+    }
+
+
+def bang_bang_t90_s(
+    parameters: ThrottleParameters,
+    friction: str,
+    from_rad: float,
+    to_rad: float,
+    period_s: float = 0.001,
+    substeps: int = 20,
+    limit_s: float = 1.0,
+) -> float | None:
+    """The physical limit of a step: the plant from rest at ``from_rad`` driven at full supply
+    voltage towards ``to_rad``, time to 90 % of the way (no noise, no fault, no controller)."""
+    body = ThrottleBody(parameters, friction, initial_angle_rad=from_rad)  # type: ignore[arg-type]
+    direction = math.copysign(1.0, to_rad - from_rad)
+    goal = 0.9 * abs(to_rad - from_rad)
+    for step in range(1, round(limit_s / period_s) + 1):
+        body.advance(direction * parameters.supply_voltage_v, period_s, substeps)
+        if (body.state.angle_rad - from_rad) * direction >= goal:
+            return step * period_s
+    return None
+
+
+def hold_rms_error_during_faults_rad(table: dict[str, np.ndarray], settle_window_s: float) -> float | None:
+    """RMS tracking error over the hold phases while a fault is applied: what fault accommodation
+    is for (the step transients are the same for every controller and would drown it)."""
+    mask = hold_phases(table, settle_window_s) & (np.abs(table["applied_fault_v"]) > 1e-9)
+    error = (table["target_rad"] - table["true_angle_rad"])[mask]
+    error = error[np.isfinite(error)]
+    return float(np.sqrt(np.mean(error**2))) if error.size else None

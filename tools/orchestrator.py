@@ -26,10 +26,11 @@ from pathlib import Path
 import can
 import numpy as np
 
+from dbc import choice_names
 from tools.bench import TestBench
 from tools.bus import BusSettings, open_bus
 from tools.figures import write_figures
-from tools.metrics import run_metrics
+from tools.metrics import bang_bang_t90_s, fault_metrics, run_metrics
 from tools.nodes import build_ecu, build_plant, node_statistics
 from tools.recorder import write_csv
 from tools.runtime import (
@@ -284,6 +285,15 @@ def _finish(
 ) -> RunResult:
     table = bench.recorder.table(lockstep=mode == "lockstep", max_steps=scenario.steps)
     write_csv(table, folder / "signals.csv")
+    tracking = run_metrics(table, scenario.settle_window_s)
+    parameters = scenario.plant_parameters()
+    for step in tracking["steps"]:  # type: ignore[union-attr]
+        limit = bang_bang_t90_s(
+            parameters, scenario.friction, step["from_rad"], step["to_rad"], scenario.control_period_s
+        )
+        step["bang_bang_t90_s"] = limit
+        step["t90_vs_bang_bang"] = step["t90_s"] / limit if step["t90_s"] and limit else None
+    accommodated = choice_names(bench.com.database, "ECU_Status", "OperatingMode")["FaultAccommodated"]
     rejected = ecu_stats.get("frames_rejected", {})
     metrics: dict[str, object] = {
         "scenario": scenario.name,
@@ -294,7 +304,8 @@ def _finish(
         "control_period_s": scenario.control_period_s,
         "duration_s": scenario.duration_s,
         "steps_recorded": len(table["time_s"]),
-        **run_metrics(table, scenario.settle_window_s),
+        **tracking,
+        **fault_metrics(table, scenario.settle_window_s, accommodated),
         "deadline_misses": int(ecu_stats.get("deadline_misses", 0)),  # type: ignore[arg-type]
         "frames_rx": int(ecu_stats.get("frames_rx", 0)),  # type: ignore[arg-type]
         "frames_rejected": sum(rejected.values()) if isinstance(rejected, dict) else 0,

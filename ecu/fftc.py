@@ -1,0 +1,194 @@
+"""The Fuzzy Fault Tolerant Controller (paper section 3) in discrete time, float reference version.
+
+One ``step`` per control period, in the shifted state ``x = [theta - theta0, theta_dot]`` of the
+T-S model (``ecu.ts_model``) and with the certified gains of the calibration
+(``ecu.fftc_calibration``):
+
+1. Nominal reference model (eq. 25 with the PDC law): ``u_r = u_ss(target) - sum_j mu_j(x_r) F_j
+   (x_r - x_target)``, where ``u_ss`` is the voltage that holds the smoothed model (13) at the
+   target. ``u_r`` is clamped to a share of the supply (``reference_voltage_share``), so the
+   reference model only asks for what the motor can do with headroom left for the fault
+   compensation and the tracking term; its angle is kept inside the travel, like the plate.
+2. FTC law (eq. 29): ``u_f = u_r - S f_hat + sum_j mu_j G_j (x_r - x_hat)``, clamped to the duty
+   limit. (The printed eq. 29 puts ``u`` inside the bracket of ``G_j``; eq. 32-33 derive with it
+   outside, which is what is implemented.)
+3. T-S PI observer (eq. 30) in discrete time: ``x_hat+ = sum_i mu_i (Ad_i x_hat + Bd_i (u + f_hat)
+   + K_i (y - C x_hat))``, ``f_hat+ = f_hat + sum_i mu_i L_i (y - C x_hat)``. It is driven by the
+   voltage actually applied after the clamp, which is its anti-windup: the estimate never
+   integrates a command the bridge did not deliver.
+4. Memberships (eq. 26) from the measured angle and the estimated speed for the observer and the
+   FTC law, from the reference model's own state for the reference model.
+5. Fault detector: ``|f_hat|`` above ``detect_on_v`` for ``detect_on_s`` sets the fault flag,
+   below ``detect_off_v`` for ``detect_off_s`` clears it (threshold with hysteresis).
+
+The 2x2 algebra is written out in scalars: this runs every millisecond.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from ecu.control import ControlInputs, ControlOutputs
+from ecu.fftc_calibration import FftcCalibration
+
+TWO_OVER_PI = 2.0 / math.pi
+
+
+@dataclass(frozen=True)
+class FftcSettings:
+    duty_limit_pct: float = 90.0
+    reference_voltage_share: float = 0.9
+    """Share of the clamped supply the reference model may use; the rest is headroom for the
+    fault compensation and the tracking term."""
+    compensate_faults: bool = True
+    """False gives the PDC baseline: the same reference model, observer and tracking term, without
+    the fault compensation ``-S f_hat`` of eq. (29)."""
+    detect_on_v: float = 1.4
+    """Fault threshold. At rest a plate held by stiction can take any friction torque within the
+    break-away band, which the observer cannot tell from an actuator fault: the threshold must clear
+    that band's voltage (``Fs R / Kt``, 1.1 V for the DV-E5) plus the estimate's noise (0.3 V)."""
+    detect_on_s: float = 0.005
+    detect_off_v: float = 0.8
+    detect_off_s: float = 0.05
+    travel_rad: tuple[float, float] = (0.0, math.pi / 2)
+    stop_zone_rad: float = 0.005
+    """Within this of a mechanical stop the plate may be pressed against it (see ``step``)."""
+
+
+class _Rules:
+    """The calibration's numbers as flat Python floats for the per-step arithmetic."""
+
+    def __init__(self, calibration: FftcCalibration) -> None:
+        self.a = [tuple(float(v) for v in a.ravel()) for a in calibration.a]
+        self.b = [(float(b[0, 0]), float(b[1, 0])) for b in calibration.b]
+        self.f = [(float(g[0, 0]), float(g[0, 1])) for g in calibration.controller_gains]
+        self.g = [(float(g[0, 0]), float(g[0, 1])) for g in calibration.tracking_gains]
+        self.k = [(float(k[0, 0]), float(k[1, 0])) for k in calibration.observer_state_gains]
+        self.l = [float(fault[0, 0]) for fault in calibration.observer_fault_gains]
+        self.s = list(calibration.fault_compensation)
+        model = calibration.model
+        self.theta0 = model.theta0_rad
+        self.w1, self.w2 = model.varpi_angle, model.varpi_speed
+        self.xi1_low, self.xi1_high = model.xi1_bounds
+        self.xi2_low, self.xi2_high = model.xi2_bounds
+        self.a21, self.preload, self.gain = model.a21, model.spring_preload, model.input_gain
+
+
+def _sector(x: float, varpi: float) -> float:
+    return varpi if abs(x) < 1e-12 else math.atan(varpi * x) / x
+
+
+class FftcController:
+    """The FFTC control law behind the ECU's control-task interface (``ecu.control``)."""
+
+    def __init__(self, calibration: FftcCalibration, settings: FftcSettings | None = None) -> None:
+        self.calibration = calibration
+        self.settings = settings or FftcSettings()
+        self.controller_type = "FFTCFloat" if self.settings.compensate_faults else "PDC"
+        self.period_s = calibration.period_s
+        self._r = _Rules(calibration)
+        self._on_steps = max(1, round(self.settings.detect_on_s / self.period_s))
+        self._off_steps = max(1, round(self.settings.detect_off_s / self.period_s))
+        self.reset(self._r.theta0)
+
+    def reset(self, angle_rad: float) -> None:
+        z = angle_rad - self._r.theta0
+        self.reference = [z, 0.0]
+        self.estimate = [z, 0.0]
+        self.fault_estimate_v = 0.0
+        self.fault_detected = False
+        self._above = 0
+        self._below = 0
+        self.last_reference_voltage_v = 0.0
+
+    def memberships(self, z1: float, z2: float) -> tuple[float, float, float, float]:
+        """``mu_1 .. mu_4`` of eq. (26) (same rule order as ``ecu.ts_model``)."""
+        r = self._r
+        e1 = (_sector(z1, r.w1) - r.xi1_low) / (r.xi1_high - r.xi1_low)
+        e2 = (_sector(z2, r.w2) - r.xi2_low) / (r.xi2_high - r.xi2_low)
+        e1 = min(max(e1, 0.0), 1.0)
+        e2 = min(max(e2, 0.0), 1.0)
+        return (e1 * e2, e1 * (1.0 - e2), (1.0 - e1) * e2, (1.0 - e1) * (1.0 - e2))
+
+    def holding_voltage_v(self, z_target: float) -> float:
+        """``u_ss``: the voltage that holds the smoothed model (13) at rest at the target."""
+        r = self._r
+        return (-r.a21 * z_target + TWO_OVER_PI * r.preload * math.atan(r.w1 * z_target)) / r.gain
+
+    def _blend(self, mu: tuple[float, ...], x: list[float], u: float) -> tuple[float, float]:
+        """``sum_i mu_i (Ad_i x + Bd_i u)``."""
+        next1 = next2 = 0.0
+        for weight, a, b in zip(mu, self._r.a, self._r.b, strict=True):
+            next1 += weight * (a[0] * x[0] + a[1] * x[1] + b[0] * u)
+            next2 += weight * (a[2] * x[0] + a[3] * x[1] + b[1] * u)
+        return next1, next2
+
+    def step(self, inputs: ControlInputs) -> ControlOutputs:
+        r = self._r
+        settings = self.settings
+        supply = max(inputs.supply_voltage_v, 1.0)
+        limit_v = settings.duty_limit_pct / 100.0 * supply
+        z_target = inputs.target_rad - r.theta0
+        y = inputs.angle_rad - r.theta0
+        xr, xh = self.reference, self.estimate
+
+        mu_ref = self.memberships(xr[0], xr[1])
+        u_r = self.holding_voltage_v(z_target)
+        for weight, f in zip(mu_ref, r.f, strict=True):
+            u_r -= weight * (f[0] * (xr[0] - z_target) + f[1] * xr[1])
+        reference_limit = settings.reference_voltage_share * limit_v
+        u_r = min(max(u_r, -reference_limit), reference_limit)
+
+        mu = self.memberships(y, xh[1])
+        u_f = u_r
+        compensation = self.fault_estimate_v if settings.compensate_faults else 0.0
+        for weight, g, s in zip(mu, r.g, r.s, strict=True):
+            u_f += weight * (g[0] * (xr[0] - xh[0]) + g[1] * (xr[1] - xh[1]) - s * compensation)
+        applied = min(max(u_f, -limit_v), limit_v)
+
+        innovation = y - xh[0]
+        next1, next2 = self._blend(mu, xh, applied + self.fault_estimate_v)
+        fault_rate = 0.0
+        for weight, k, gain in zip(mu, r.k, r.l, strict=True):
+            next1 += weight * k[0] * innovation
+            next2 += weight * k[1] * innovation
+            fault_rate += weight * gain * innovation
+        low, high = settings.travel_rad[0] - r.theta0, settings.travel_rad[1] - r.theta0
+        pressed_low = y <= low + settings.stop_zone_rad and next1 < low
+        pressed_high = y >= high - settings.stop_zone_rad and next1 > high
+        if pressed_low or pressed_high:
+            # The model has no stops: pressed against one, the plate stands still whatever the
+            # voltage, and the observer would learn the stop's reaction as an actuator fault (and
+            # the compensation would press harder still). While the model drives into the stop,
+            # hold the fault estimate and keep the state on the stop with no speed into it.
+            next1, next2 = (low, max(next2, 0.0)) if pressed_low else (high, min(next2, 0.0))
+        else:
+            self.fault_estimate_v += fault_rate
+        self.estimate = [next1, next2]
+
+        ref1, ref2 = self._blend(mu_ref, xr, u_r)
+        if ref1 <= low or ref1 >= high:
+            ref1, ref2 = min(max(ref1, low), high), 0.0
+        self.reference = [ref1, ref2]
+        self.last_reference_voltage_v = u_r
+        self._detect()
+        return ControlOutputs(
+            duty_pct=applied / supply * 100.0,
+            estimated_angle_rad=xh[0] + r.theta0,
+            estimated_speed_rad_s=xh[1],
+            estimated_fault_v=self.fault_estimate_v,
+            actuator_fault_detected=self.fault_detected,
+        )
+
+    def _detect(self) -> None:
+        magnitude = abs(self.fault_estimate_v)
+        s = self.settings
+        if not self.fault_detected:
+            self._above = self._above + 1 if magnitude > s.detect_on_v else 0
+            if self._above >= self._on_steps:
+                self.fault_detected, self._below = True, 0
+        else:
+            self._below = self._below + 1 if magnitude < s.detect_off_v else 0
+            if self._below >= self._off_steps:
+                self.fault_detected, self._above = False, 0
