@@ -13,14 +13,15 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from dbc import ContractError
-from ecu.controllers import CONTROLLERS
+from ecu.controllers import ARITHMETIC, CONTROLLERS
 from ecu.fftc_calibration import CalibrationError
 from plant_emulator.profiles import DEFAULT_PROFILE, PROFILES, ProfileError, get_profile
 from tools.bench import TestBench
 from tools.bus import LOOPBACK_HOST, BusOpenError, add_bus_arguments, settings_from_args
+from tools.experiment import comparison_markdown, run_experiment
 from tools.hub import Hub
 from tools.nodes import MODES, build_ecu, build_plant, serve
-from tools.orchestrator import RunError, RunResult, run_in_process, run_processes
+from tools.orchestrator import RunError, RunResult, default_run_folder, run_in_process, run_processes
 from tools.scenario import ScenarioError, builtin_scenario, load_scenario, parse_scenario
 
 EXIT_USAGE = 2
@@ -102,15 +103,33 @@ def print_summary(result: RunResult) -> None:
     )
 
 
+def _demo(args: argparse.Namespace) -> int:
+    """The paper's experiment: the FFTC (fixed point) across processes, then its baselines."""
+    scenario = builtin_scenario("paper")
+    if args.controller or args.arith:
+        return _run(args, None)
+    if args.in_process and args.mode != "lockstep":
+        raise ScenarioError("--in-process runs in lockstep only")
+    out = Path(args.out) if args.out else default_run_folder(scenario)
+    result = run_experiment(
+        scenario, out, args.mode, args.in_process, _Progress(), log=lambda text: print(text, file=sys.stderr)
+    )
+    print_summary(result.main)
+    print("\n" + comparison_markdown(result.comparison), end="")
+    print(f"fixed vs float duty on the same inputs: {result.fixed_vs_float_max_duty_diff_pct:.3f} % at most")
+    print(f"figures 2-7 and comparison.md in {result.folder}")
+    return 0
+
+
 def _run(args: argparse.Namespace, scenario_source: str | None) -> int:
     scenario = builtin_scenario("paper") if scenario_source is None else load_scenario(scenario_source)
     out = Path(args.out) if args.out else None
     if args.in_process:
         if args.mode != "lockstep":
             raise ScenarioError("--in-process runs in lockstep only")
-        result = run_in_process(scenario, out, args.controller, _Progress())
+        result = run_in_process(scenario, out, args.controller, _Progress(), arith=args.arith)
     else:
-        result = run_processes(scenario, args.mode, out, args.controller, _Progress())
+        result = run_processes(scenario, args.mode, out, args.controller, _Progress(), arith=args.arith)
     print_summary(result)
     return 0
 
@@ -211,6 +230,7 @@ def build_parser() -> argparse.ArgumentParser:
         command.add_argument(
             "--controller", choices=tuple(CONTROLLERS), help="override the scenario's controller"
         )
+        command.add_argument("--arith", choices=ARITHMETIC, help="override the scenario's FFTC arithmetic")
         command.add_argument("--out", help="run folder (default runs/<time>-<scenario>)")
         command.add_argument(
             "--in-process",
@@ -218,7 +238,9 @@ def build_parser() -> argparse.ArgumentParser:
             help="all nodes in this process on the python-can virtual bus",
         )
 
-    demo = commands.add_parser("demo", help="run the paper's scenario: hub, plant and ECU processes, bench")
+    demo = commands.add_parser(
+        "demo", help="the paper's experiment: FFTC over hub, plant and ECU processes, then its baselines"
+    )
     run_options(demo)
     run = commands.add_parser("run", help="run a scenario file")
     run.add_argument("scenario", help="scenario TOML file")
@@ -233,6 +255,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     ecu = commands.add_parser("ecu", help="run the virtual ECU alone on a bus until SIGINT/SIGTERM")
     ecu.add_argument("--controller", choices=tuple(CONTROLLERS), default="pid")
+    ecu.add_argument(
+        "--arith", choices=ARITHMETIC, default="fixed", help="FFTC/PDC arithmetic (default fixed)"
+    )
     ecu.add_argument(
         "--profile", choices=tuple(PROFILES), default=DEFAULT_PROFILE, help="throttle it is calibrated for"
     )
@@ -274,7 +299,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         if args.command == "demo":
-            return _run(args, None)
+            return _demo(args)
         if args.command == "run":
             return _run(args, args.scenario)
         if args.command == "ecu":

@@ -35,9 +35,11 @@ def build_plant(scenario: Scenario) -> PlantNode:
     return PlantNode(emulator)
 
 
-def build_ecu(controller: str, profile: str, period_s: float, wait_for_setpoint: bool = True) -> EcuNode:
+def build_ecu(
+    controller: str, profile: str, period_s: float, wait_for_setpoint: bool = True, arith: str = "fixed"
+) -> EcuNode:
     """The ECU calibrated for the nominal throttle of ``profile``; it does not know a scenario's overrides."""
-    return EcuNode(build_control_task(controller, get_profile(profile), period_s), wait_for_setpoint)
+    return EcuNode(build_control_task(controller, get_profile(profile), period_s, arith), wait_for_setpoint)
 
 
 def node_statistics(node: EcuNode | PlantNode, scheduler: SchedulerStatistics) -> dict[str, object]:

@@ -80,13 +80,15 @@ def run_in_process(
     controller: str | None = None,
     progress: Progress | None = None,
     figures: bool = True,
+    arith: str | None = None,
 ) -> RunResult:
     """The whole loop in one thread on the python-can virtual bus, in lockstep."""
     controller = controller or scenario.controller
+    arith = arith or scenario.arith
     folder = _prepare_folder(out_dir or default_run_folder(scenario), scenario)
     channel = f"etv-hil-{uuid.uuid4().hex}"
     plant = build_plant(scenario)
-    ecu = build_ecu(controller, scenario.profile, scenario.control_period_s)
+    ecu = build_ecu(controller, scenario.profile, scenario.control_period_s, arith=arith)
     bench = TestBench(scenario.reference, scenario.control_period_s, scenario.steps, folder / "can.blf")
     buses = [can.Bus(interface="virtual", channel=channel) for _ in range(3)]
     started = time.perf_counter()
@@ -107,6 +109,7 @@ def run_in_process(
         bench,
         "lockstep",
         controller,
+        arith,
         node_statistics(ecu, statistics),
         node_statistics(plant, SchedulerStatistics(steps=plant.step_index)),
         folder,
@@ -183,9 +186,11 @@ def run_processes(
     out_dir: Path | None = None,
     controller: str | None = None,
     progress: Progress | None = None,
+    arith: str | None = None,
 ) -> RunResult:
     """Hub, ECU and plant processes, the bench here; the ECU and plant talk only over CAN."""
     controller = controller or scenario.controller
+    arith = arith or scenario.arith
     folder = _prepare_folder(out_dir or default_run_folder(scenario), scenario)
     scenario_path = Path(scenario.source) if Path(scenario.source).is_file() else folder / "scenario.toml"
     lockstep = mode == "lockstep"
@@ -218,7 +223,7 @@ def run_processes(
         children.append(
             _Child(
                 "ECU",
-                ["ecu", "--controller", controller, "--profile", scenario.profile, *common],
+                ["ecu", "--controller", controller, "--arith", arith, "--profile", scenario.profile, *common],
                 folder / "ecu.log",
             )
         )
@@ -256,6 +261,7 @@ def run_processes(
         bench,
         mode,
         controller,
+        arith,
         ecu_stats,
         plant_stats,
         folder,
@@ -276,6 +282,7 @@ def _finish(
     bench: TestBench,
     mode: str,
     controller: str,
+    arith: str,
     ecu_stats: dict[str, object],
     plant_stats: dict[str, object],
     folder: Path,
@@ -298,6 +305,7 @@ def _finish(
     metrics: dict[str, object] = {
         "scenario": scenario.name,
         "controller": controller,
+        "arith": arith,
         "mode": mode,
         "transport": transport,
         "profile": scenario.profile,
@@ -316,5 +324,5 @@ def _finish(
     }
     (folder / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     if figures:
-        write_figures(table, folder / "figures", f"{scenario.name} / {controller} / {mode}")
+        write_figures(table, folder / "figures", f"{scenario.name} / {controller} ({arith}) / {mode}")
     return RunResult(folder, metrics, table)

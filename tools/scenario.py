@@ -31,7 +31,8 @@ Example (the paper's experiment, ``tools/scenarios/paper.toml``)::
     value = 1.2
 
     [controller]
-    name = "pid"
+    name = "pid"             # pid | fftc | pdc
+    arith = "fixed"          # fftc and pdc: fixed (the ECU's) | float (the reference)
 
     [metrics]
     settle_window_s = 0.3
@@ -47,7 +48,7 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ecu.controllers import CONTROLLERS
+from ecu.controllers import ARITHMETIC, CONTROLLERS
 from plant_emulator.faults import ScheduledFault, fault_kind
 from plant_emulator.physics import FRICTION_MODELS
 from plant_emulator.profiles import (
@@ -194,6 +195,7 @@ class Scenario:
     current_noise_a: float
     faults: tuple[ScheduledFault, ...]
     controller: str
+    arith: str
     settle_window_s: float
     source: str = "<scenario>"
     text: str = field(default="", repr=False)
@@ -336,6 +338,7 @@ def parse_scenario(text: str, source: str = "<scenario>", base_dir: Path | None 
 
     controller_table = top.table("controller")
     controller = controller_table.string("name", "pid", tuple(CONTROLLERS))
+    arith = controller_table.string("arith", "fixed", ARITHMETIC)
     controller_table.done()
 
     metrics = top.table("metrics")
@@ -358,6 +361,7 @@ def parse_scenario(text: str, source: str = "<scenario>", base_dir: Path | None 
         current_noise_a=current_noise,
         faults=faults,
         controller=controller,
+        arith=arith,
         settle_window_s=settle_window,
         source=source,
         text=text,

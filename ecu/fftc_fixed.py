@@ -1,0 +1,358 @@
+"""The FFTC in integer arithmetic, as the firmware of a 32-bit ECU would run it.
+
+The same control law as ``ecu.fftc`` (see there for the equations), computed with the primitives of
+``ecu.fixed_point``: every state and signal is a 32-bit integer in a fixed Q format chosen by range
+analysis, every constant has its own format (``coefficient``), products are exact in 64 bits and
+rounded to nearest once, every store saturates. Formats of the signals:
+
+=============================  ======  ==============================================
+quantity                       Q       range / resolution
+=============================  ======  ==============================================
+angles ``z1`` (rad)            Q24     +-128 rad / 6e-8 rad
+speeds ``z2`` (rad/s)          Q20     +-2048 rad/s / 1e-6 rad/s
+voltages, fault (V)            Q24     +-128 V / 6e-8 V
+memberships                    Q30     [0, 1] / 1e-9
+ADC counts                     Q0      raw 12-bit TPS readings, the inputs
+duty                           Q0      0.01 % steps, the DBC's raw DutyCycle, the output
+=============================  ======  ==============================================
+
+The nonlinear functions (the two membership partitions of eq. 17-18 and the holding voltage) are
+lookup tables with linear interpolation on non-uniform axes, dense where the functions bend, as
+an ECU's calibration curves are. The rule matrices are blended entry by entry with the weights
+(``sum_i mu_i M_i``), each entry in the format its largest vertex value needs.
+
+``quantized_calibration`` gives the gains as the integers represent them; ``recertify`` rebuilds
+the design's LMIs with them and the design's Lyapunov matrices.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from dbc import PositionSensorCharacteristic
+from ecu import lmi
+from ecu.control import ControlInputs, ControlOutputs
+from ecu.fftc import FftcSettings
+from ecu.fftc_calibration import FftcCalibration
+from ecu.fixed_point import Coefficient, coefficient, mac, product, saturate32, to_fixed, to_float
+from ecu.ts_model import sector_function
+
+Z = 24
+W = 20
+V = 24
+MU = 30
+CURVE_POINTS = 513
+"""Axis points of each calibration curve: 129 left 0.9 % duty between fixed and float on the paper
+run (interpolation error of the sharp membership peaks), 513 leave 0.3 % (measured, 25 s run)."""
+TARGET_LSB_RAD = 1e-4
+"""The DBC's resolution of TargetAngle: the target arrives as an integer of this step."""
+SUPPLY_LSB_V = 0.01
+DUTY_LSB_PCT = 0.01
+
+
+class Curve:
+    """A calibration curve: values on increasing axis points, linear in between, flat outside."""
+
+    def __init__(self, axis: np.ndarray, values: np.ndarray, in_frac: int, out_frac: int) -> None:
+        self.axis = [to_fixed(float(x), in_frac) for x in axis]
+        self.values = [to_fixed(float(v), out_frac) for v in values]
+        self.inverse_widths = [
+            coefficient(1.0 / to_float(b - a, in_frac))
+            for a, b in zip(self.axis, self.axis[1:], strict=False)
+        ]
+        self.in_frac, self.out_frac = in_frac, out_frac
+
+    def __call__(self, x: int) -> int:
+        if x <= self.axis[0]:
+            return self.values[0]
+        if x >= self.axis[-1]:
+            return self.values[-1]
+        k = bisect.bisect_right(self.axis, x) - 1
+        width = self.inverse_widths[k]
+        fraction = product(x - self.axis[k], self.in_frac, width.raw, width.frac, MU)
+        return self.values[k] + product(
+            self.values[k + 1] - self.values[k], self.out_frac, fraction, MU, self.out_frac
+        )
+
+
+def _dense_near_zero(limit: float, points: int, symmetric: bool) -> np.ndarray:
+    """Axis points on ``[0, limit]`` (or ``[-limit, limit]``), spaced by sinh: dense near zero."""
+    half = np.sinh(np.linspace(0.0, 5.0, points)) / np.sinh(5.0) * limit
+    return np.concatenate([-half[:0:-1], half]) if symmetric else half
+
+
+@dataclass(frozen=True)
+class _RuleEntry:
+    """One matrix entry over the four rules, in the format its largest value needs."""
+
+    raws: tuple[int, ...]
+    frac: int
+
+    @classmethod
+    def of(cls, values: list[float]) -> _RuleEntry:
+        fmt = coefficient(max(abs(v) for v in values)).frac if any(values) else 0
+        return cls(tuple(to_fixed(v, fmt) for v in values), fmt)
+
+    def blend(self, mu: tuple[int, ...]) -> Coefficient:
+        return Coefficient(mac([(m, MU, r, 0) for m, r in zip(mu, self.raws, strict=True)], 0, MU), self.frac)
+
+    def values(self) -> list[float]:
+        return [to_float(r, self.frac) for r in self.raws]
+
+
+def _entries(matrices: list[np.ndarray]) -> list[_RuleEntry]:
+    flat = [np.asarray(m, dtype=float).ravel() for m in matrices]
+    return [_RuleEntry.of([float(f[index]) for f in flat]) for index in range(flat[0].size)]
+
+
+def _round_divide(numerator: int, denominator: int) -> int:
+    """Integer division rounded to nearest, halves away from zero."""
+    quotient, remainder = divmod(abs(numerator), abs(denominator))
+    if 2 * remainder >= abs(denominator):
+        quotient += 1
+    return quotient if (numerator >= 0) == (denominator > 0) else -quotient
+
+
+class FixedPointFftcController:
+    """The FFTC control law in integers, behind the control-task interface of ``ecu.control``."""
+
+    def __init__(
+        self,
+        calibration: FftcCalibration,
+        tps1: PositionSensorCharacteristic,
+        tps2: PositionSensorCharacteristic,
+        settings: FftcSettings | None = None,
+    ) -> None:
+        self.calibration = calibration
+        self.settings = settings or FftcSettings()
+        self.controller_type = "FFTCFixed" if self.settings.compensate_faults else "PDC"
+        self.period_s = calibration.period_s
+        model = calibration.model
+        s = self.settings
+        self.theta0 = to_fixed(model.theta0_rad, Z)
+        # The measured angle is the mean of both sensors: 0.5 (c1 - closed1) / slope1 + the same for TPS2.
+        self._tps = [(t.counts_at_closed, coefficient(0.5 / t.counts_per_rad)) for t in (tps1, tps2)]
+        self._target_lsb = coefficient(TARGET_LSB_RAD)
+        self._supply_lsb = coefficient(SUPPLY_LSB_V)
+        self._duty_limit = coefficient(s.duty_limit_pct / 100.0)
+        self._reference_share = coefficient(s.reference_voltage_share)
+        self.low = to_fixed(s.travel_rad[0] - model.theta0_rad, Z)
+        self.high = to_fixed(s.travel_rad[1] - model.theta0_rad, Z)
+        self.stop_zone = to_fixed(s.stop_zone_rad, Z)
+        self.detect_on = to_fixed(s.detect_on_v, V)
+        self.detect_off = to_fixed(s.detect_off_v, V)
+        self._on_steps = max(1, round(s.detect_on_s / self.period_s))
+        self._off_steps = max(1, round(s.detect_off_s / self.period_s))
+
+        span = max(abs(s.travel_rad[0] - model.theta0_rad), abs(s.travel_rad[1] - model.theta0_rad))
+        xi1_low, xi1_high = model.xi1_bounds
+        xi2_low, xi2_high = model.xi2_bounds
+        axis1 = _dense_near_zero(span, CURVE_POINTS, symmetric=False)
+        axis2 = _dense_near_zero(model.speed_limit_rad_s, CURVE_POINTS, symmetric=False)
+        weight1 = np.clip((sector_function(axis1, model.varpi_angle) - xi1_low) / (xi1_high - xi1_low), 0, 1)
+        weight2 = np.clip((sector_function(axis2, model.varpi_speed) - xi2_low) / (xi2_high - xi2_low), 0, 1)
+        self.upper_weight_angle = Curve(axis1, weight1, Z, MU)
+        self.upper_weight_speed = Curve(axis2, weight2, W, MU)
+        axis_target = _dense_near_zero(span, CURVE_POINTS, symmetric=True)
+        holding = (
+            -model.a21 * axis_target
+            + 2 / math.pi * model.spring_preload * np.arctan(model.varpi_angle * axis_target)
+        ) / model.input_gain
+        self.holding_voltage = Curve(axis_target, holding, Z, V)
+
+        self.a = _entries(calibration.a)
+        self.b = _entries(calibration.b)
+        self.f = _entries(calibration.controller_gains)
+        self.g = _entries(calibration.tracking_gains)
+        self.k = _entries(calibration.observer_state_gains)
+        self.l = _entries(calibration.observer_fault_gains)
+        self.s = _entries([np.array([value]) for value in calibration.fault_compensation])
+        self.reset(model.theta0_rad)
+
+    # --- state -----------------------------------------------------------------------------------
+
+    def reset(self, angle_rad: float) -> None:
+        z = to_fixed(angle_rad, Z) - self.theta0
+        self.reference = [z, 0]
+        self.estimate = [z, 0]
+        self.fault = 0
+        self.fault_detected = False
+        self._above = 0
+        self._below = 0
+
+    def memberships(self, z1: int, z2: int) -> tuple[int, int, int, int]:
+        """``mu_1 .. mu_4`` in Q30 from the two interpolated partitions (eq. 17-18, 26)."""
+        e1 = self.upper_weight_angle(abs(z1))
+        e2 = self.upper_weight_speed(abs(z2))
+        one = 1 << MU
+        return (
+            product(e1, MU, e2, MU, MU),
+            product(e1, MU, one - e2, MU, MU),
+            product(one - e1, MU, e2, MU, MU),
+            product(one - e1, MU, one - e2, MU, MU),
+        )
+
+    def _advance(self, mu: tuple[int, ...], x: list[int], u: int) -> tuple[int, int]:
+        """``sum_i mu_i (Ad_i x + Bd_i u)`` with the blended rule matrices."""
+        a = [entry.blend(mu) for entry in self.a]
+        b = [entry.blend(mu) for entry in self.b]
+        next1 = mac(
+            [(x[0], Z, a[0].raw, a[0].frac), (x[1], W, a[1].raw, a[1].frac), (u, V, b[0].raw, b[0].frac)], Z
+        )
+        next2 = mac(
+            [(x[0], Z, a[2].raw, a[2].frac), (x[1], W, a[3].raw, a[3].frac), (u, V, b[1].raw, b[1].frac)], W
+        )
+        return next1, next2
+
+    # --- the control step ------------------------------------------------------------------------
+
+    def measured_angle(self, tps1_counts: int, tps2_counts: int) -> int:
+        """Plate angle (Q24, rad) from the two raw TPS readings."""
+        (closed1, k1), (closed2, k2) = self._tps
+        return mac(
+            [(tps1_counts - closed1, 0, k1.raw, k1.frac), (tps2_counts - closed2, 0, k2.raw, k2.frac)], Z
+        )
+
+    def step_raw(self, tps1_counts: int, tps2_counts: int, target_raw: int, supply_raw: int) -> int:
+        """One control period on raw inputs (counts, DBC raw target and supply); returns the raw duty."""
+        supply = max(product(supply_raw, 0, self._supply_lsb.raw, self._supply_lsb.frac, V), 1 << V)
+        limit = product(supply, V, self._duty_limit.raw, self._duty_limit.frac, V)
+        z_target = product(target_raw, 0, self._target_lsb.raw, self._target_lsb.frac, Z) - self.theta0
+        y = self.measured_angle(tps1_counts, tps2_counts) - self.theta0
+        xr, xh = self.reference, self.estimate
+
+        mu_ref = self.memberships(xr[0], xr[1])
+        f = [entry.blend(mu_ref) for entry in self.f]
+        u_r = self.holding_voltage(z_target) - mac(
+            [(xr[0] - z_target, Z, f[0].raw, f[0].frac), (xr[1], W, f[1].raw, f[1].frac)], V
+        )
+        reference_limit = product(limit, V, self._reference_share.raw, self._reference_share.frac, V)
+        u_r = min(max(u_r, -reference_limit), reference_limit)
+
+        mu = self.memberships(y, xh[1])
+        g = [entry.blend(mu) for entry in self.g]
+        s = self.s[0].blend(mu)
+        compensation = self.fault if self.settings.compensate_faults else 0
+        u_f = saturate32(
+            u_r
+            + mac(
+                [
+                    (xr[0] - xh[0], Z, g[0].raw, g[0].frac),
+                    (xr[1] - xh[1], W, g[1].raw, g[1].frac),
+                    (-compensation, V, s.raw, s.frac),
+                ],
+                V,
+            )
+        )
+        applied = min(max(u_f, -limit), limit)
+
+        innovation = y - xh[0]
+        k = [entry.blend(mu) for entry in self.k]
+        gain = self.l[0].blend(mu)
+        next1, next2 = self._advance(mu, xh, saturate32(applied + self.fault))
+        next1 = saturate32(next1 + product(innovation, Z, k[0].raw, k[0].frac, Z))
+        next2 = saturate32(next2 + product(innovation, Z, k[1].raw, k[1].frac, W))
+        pressed_low = y <= self.low + self.stop_zone and next1 < self.low
+        pressed_high = y >= self.high - self.stop_zone and next1 > self.high
+        if pressed_low or pressed_high:
+            next1, next2 = (self.low, max(next2, 0)) if pressed_low else (self.high, min(next2, 0))
+        else:
+            self.fault = saturate32(self.fault + product(innovation, Z, gain.raw, gain.frac, V))
+        self.estimate = [next1, next2]
+
+        ref1, ref2 = self._advance(mu_ref, xr, u_r)
+        if ref1 <= self.low or ref1 >= self.high:
+            ref1, ref2 = min(max(ref1, self.low), self.high), 0
+        self.reference = [ref1, ref2]
+        self._detect()
+        return _round_divide(applied * round(100 / DUTY_LSB_PCT), supply)
+
+    def step(self, inputs: ControlInputs) -> ControlOutputs:
+        xh = self.estimate
+        duty_raw = self.step_raw(
+            inputs.tps1_counts,
+            inputs.tps2_counts,
+            round(inputs.target_rad / TARGET_LSB_RAD),
+            round(inputs.supply_voltage_v / SUPPLY_LSB_V),
+        )
+        return ControlOutputs(
+            duty_pct=duty_raw * DUTY_LSB_PCT,
+            estimated_angle_rad=to_float(xh[0] + self.theta0, Z),
+            estimated_speed_rad_s=to_float(xh[1], W),
+            estimated_fault_v=to_float(self.fault, V),
+            actuator_fault_detected=self.fault_detected,
+        )
+
+    def _detect(self) -> None:
+        magnitude = abs(self.fault)
+        if not self.fault_detected:
+            self._above = self._above + 1 if magnitude > self.detect_on else 0
+            if self._above >= self._on_steps:
+                self.fault_detected, self._below = True, 0
+        else:
+            self._below = self._below + 1 if magnitude < self.detect_off else 0
+            if self._below >= self._off_steps:
+                self.fault_detected, self._above = False, 0
+
+    # --- the gains as the integers hold them -----------------------------------------------------
+
+    def quantized_calibration(self) -> FftcCalibration:
+        def matrices(entries: list[_RuleEntry], shape: tuple[int, int]) -> list[np.ndarray]:
+            columns = [entry.values() for entry in entries]
+            return [
+                np.array([column[i] for column in columns]).reshape(shape) for i in range(len(columns[0]))
+            ]
+
+        c = self.calibration
+        return replace(
+            c,
+            a=matrices(self.a, (2, 2)),
+            b=matrices(self.b, (2, 1)),
+            controller_gains=matrices(self.f, (1, 2)),
+            tracking_gains=matrices(self.g, (1, 2)),
+            observer_state_gains=matrices(self.k, (2, 1)),
+            observer_fault_gains=matrices(self.l, (1, 1)),
+        )
+
+    def recertify(self) -> dict[str, float]:
+        """The design's LMIs rebuilt with the quantised gains and rule matrices and the design's own
+        Lyapunov matrices: smallest eigenvalues (> 0 certifies) and largest vertex spectral radii."""
+        q = self.quantized_calibration()
+        document = self.calibration.document
+        result: dict[str, float] = {}
+        for name, section, gains in (
+            ("controller", document["controller"], q.controller_gains),
+            ("tracking", document["tracking"], q.tracking_gains),
+        ):
+            certificate = lmi.state_feedback_certificate(
+                q.a,
+                q.b,
+                gains,
+                np.asarray(section["X"]),
+                float(section["radius"]),
+                False,
+                q.supply_voltage_v,
+                [np.asarray(p) for p in section["region_points"]],
+            )
+            result[f"{name}_min_eigenvalue"] = certificate.min_eigenvalue
+            result[f"{name}_min_bound_eigenvalue"] = certificate.min_bound_eigenvalue
+            result[f"{name}_max_spectral_radius"] = max(certificate.vertex_spectral_radii)
+        observer = document["observer"]
+        observed = lmi.observer_certificate(
+            q.a,
+            q.b,
+            [
+                np.vstack([k, fault])
+                for k, fault in zip(q.observer_state_gains, q.observer_fault_gains, strict=True)
+            ],
+            np.asarray(observer["P"]),
+            float(observer["center"]),
+            float(observer["radius"]),
+        )
+        result["observer_min_eigenvalue"] = observed.min_eigenvalue
+        result["observer_max_spectral_radius"] = max(observed.vertex_spectral_radii)
+        return result

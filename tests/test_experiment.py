@@ -1,0 +1,42 @@
+"""The paper's experiment end to end on a short scenario: figures, comparison, extra metrics."""
+
+from __future__ import annotations
+
+import json
+
+from tools.experiment import run_experiment
+
+from .conftest import step_scenario
+
+
+def test_the_experiment_writes_figures_2_to_7_the_comparison_and_the_fault_metrics(tmp_path):
+    extra = '[[faults]]\nkind = "actuator_voltage"\nstart_s = 0.3\nend_s = 0.6\nvalue = 2.5\n'
+    result = run_experiment(
+        step_scenario(final_rad=1.4, duration_s=0.8, extra=extra),
+        tmp_path,
+        in_process=True,
+        log=lambda _: None,
+    )
+    names = sorted(path.name for path in (tmp_path / "figures").glob("fig*.png"))
+    assert names == [
+        "fig2_angle_tracking.png",
+        "fig3_tracking_error.png",
+        "fig4_fault_estimate.png",
+        "fig5_control_signal.png",
+        "fig6_angular_velocity.png",
+        "fig7_weighting_functions.png",
+    ]
+    comparison = (tmp_path / "comparison.md").read_text()
+    for label in ("FFTC (fixed)", "FFTC (float)", "PDC (fixed)", "PID"):
+        assert f"| {label} |" in comparison
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    for key in (
+        "fault_estimate_error_v_max",
+        "false_detections",
+        "detection_delay_s",
+        "fixed_vs_float_max_duty_diff_pct",
+    ):
+        assert key in metrics
+    assert all("bang_bang_t90_s" in step for step in metrics["steps"])
+    assert metrics["detection_delay_s"][0] is not None  # 2.5 V is well beyond the stiction band
+    assert result.fixed_vs_float_max_duty_diff_pct < 0.5
