@@ -14,9 +14,6 @@ from ecu.fftc_fixed import FixedPointFftcController
 from ecu.pid import PidCalibration, PidController
 from plant_emulator.profiles import ThrottleParameters
 
-DETECTION_NOISE_MARGIN_V = 0.3
-"""Fault-estimate noise above the stiction band (measured: 0.15 V with smooth friction)."""
-
 ARITHMETIC = ("fixed", "float")
 """FFTC and PDC run in fixed point (the ECU default) or as the float reference; the PID is float."""
 
@@ -24,14 +21,12 @@ ARITHMETIC = ("fixed", "float")
 def _fftc_settings(
     parameters: ThrottleParameters, calibration: EcuCalibration, compensate: bool
 ) -> FftcSettings:
-    stiction_band_v = (
-        parameters.breakaway_static_nm * parameters.resistance_ohm / parameters.torque_constant_nm_per_a
-    )
     return FftcSettings(
         duty_limit_pct=calibration.duty_limit_pct,
         compensate_faults=compensate,
-        detect_on_v=stiction_band_v + DETECTION_NOISE_MARGIN_V,
-        detect_off_v=0.6 * (stiction_band_v + DETECTION_NOISE_MARGIN_V),
+        resistance_ohm=parameters.resistance_ohm,
+        inductance_h=parameters.inductance_h,
+        back_emf_v_s_per_rad=parameters.back_emf_v_s_per_rad,
         travel_rad=(
             calibration.target_min_rad - TARGET_MARGIN_RAD,
             calibration.target_max_rad + TARGET_MARGIN_RAD,

@@ -18,8 +18,9 @@ T-S model (``ecu.ts_model``) and with the certified gains of the calibration
    integrates a command the bridge did not deliver.
 4. Memberships (eq. 26) from the measured angle and the estimated speed for the observer and the
    FTC law, from the reference model's own state for the reference model.
-5. Fault detector: ``|f_hat|`` above ``detect_on_v`` for ``detect_on_s`` sets the fault flag,
-   below ``detect_off_v`` for ``detect_off_s`` clears it (threshold with hysteresis).
+5. Fault detector: the motor-current residual of ``ecu.fault_detection`` (the terminal fault
+   voltage, blind to friction), low-passed, above ``detect_on_v`` for ``detect_on_s`` sets the
+   fault flag, below ``detect_off_v`` for ``detect_off_s`` clears it.
 
 The 2x2 algebra is written out in scalars: this runs every millisecond.
 """
@@ -30,6 +31,7 @@ import math
 from dataclasses import dataclass
 
 from ecu.control import ControlInputs, ControlOutputs
+from ecu.fault_detection import HysteresisDetector
 from ecu.fftc_calibration import FftcCalibration
 
 TWO_OVER_PI = 2.0 / math.pi
@@ -44,13 +46,16 @@ class FftcSettings:
     compensate_faults: bool = True
     """False gives the PDC baseline: the same reference model, observer and tracking term, without
     the fault compensation ``-S f_hat`` of eq. (29)."""
-    detect_on_v: float = 1.4
-    """Fault threshold. At rest a plate held by stiction can take any friction torque within the
-    break-away band, which the observer cannot tell from an actuator fault: the threshold must clear
-    that band's voltage (``Fs R / Kt``, 1.1 V for the DV-E5) plus the estimate's noise (0.3 V)."""
-    detect_on_s: float = 0.005
-    detect_off_v: float = 0.8
+    detect_on_v: float = 0.6
+    detect_on_s: float = 0.002
+    detect_off_v: float = 0.3
     detect_off_s: float = 0.05
+    residual_filter_s: float = 0.005
+    """Low-pass of the current residual: 2 ms let the stop impacts through as false detections
+    on the paper's run, 5 ms do not (measured)."""
+    resistance_ohm: float = 1.5
+    inductance_h: float = 1.5e-3
+    back_emf_v_s_per_rad: float = 0.383
     travel_rad: tuple[float, float] = (0.0, math.pi / 2)
     stop_zone_rad: float = 0.005
     """Within this of a mechanical stop the plate may be pressed against it (see ``step``)."""
@@ -88,8 +93,15 @@ class FftcController:
         self.controller_type = "FFTCFloat" if self.settings.compensate_faults else "PDC"
         self.period_s = calibration.period_s
         self._r = _Rules(calibration)
-        self._on_steps = max(1, round(self.settings.detect_on_s / self.period_s))
-        self._off_steps = max(1, round(self.settings.detect_off_s / self.period_s))
+        s = self.settings
+        self.detector = HysteresisDetector(
+            s.detect_on_v,
+            s.detect_off_v,
+            max(1, round(s.detect_on_s / self.period_s)),
+            max(1, round(s.detect_off_s / self.period_s)),
+        )
+        self._decay = math.exp(-s.resistance_ohm * self.period_s / s.inductance_h)
+        self._residual_weight = self.period_s / (s.residual_filter_s + self.period_s)
         self.reset(self._r.theta0)
 
     def reset(self, angle_rad: float) -> None:
@@ -97,9 +109,10 @@ class FftcController:
         self.reference = [z, 0.0]
         self.estimate = [z, 0.0]
         self.fault_estimate_v = 0.0
-        self.fault_detected = False
-        self._above = 0
-        self._below = 0
+        self.detector.reset()
+        self.residual_v = 0.0
+        self._previous: tuple[float, float, float] | None = None
+        """Current, applied voltage and estimated speed of the previous period."""
         self.last_reference_voltage_v = 0.0
 
     def memberships(self, z1: float, z2: float) -> tuple[float, float, float, float]:
@@ -172,23 +185,28 @@ class FftcController:
             ref1, ref2 = min(max(ref1, low), high), 0.0
         self.reference = [ref1, ref2]
         self.last_reference_voltage_v = u_r
-        self._detect()
+        self._update_residual(inputs.motor_current_a, applied, xh[1])
         return ControlOutputs(
             duty_pct=applied / supply * 100.0,
             estimated_angle_rad=xh[0] + r.theta0,
             estimated_speed_rad_s=xh[1],
             estimated_fault_v=self.fault_estimate_v,
-            actuator_fault_detected=self.fault_detected,
+            actuator_fault_detected=self.detector.update(abs(self.residual_v)),
         )
 
-    def _detect(self) -> None:
-        magnitude = abs(self.fault_estimate_v)
-        s = self.settings
-        if not self.fault_detected:
-            self._above = self._above + 1 if magnitude > s.detect_on_v else 0
-            if self._above >= self._on_steps:
-                self.fault_detected, self._below = True, 0
-        else:
-            self._below = self._below + 1 if magnitude < s.detect_off_v else 0
-            if self._below >= self._off_steps:
-                self.fault_detected, self._above = False, 0
+    def _update_residual(self, current_a: float, applied_v: float, speed_rad_s: float) -> None:
+        """The terminal fault voltage over the last period (``ecu.fault_detection``), low-passed."""
+        if self._previous is not None:
+            s = self.settings
+            previous_current, previous_voltage, previous_speed = self._previous
+            residual = (
+                s.resistance_ohm * (current_a - self._decay * previous_current) / (1.0 - self._decay)
+                - previous_voltage
+                + s.back_emf_v_s_per_rad * previous_speed
+            )
+            self.residual_v += self._residual_weight * (residual - self.residual_v)
+        self._previous = (current_a, applied_v, speed_rad_s)
+
+    @property
+    def fault_detected(self) -> bool:
+        return self.detector.detected

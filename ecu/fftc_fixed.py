@@ -36,6 +36,7 @@ import numpy as np
 from dbc import PositionSensorCharacteristic
 from ecu import lmi
 from ecu.control import ControlInputs, ControlOutputs
+from ecu.fault_detection import HysteresisDetector
 from ecu.fftc import FftcSettings
 from ecu.fftc_calibration import FftcCalibration
 from ecu.fixed_point import Coefficient, coefficient, mac, product, saturate32, to_fixed, to_float
@@ -51,6 +52,8 @@ run (interpolation error of the sharp membership peaks), 513 leave 0.3 % (measur
 TARGET_LSB_RAD = 1e-4
 """The DBC's resolution of TargetAngle: the target arrives as an integer of this step."""
 SUPPLY_LSB_V = 0.01
+CURRENT_LSB_A = 0.002
+"""The DBC's MotorCurrent resolution."""
 DUTY_LSB_PCT = 0.01
 
 
@@ -143,10 +146,18 @@ class FixedPointFftcController:
         self.low = to_fixed(s.travel_rad[0] - model.theta0_rad, Z)
         self.high = to_fixed(s.travel_rad[1] - model.theta0_rad, Z)
         self.stop_zone = to_fixed(s.stop_zone_rad, Z)
-        self.detect_on = to_fixed(s.detect_on_v, V)
-        self.detect_off = to_fixed(s.detect_off_v, V)
-        self._on_steps = max(1, round(s.detect_on_s / self.period_s))
-        self._off_steps = max(1, round(s.detect_off_s / self.period_s))
+        self.detector = HysteresisDetector(
+            to_fixed(s.detect_on_v, V),
+            to_fixed(s.detect_off_v, V),
+            max(1, round(s.detect_on_s / self.period_s)),
+            max(1, round(s.detect_off_s / self.period_s)),
+        )
+        decay = math.exp(-s.resistance_ohm * self.period_s / s.inductance_h)
+        # r = R (i+ - a i) / (1 - a) - u + Kv w, with the currents as raw DBC counts.
+        self._current_now = coefficient(s.resistance_ohm / (1 - decay) * CURRENT_LSB_A)
+        self._current_before = coefficient(-s.resistance_ohm * decay / (1 - decay) * CURRENT_LSB_A)
+        self._back_emf = coefficient(s.back_emf_v_s_per_rad)
+        self._residual_weight = coefficient(self.period_s / (s.residual_filter_s + self.period_s))
 
         span = max(abs(s.travel_rad[0] - model.theta0_rad), abs(s.travel_rad[1] - model.theta0_rad))
         xi1_low, xi1_high = model.xi1_bounds
@@ -180,9 +191,9 @@ class FixedPointFftcController:
         self.reference = [z, 0]
         self.estimate = [z, 0]
         self.fault = 0
-        self.fault_detected = False
-        self._above = 0
-        self._below = 0
+        self.detector.reset()
+        self.residual = 0
+        self._previous: tuple[int, int, int] | None = None
 
     def memberships(self, z1: int, z2: int) -> tuple[int, int, int, int]:
         """``mu_1 .. mu_4`` in Q30 from the two interpolated partitions (eq. 17-18, 26)."""
@@ -217,8 +228,12 @@ class FixedPointFftcController:
             [(tps1_counts - closed1, 0, k1.raw, k1.frac), (tps2_counts - closed2, 0, k2.raw, k2.frac)], Z
         )
 
-    def step_raw(self, tps1_counts: int, tps2_counts: int, target_raw: int, supply_raw: int) -> int:
-        """One control period on raw inputs (counts, DBC raw target and supply); returns the raw duty."""
+    def step_raw(
+        self, tps1_counts: int, tps2_counts: int, current_raw: int, target_raw: int, supply_raw: int
+    ) -> int:
+        """One control period on raw inputs: TPS counts, and the DBC's raw current, target and supply.
+
+        Returns the raw duty (0.01 % steps)."""
         supply = max(product(supply_raw, 0, self._supply_lsb.raw, self._supply_lsb.frac, V), 1 << V)
         limit = product(supply, V, self._duty_limit.raw, self._duty_limit.frac, V)
         z_target = product(target_raw, 0, self._target_lsb.raw, self._target_lsb.frac, Z) - self.theta0
@@ -268,14 +283,42 @@ class FixedPointFftcController:
         if ref1 <= self.low or ref1 >= self.high:
             ref1, ref2 = min(max(ref1, self.low), self.high), 0
         self.reference = [ref1, ref2]
-        self._detect()
+        self._update_residual(current_raw, applied, xh[1])
+        self.detector.update(abs(self.residual))
         return _round_divide(applied * round(100 / DUTY_LSB_PCT), supply)
+
+    def _update_residual(self, current_raw: int, applied: int, speed: int) -> None:
+        """The terminal fault voltage over the last period (``ecu.fault_detection``), low-passed."""
+        if self._previous is not None:
+            previous_current, previous_voltage, previous_speed = self._previous
+            now, before, emf = self._current_now, self._current_before, self._back_emf
+            residual = saturate32(
+                mac(
+                    [
+                        (current_raw, 0, now.raw, now.frac),
+                        (previous_current, 0, before.raw, before.frac),
+                        (previous_speed, W, emf.raw, emf.frac),
+                    ],
+                    V,
+                )
+                - previous_voltage
+            )
+            weight = self._residual_weight
+            self.residual = saturate32(
+                self.residual + product(residual - self.residual, V, weight.raw, weight.frac, V)
+            )
+        self._previous = (current_raw, applied, speed)
+
+    @property
+    def fault_detected(self) -> bool:
+        return self.detector.detected
 
     def step(self, inputs: ControlInputs) -> ControlOutputs:
         xh = self.estimate
         duty_raw = self.step_raw(
             inputs.tps1_counts,
             inputs.tps2_counts,
+            round(inputs.motor_current_a / CURRENT_LSB_A),
             round(inputs.target_rad / TARGET_LSB_RAD),
             round(inputs.supply_voltage_v / SUPPLY_LSB_V),
         )
@@ -286,17 +329,6 @@ class FixedPointFftcController:
             estimated_fault_v=to_float(self.fault, V),
             actuator_fault_detected=self.fault_detected,
         )
-
-    def _detect(self) -> None:
-        magnitude = abs(self.fault)
-        if not self.fault_detected:
-            self._above = self._above + 1 if magnitude > self.detect_on else 0
-            if self._above >= self._on_steps:
-                self.fault_detected, self._below = True, 0
-        else:
-            self._below = self._below + 1 if magnitude < self.detect_off else 0
-            if self._below >= self._off_steps:
-                self.fault_detected, self._above = False, 0
 
     # --- the gains as the integers hold them -----------------------------------------------------
 

@@ -44,11 +44,15 @@ def test_fault_compensation_removes_the_offset_a_pdc_without_it_keeps(tmp_path):
     assert ratio < 0.5
 
 
-def test_a_fault_beyond_the_stiction_band_is_detected_and_a_fault_free_run_is_not(tmp_path):
-    faulty = _run(tmp_path, "fftc", "stiction", 2.5)
+def test_a_fault_inside_the_stiction_band_is_detected_at_rest_within_20_ms(tmp_path):
+    """1.0 V applied while the plate holds: friction hides it from the angle, not from the current."""
+    faulty = _run(tmp_path, "fftc", "stiction", 1.0)
     (delay,) = faulty.metrics["detection_delay_s"]
-    assert delay is not None and delay < 0.1
-    clean = _run(tmp_path / "clean", "fftc", "stiction", 0.0)
+    assert delay is not None and delay <= 0.02  # ECU_Status comes every 10 ms
+
+
+def test_a_fault_free_run_raises_no_detection(tmp_path):
+    clean = _run(tmp_path, "fftc", "stiction", 0.0)
     assert clean.metrics["false_detections"] == 0
     assert not np.any(clean.table["mode"] == FAULT_ACCOMMODATED)
 
@@ -87,3 +91,22 @@ def test_detection_metrics_count_delays_and_false_detections():
 
 def test_the_bang_bang_limit_is_the_published_opening_time():
     assert bang_bang_t90_s(get_profile(), "stiction", 0.0, math.pi / 2) == pytest.approx(0.080, abs=0.004)
+
+
+def test_the_detector_needs_its_debounce_to_set_and_its_hold_to_clear():
+    from ecu.fault_detection import HysteresisDetector
+
+    detector = HysteresisDetector(on=1.0, off=0.5, on_steps=2, off_steps=3)
+    assert [detector.update(v) for v in (1.2, 0.9, 1.2, 1.2, 0.7, 0.4, 0.4, 0.6, 0.4, 0.4, 0.4)] == [
+        False,
+        False,
+        False,
+        True,
+        True,
+        True,
+        True,
+        True,
+        True,
+        True,
+        False,
+    ]
