@@ -9,6 +9,9 @@ T-S model (``ecu.ts_model``) and with the certified gains of the calibration
    target. ``u_r`` is clamped to a share of the supply (``reference_voltage_share``), so the
    reference model only asks for what the motor can do with headroom left for the fault
    compensation and the tracking term; its angle is kept inside the travel, like the plate.
+   A large step saturates that clamp, outside the ellipsoid where the PDC is certified; there the
+   reference model follows a time-optimal slew: full voltage, then full braking from the braking
+   curve ``v^2 = 2 a |e|`` on, until the linear law takes over near the target.
 2. FTC law (eq. 29): ``u_f = u_r - S f_hat + sum_j mu_j G_j (x_r - x_hat)``, clamped to the duty
    limit. (The printed eq. 29 puts ``u`` inside the bracket of ``G_j``; eq. 32-33 derive with it
    outside, which is what is implemented.)
@@ -43,6 +46,13 @@ class FftcSettings:
     reference_voltage_share: float = 0.9
     """Share of the clamped supply the reference model may use; the rest is headroom for the
     fault compensation and the tracking term."""
+    braking_rad_s2: float = 600.0
+    """Deceleration the reference model plans its braking with: half of what the limited reference
+    voltage gives the DV-E5 (121.6 rad/s^2 per volt), the other half is left to the spring,
+    the preload and the model's errors."""
+    braking_band_rad: float = 0.005
+    """Width (as an angle error) over which the braking blends in: 0.02 rad made the approach lazy,
+    0.002 rad let it chatter; 0.005 rad left 8 of the 10 paper steps within 0.25 deg (measured)."""
     compensate_faults: bool = True
     """False gives the PDC baseline: the same reference model, observer and tracking term, without
     the fault compensation ``-S f_hat`` of eq. (29)."""
@@ -102,6 +112,7 @@ class FftcController:
         )
         self._decay = math.exp(-s.resistance_ohm * self.period_s / s.inductance_h)
         self._residual_weight = self.period_s / (s.residual_filter_s + self.period_s)
+        self._braking_band = 2.0 * s.braking_rad_s2 * s.braking_band_rad
         self.reset(self._r.theta0)
 
     def reset(self, angle_rad: float) -> None:
@@ -152,6 +163,16 @@ class FftcController:
             u_r -= weight * (f[0] * (xr[0] - z_target) + f[1] * xr[1])
         reference_limit = settings.reference_voltage_share * limit_v
         u_r = min(max(u_r, -reference_limit), reference_limit)
+        error = z_target - xr[0]
+        if xr[1] * error > 0:
+            # Past the braking curve v^2 = 2 a |e| of a time-optimal slew, brake (fully once a band
+            # beyond it), so that the reference model, and the plate that follows it, stop at the
+            # target and not in the stop 0.03 rad behind it. The band keeps the switch from chattering.
+            excess = (xr[1] * xr[1] - 2.0 * settings.braking_rad_s2 * abs(error)) / self._braking_band
+            if excess > 0:
+                brake = -math.copysign(reference_limit, xr[1])
+                share = min(excess, 1.0)
+                u_r = share * brake + (1.0 - share) * u_r
 
         mu = self.memberships(y, xh[1])
         u_f = u_r

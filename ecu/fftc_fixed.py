@@ -39,7 +39,16 @@ from ecu.control import ControlInputs, ControlOutputs
 from ecu.fault_detection import HysteresisDetector
 from ecu.fftc import FftcSettings
 from ecu.fftc_calibration import FftcCalibration
-from ecu.fixed_point import Coefficient, coefficient, mac, product, saturate32, to_fixed, to_float
+from ecu.fixed_point import (
+    Coefficient,
+    coefficient,
+    mac,
+    product,
+    saturate32,
+    shift_round,
+    to_fixed,
+    to_float,
+)
 from ecu.ts_model import sector_function
 
 Z = 24
@@ -143,6 +152,9 @@ class FixedPointFftcController:
         self._supply_lsb = coefficient(SUPPLY_LSB_V)
         self._duty_limit = coefficient(s.duty_limit_pct / 100.0)
         self._reference_share = coefficient(s.reference_voltage_share)
+        self._braking = coefficient(2.0 * s.braking_rad_s2)
+        self._braking_band = round(2.0 * s.braking_rad_s2 * s.braking_band_rad * (1 << (2 * W)))
+        """The blending band in speed squared, Q40 (a 64-bit constant)."""
         self.low = to_fixed(s.travel_rad[0] - model.theta0_rad, Z)
         self.high = to_fixed(s.travel_rad[1] - model.theta0_rad, Z)
         self.stop_zone = to_fixed(s.stop_zone_rad, Z)
@@ -247,6 +259,15 @@ class FixedPointFftcController:
         )
         reference_limit = product(limit, V, self._reference_share.raw, self._reference_share.frac, V)
         u_r = min(max(u_r, -reference_limit), reference_limit)
+        error = z_target - xr[0]
+        if xr[1] * error > 0:
+            # The braking curve v^2 = 2 a |e| of ecu.fftc, compared in Q40 (speed squared).
+            braking = self._braking
+            excess = xr[1] * xr[1] - shift_round(braking.raw * abs(error), braking.frac + Z - 2 * W)
+            if excess > 0:
+                share = min((excess << MU) // self._braking_band, 1 << MU)
+                brake = -reference_limit if xr[1] > 0 else reference_limit
+                u_r = saturate32(u_r + product(brake - u_r, V, share, MU, V))
 
         mu = self.memberships(y, xh[1])
         g = [entry.blend(mu) for entry in self.g]
