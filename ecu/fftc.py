@@ -50,9 +50,11 @@ class FftcSettings:
     """Deceleration the reference model plans its braking with: half of what the limited reference
     voltage gives the DV-E5 (121.6 rad/s^2 per volt), the other half is left to the spring,
     the preload and the model's errors."""
-    braking_band_rad: float = 0.005
-    """Width (as an angle error) over which the braking blends in: 0.02 rad made the approach lazy,
-    0.002 rad let it chatter; 0.005 rad left 8 of the 10 paper steps within 0.25 deg (measured)."""
+    braking_band_rad_s: float = 1.0
+    """Speed margin beyond the braking curve over which the braking blends in. The blend is a steep
+    element (volts per rad/s): the narrower, the harder the stop at the target, and the more the
+    fixed-point and float laws, whose reference speeds differ by about 1e-3 rad/s, part ways on the
+    same inputs (measured on the paper run: 0.3 rad/s -> 94 % duty apart, 0.6 -> 20 %, 1.0 -> 0.25 %)."""
     compensate_faults: bool = True
     """False gives the PDC baseline: the same reference model, observer and tracking term, without
     the fault compensation ``-S f_hat`` of eq. (29)."""
@@ -112,7 +114,6 @@ class FftcController:
         )
         self._decay = math.exp(-s.resistance_ohm * self.period_s / s.inductance_h)
         self._residual_weight = self.period_s / (s.residual_filter_s + self.period_s)
-        self._braking_band = 2.0 * s.braking_rad_s2 * s.braking_band_rad
         self.reset(self._r.theta0)
 
     def reset(self, angle_rad: float) -> None:
@@ -168,7 +169,9 @@ class FftcController:
             # Past the braking curve v^2 = 2 a |e| of a time-optimal slew, brake (fully once a band
             # beyond it), so that the reference model, and the plate that follows it, stop at the
             # target and not in the stop 0.03 rad behind it. The band keeps the switch from chattering.
-            excess = (xr[1] * xr[1] - 2.0 * settings.braking_rad_s2 * abs(error)) / self._braking_band
+            excess = (
+                abs(xr[1]) - math.sqrt(2.0 * settings.braking_rad_s2 * abs(error))
+            ) / settings.braking_band_rad_s
             if excess > 0:
                 brake = -math.copysign(reference_limit, xr[1])
                 share = min(excess, 1.0)

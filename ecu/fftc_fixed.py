@@ -153,8 +153,7 @@ class FixedPointFftcController:
         self._duty_limit = coefficient(s.duty_limit_pct / 100.0)
         self._reference_share = coefficient(s.reference_voltage_share)
         self._braking = coefficient(2.0 * s.braking_rad_s2)
-        self._braking_band = round(2.0 * s.braking_rad_s2 * s.braking_band_rad * (1 << (2 * W)))
-        """The blending band in speed squared, Q40 (a 64-bit constant)."""
+        self._braking_band = coefficient(1.0 / s.braking_band_rad_s)
         self.low = to_fixed(s.travel_rad[0] - model.theta0_rad, Z)
         self.high = to_fixed(s.travel_rad[1] - model.theta0_rad, Z)
         self.stop_zone = to_fixed(s.stop_zone_rad, Z)
@@ -261,11 +260,13 @@ class FixedPointFftcController:
         u_r = min(max(u_r, -reference_limit), reference_limit)
         error = z_target - xr[0]
         if xr[1] * error > 0:
-            # The braking curve v^2 = 2 a |e| of ecu.fftc, compared in Q40 (speed squared).
+            # The braking curve |v| = sqrt(2 a |e|) of ecu.fftc: 2 a |e| in Q40, its integer root in Q20.
             braking = self._braking
-            excess = xr[1] * xr[1] - shift_round(braking.raw * abs(error), braking.frac + Z - 2 * W)
+            curve = math.isqrt(max(shift_round(braking.raw * abs(error), braking.frac + Z - 2 * W), 0))
+            excess = abs(xr[1]) - curve
             if excess > 0:
-                share = min((excess << MU) // self._braking_band, 1 << MU)
+                band = self._braking_band
+                share = min(product(excess, W, band.raw, band.frac, MU), 1 << MU)
                 brake = -reference_limit if xr[1] > 0 else reference_limit
                 u_r = saturate32(u_r + product(brake - u_r, V, share, MU, V))
 
