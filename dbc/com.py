@@ -28,6 +28,7 @@ from dbc import e2e_profile, load_database, message_attribute, steps_per_transmi
 E2E_COUNTER_MODULO = 15
 """Profile 1 alive counter runs 0..14; 15 is not a valid counter value."""
 
+E2E_REASONS = frozenset({"crc", "counter_repeated", "counter_jump"})
 REJECTION_REASONS = (
     "not_data_frame",
     "length",
@@ -74,6 +75,7 @@ class RxChannel:
     fresh: bool = False
     accepted: int = 0
     lost_frames: int = 0
+    consecutive_e2e_failures: int = 0
     rejected: Counter = field(default_factory=Counter)
 
 
@@ -145,7 +147,10 @@ class Com:
         reason = self._rejection_reason(channel, frame)
         if reason is not None:
             channel.rejected[reason] += 1
+            if reason in E2E_REASONS:
+                channel.consecutive_e2e_failures += 1
             return None
+        channel.consecutive_e2e_failures = 0
         channel.accepted += 1
         channel.last_valid_step = step
         channel.fresh = True

@@ -19,11 +19,23 @@ POSITION_TIMEOUT = "PositionTimeout"
 SETPOINT_TIMEOUT = "SetpointTimeout"
 TPS_DISAGREE = "TpsDisagree"
 TPS_RANGE = "TpsRange"
+JAM = "Jam"
+CURRENT_IMPLAUSIBLE = "CurrentImplausible"
+E2E_FAULT = "E2EFault"
 ACTUATOR_FAULT = "ActuatorFault"
 
-DTCS = (POSITION_TIMEOUT, SETPOINT_TIMEOUT, TPS_DISAGREE, TPS_RANGE, ACTUATOR_FAULT)
+DTCS = (
+    POSITION_TIMEOUT,
+    SETPOINT_TIMEOUT,
+    TPS_DISAGREE,
+    TPS_RANGE,
+    JAM,
+    CURRENT_IMPLAUSIBLE,
+    E2E_FAULT,
+    ACTUATOR_FAULT,
+)
 """The DTCs this task sets; each is a ``DTC_<name>`` flag and a ``LimpHomeCause`` in the DBC."""
-LIMP_HOME_DTCS = frozenset({POSITION_TIMEOUT, TPS_DISAGREE, TPS_RANGE})
+LIMP_HOME_DTCS = frozenset({POSITION_TIMEOUT, TPS_DISAGREE, TPS_RANGE, JAM, CURRENT_IMPLAUSIBLE, E2E_FAULT})
 """DTCs that latch limp-home. A setpoint timeout only makes the ECU hold the limp-home target."""
 
 MODE_INIT = "Init"
@@ -51,6 +63,8 @@ class EcuInputs:
     """The latest valid target, None before the first one or after its timeout."""
     setpoint_timed_out: bool
     clear_faults: bool = False
+    position_e2e_errors: int = 0
+    """Consecutive E2E failures (CRC, repeated or jumping counter) on the position frame."""
 
 
 @dataclass(frozen=True)
@@ -63,6 +77,18 @@ class EcuOutputs:
     target_rad: float
     measured_angle_rad: float | None
     estimates: ControlOutputs | None
+
+
+class Debounce:
+    """True once a condition has held for ``steps`` consecutive control periods."""
+
+    def __init__(self, steps: int) -> None:
+        self.steps = max(1, steps)
+        self.count = 0
+
+    def update(self, condition: bool) -> bool:
+        self.count = self.count + 1 if condition else 0
+        return self.count >= self.steps
 
 
 class ThrottleControlTask:
@@ -80,9 +106,12 @@ class ThrottleControlTask:
         self.period_s = law.period_s
         self._latched: set[str] = set()
         self._limp_home_cause: str | None = None
-        self._disagree_steps = 0
-        self._disagree_debounce_steps = max(1, round(calibration.tps_disagree_debounce_s / law.period_s))
+        steps = law.period_s
+        self._disagree = Debounce(round(calibration.tps_disagree_debounce_s / steps))
+        self._jam = Debounce(round(calibration.jam_time_s / steps))
+        self._overcurrent = Debounce(round(calibration.current_debounce_s / steps))
         self._law_running = False
+        self._bridge_was_on = False
 
     @property
     def in_limp_home(self) -> bool:
@@ -113,13 +142,25 @@ class ThrottleControlTask:
             and self._in_range(self.tps2, position.tps2_counts)
         ):
             self._latch(TPS_RANGE)
-        if abs(angle1 - angle2) > self.calibration.tps_disagree_fraction * self.tps1.travel_rad:
-            self._disagree_steps += 1
-            if self._disagree_steps >= self._disagree_debounce_steps:
-                self._latch(TPS_DISAGREE)
-        else:
-            self._disagree_steps = 0
+        if self._disagree.update(
+            abs(angle1 - angle2) > self.calibration.tps_disagree_fraction * self.tps1.travel_rad
+        ):
+            self._latch(TPS_DISAGREE)
         return 0.5 * (angle1 + angle2)
+
+    def _check_current(self, position: PositionSample) -> None:
+        """Beyond what the bridge can drive, or flowing while the bridge is off: the sensor or the
+        bridge is broken."""
+        c = self.calibration
+        limit = c.max_current_a if self._bridge_was_on else c.off_current_a
+        if self._overcurrent.update(abs(position.motor_current_a) > limit):
+            self._latch(CURRENT_IMPLAUSIBLE)
+
+    def _check_jam(self, target: float, angle: float) -> None:
+        """rusEFI's jam detection: a large error that lasts is a plate that cannot move."""
+        c = self.calibration
+        if self._jam.update(abs(target - angle) > c.jam_fraction * self.tps1.travel_rad):
+            self._latch(JAM)
 
     def _target(self, inputs: EcuInputs) -> float:
         if inputs.setpoint_rad is None:
@@ -131,6 +172,8 @@ class ThrottleControlTask:
             self._clear_latched()
         if inputs.position_timed_out:
             self._latch(POSITION_TIMEOUT)
+        if inputs.position_e2e_errors >= self.calibration.e2e_error_limit:
+            self._latch(E2E_FAULT)
         target = self._target(inputs)
         active = set(self._latched)
         if inputs.setpoint_timed_out:
@@ -141,6 +184,9 @@ class ThrottleControlTask:
             mode = MODE_LIMP_HOME if self.in_limp_home else MODE_INIT
             return self._bridge_off(mode, active, target, None)
         angle = self._check_sensors(position)
+        self._check_current(position)
+        if self._law_running:
+            self._check_jam(target, angle)
         active |= self._latched
         if self.in_limp_home:
             return self._bridge_off(MODE_LIMP_HOME, active, target, angle)
@@ -161,6 +207,7 @@ class ThrottleControlTask:
         if estimates.actuator_fault_detected:
             active.add(ACTUATOR_FAULT)
         limit = self.calibration.duty_limit_pct
+        self._bridge_was_on = True
         return EcuOutputs(
             duty_pct=min(max(estimates.duty_pct, -limit), limit),
             bridge_enabled=True,
@@ -174,6 +221,8 @@ class ThrottleControlTask:
 
     def _bridge_off(self, mode: str, active: set[str], target: float, angle: float | None) -> EcuOutputs:
         self._law_running = False
+        self._bridge_was_on = False
+        self._jam.update(False)
         return EcuOutputs(
             duty_pct=0.0,
             bridge_enabled=False,

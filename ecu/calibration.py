@@ -23,6 +23,16 @@ class EcuCalibration:
     tps_disagree_debounce_s: float = 0.02
     tps_range_margin_fraction: float = 0.05
     """A TPS reading beyond its closed/open counts by more than this share of its span is out of range."""
+    jam_fraction: float = 0.10
+    jam_time_s: float = 1.0
+    """Jam: |target - angle| above 10 % of travel for longer than 1 s (rusEFI; 0 s gives false trips)."""
+    max_current_a: float = 10.0
+    """Above what the bridge can drive (1.25 x supply / R) the current reading is implausible ..."""
+    off_current_a: float = 0.5
+    """... and so is any current above this while the bridge is off."""
+    current_debounce_s: float = 0.01
+    e2e_error_limit: int = 3
+    """Consecutive E2E failures of the position frame that latch ``E2EFault``."""
 
     @classmethod
     def for_throttle(cls, parameters: ThrottleParameters, travel_rad: float) -> EcuCalibration:
@@ -32,6 +42,7 @@ class EcuCalibration:
             limp_home_angle_rad=min(max(parameters.limp_home_angle_rad, low), high),
             target_min_rad=low,
             target_max_rad=high,
+            max_current_a=1.25 * parameters.supply_voltage_v / parameters.resistance_ohm,
         )
 
     def clamp_target(self, target_rad: float) -> float:

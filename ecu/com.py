@@ -62,6 +62,7 @@ class EcuCom:
             setpoint_rad=None if setpoint is None else setpoint["TargetAngle"],
             setpoint_timed_out=self.com.timed_out("Bench_Setpoint", step),
             clear_faults=clear,
+            position_e2e_errors=self.com.rx["TB_Sensors"].consecutive_e2e_failures,
         )
 
     def frames(self, outputs: EcuOutputs, step: int, deadline_misses: int) -> list[can.Message]:
