@@ -11,6 +11,7 @@ and, for process runs, one log file per process.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import queue
 import subprocess
@@ -46,6 +47,7 @@ Progress = Callable[[int, int, TestBench], None]
 START_TIMEOUT_S = 30.0
 STOP_TIMEOUT_S = 10.0
 STALL_TIMEOUT_S = 10.0
+REACTION_GRACE_S = 0.2
 
 
 class RunError(RuntimeError):
@@ -134,6 +136,7 @@ class _Child:
         )
         self.events: queue.Queue[dict[str, object]] = queue.Queue()
         self.stopped: dict[str, object] | None = None
+        self.died_on_its_own = False
         self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()
 
@@ -164,7 +167,8 @@ class _Child:
         raise RunError(f"{self.name} process did not get ready within {timeout_s:g} s")
 
     def stop(self) -> int:
-        if self.process.poll() is None:
+        self.died_on_its_own = self.process.poll() is not None
+        if not self.died_on_its_own:
             self.process.terminate()
         try:
             self.process.wait(timeout=STOP_TIMEOUT_S)
@@ -187,8 +191,14 @@ def run_processes(
     controller: str | None = None,
     progress: Progress | None = None,
     arith: str | None = None,
+    on_started: Callable[[dict[str, int]], None] | None = None,
 ) -> RunResult:
-    """Hub, ECU and plant processes, the bench here; the ECU and plant talk only over CAN."""
+    """Hub, ECU and plant processes, the bench here; the ECU and plant talk only over CAN.
+
+    If a process dies, the others are stopped, the log and the signals recorded so far are written
+    (``metrics.json`` then says what failed) and ``RunError`` names the process and its exit status.
+    ``on_started`` gets the process ids once all run (for fault-injection tests).
+    """
     controller = controller or scenario.controller
     arith = arith or scenario.arith
     folder = _prepare_folder(out_dir or default_run_folder(scenario), scenario)
@@ -207,6 +217,8 @@ def run_processes(
                 code = child.process.poll()
                 if code is not None:
                     failure.append(f"{child.name} process died with exit status {code}")
+                    # Let the survivors show their reaction (limp-home, watchdog) in the log first.
+                    time.sleep(REACTION_GRACE_S)
                     stop.set()
                     return
             time.sleep(0.05)
@@ -235,22 +247,34 @@ def run_processes(
         children[-1].wait_ready(START_TIMEOUT_S)
         watcher = threading.Thread(target=watch, daemon=True)
         watcher.start()
+        if on_started is not None:
+            on_started({child.name: child.process.pid for child in children})
         on_step = _bench_progress(progress, bench)
-        if lockstep:
-            run_lockstep(bench_bus, bench, stop, on_step, stall_timeout_s=STALL_TIMEOUT_S)
-        else:
-            run_realtime(bench_bus, bench, scenario.control_period_s, stop, on_step)
-    except DeadlockError as exc:
-        failure.append(str(exc))
+        try:
+            if lockstep:
+                run_lockstep(bench_bus, bench, stop, on_step, stall_timeout_s=STALL_TIMEOUT_S)
+            else:
+                run_realtime(bench_bus, bench, scenario.control_period_s, stop, on_step)
+        except DeadlockError as exc:
+            failure.append(str(exc))
+        except Exception as exc:  # the bus to a dead hub fails in backend-specific ways
+            failure.append(f"the bench lost the bus ({type(exc).__name__}: {exc})")
     finally:
         stop.set()
         if bench_bus is not None:
-            bench_bus.shutdown()
+            _shutdown_quietly(bench_bus)
         bench.recorder.close()
         statuses = {child.name: child.stop() for child in reversed(children)}
     wall_time = time.perf_counter() - started
     if failure:
-        raise RunError(f"{failure[0]}; the log and signals up to here are in {folder}")
+        # A process that died is the cause, not the bus errors it left behind; the hub, started
+        # first, takes the others with it, so the first in start order is named.
+        dead = [child for child in children if child.died_on_its_own]
+        cause = (
+            f"{dead[0].name} process died with exit status {statuses[dead[0].name]}" if dead else failure[0]
+        )
+        _write_partial(scenario, bench, mode, folder, cause, statuses)
+        raise RunError(f"{cause}; the log and the signals up to there are in {folder}")
     bad = {name: code for name, code in statuses.items() if code != 0}
     if bad:
         raise RunError(f"processes exited abnormally: {bad}; logs in {folder}")
@@ -269,6 +293,31 @@ def run_processes(
         wall_time,
         figures=True,  # type: ignore[arg-type]
     )
+
+
+def _shutdown_quietly(bus: can.BusABC) -> None:
+    """A bus whose peer is gone may fail to say goodbye; nothing is lost by that. The base class
+    then still marks it shut down, so that it does not try again when collected."""
+    try:
+        bus.shutdown()
+    except Exception:  # backend-specific: OSError, BrokenPipeError, the remote client's own errors
+        with contextlib.suppress(Exception):
+            can.BusABC.shutdown(bus)
+
+
+def _write_partial(
+    scenario: Scenario, bench: TestBench, mode: str, folder: Path, failure: str, statuses: dict[str, int]
+) -> None:
+    table = bench.recorder.table(lockstep=mode == "lockstep", max_steps=scenario.steps)
+    write_csv(table, folder / "signals.csv")
+    metrics = {
+        "scenario": scenario.name,
+        "mode": mode,
+        "failure": failure,
+        "exit_status": statuses,
+        "steps_recorded": len(table["time_s"]),
+    }
+    (folder / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
 
 
 def _prepare_folder(folder: Path, scenario: Scenario) -> Path:
