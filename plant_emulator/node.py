@@ -29,7 +29,7 @@ class PlantNode:
         return False
 
     def start(self) -> list[can.Message]:
-        return self._publish()
+        return self.publish()
 
     def on_frame(self, frame: can.Message) -> None:
         name = self.com.receive(frame, self.step_index)
@@ -52,7 +52,7 @@ class PlantNode:
     def step(self) -> list[can.Message]:
         self.com.take_fresh("ECU_Command")
         self.emulator.advance(*self._command())
-        return self._publish()
+        return self.publish()
 
     def statistics(self) -> dict[str, object]:
         return self.com.statistics()
@@ -62,7 +62,8 @@ class PlantNode:
             self.emulator.sample()
             self.emulator.advance(*self._command())
 
-    def _publish(self) -> list[can.Message]:
+    def publish(self) -> list[can.Message]:
+        """The sensor and ground-truth frames of the current period."""
         readings, truth = self.emulator.sample()
         frames = [
             self.com.encode(

@@ -216,6 +216,27 @@ def _design(args: argparse.Namespace) -> int:
     return 0 if report["corrected_status"] == "certified" else EXIT_FAILURE
 
 
+def _soak(args: argparse.Namespace) -> int:
+    from tools.soak import run_soak
+
+    scenario = builtin_scenario("paper") if args.scenario is None else load_scenario(args.scenario)
+    report = run_soak(scenario, args.frames, args.seed).to_json()
+    if args.json:
+        Path(args.json).write_text(json.dumps(report, indent=2) + "\n")
+
+    def listing(counts: object) -> str:
+        return ", ".join(f"{key} {value}" for key, value in counts.items()) or "none"  # type: ignore[attr-defined]
+
+    print(f"frames injected    {report['frames_injected']} ({listing(report['injected_by_kind'])})")
+    print(f"frames rejected    {report['frames_rejected_total']} ({listing(report['frames_rejected'])})")
+    print(f"ECU steps          {report['ecu_steps']}")
+    print(f"reactions          {listing(report['reactions'])}")
+    print(f"crashes            {report['crashes']}")
+    print(f"unsafe commands    {report['unsafe_commands']}")
+    print(f"wall time          {report['wall_time_s']:.1f} s")
+    return 0 if report["crashes"] == 0 and report["unsafe_commands"] == 0 else EXIT_FAILURE
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="etv-hil",
@@ -284,6 +305,11 @@ def build_parser() -> argparse.ArgumentParser:
     hub.add_argument("--port", type=_port, default=54701, help="TCP port (default 54701; 0 picks a free one)")
     hub.add_argument("--hub-channel", default="etv-hil", help="virtual channel behind the hub")
     hub.add_argument("--announce", action="store_true", help="print a JSON ready line on stdout")
+    soak = commands.add_parser("soak", help="fuzz the running ECU with random and mutated frames (lockstep)")
+    soak.add_argument("--frames", type=int, default=100_000, help="hostile frames to inject (default 100000)")
+    soak.add_argument("--seed", type=int, default=1)
+    soak.add_argument("--scenario", help="scenario to run meanwhile (default the paper's)")
+    soak.add_argument("--json", help="write the report as JSON to this file")
     design = commands.add_parser(
         "design", help="T-S model and certified LMI synthesis of the FFTC calibration"
     )
@@ -308,6 +334,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _plant(args)
         if args.command == "design":
             return _design(args)
+        if args.command == "soak":
+            return _soak(args)
         return _hub(args)
     except (ScenarioError, ProfileError, ContractError, CalibrationError) as exc:
         print(f"etv-hil: error: {exc}", file=sys.stderr)
