@@ -108,7 +108,8 @@ def test_the_soak_command_writes_its_json(tmp_path):
         timeout=300,
     )
     assert result.returncode == 0, result.stderr
-    assert json.loads((tmp_path / "soak.json").read_text())["crashes"] == 0
+    report = json.loads((tmp_path / "soak.json").read_text())
+    assert report["crashes"] == 0 and report["flood"]["frames_flooded"] > 0
     assert "unsafe commands    0" in result.stdout
 
 

@@ -217,10 +217,12 @@ def _design(args: argparse.Namespace) -> int:
 
 
 def _soak(args: argparse.Namespace) -> int:
-    from tools.soak import run_soak
+    from tools.soak import flood_deadlines, run_soak
 
     scenario = builtin_scenario("paper") if args.scenario is None else load_scenario(args.scenario)
     report = run_soak(scenario, args.frames, args.seed).to_json()
+    if args.flood_seconds > 0:
+        report["flood"] = flood_deadlines(scenario, args.flood_seconds)
     if args.json:
         Path(args.json).write_text(json.dumps(report, indent=2) + "\n")
 
@@ -234,6 +236,13 @@ def _soak(args: argparse.Namespace) -> int:
     print(f"crashes            {report['crashes']}")
     print(f"unsafe commands    {report['unsafe_commands']}")
     print(f"wall time          {report['wall_time_s']:.1f} s")
+    if "flood" in report:
+        f = report["flood"]
+        print(
+            f"flood              {f['frames_flooded']} foreign frames in {f['seconds']:g} s of real time: "
+            f"ECU deadline misses {f['deadline_misses']} of {f['ecu_steps']} periods "
+            f"(without: {f['deadline_misses_without_flood']} of {f['ecu_steps_without_flood']})"
+        )
     return 0 if report["crashes"] == 0 and report["unsafe_commands"] == 0 else EXIT_FAILURE
 
 
@@ -310,6 +319,9 @@ def build_parser() -> argparse.ArgumentParser:
     soak.add_argument("--seed", type=int, default=1)
     soak.add_argument("--scenario", help="scenario to run meanwhile (default the paper's)")
     soak.add_argument("--json", help="write the report as JSON to this file")
+    soak.add_argument(
+        "--flood-seconds", type=float, default=2.0, help="real-time flood phase, 0 to skip (default 2)"
+    )
     design = commands.add_parser(
         "design", help="T-S model and certified LMI synthesis of the FFTC calibration"
     )

@@ -11,6 +11,8 @@ a duty beyond the clamp or any drive while in limp-home is an unsafe command.
 from __future__ import annotations
 
 import random
+import sys
+import threading
 import time
 import uuid
 from collections import Counter
@@ -23,6 +25,7 @@ from dbc.com import Com
 from ecu.application import MODE_LIMP_HOME
 from tools.bench import TestBench
 from tools.nodes import build_ecu, build_plant
+from tools.runtime import run_realtime
 from tools.scenario import Scenario
 
 CLEAR_EVERY_STEPS = 500
@@ -195,3 +198,76 @@ def run_soak(
     report.frames_accepted = statistics["frames_accepted"]  # type: ignore[assignment]
     report.wall_time_s = time.perf_counter() - started
     return report
+
+
+FULL_RATE_FPS = 8000
+"""A 1 Mbit/s bus full of 8-byte frames: about 125 us a frame."""
+
+
+def flood_deadlines(
+    scenario: Scenario, seconds: float = 2.0, rate_fps: int = FULL_RATE_FPS
+) -> dict[str, object]:
+    """Real time in one process: the ECU and the plant each on their 1 ms clock (threads on the
+    virtual bus), with and then without a flood of foreign frames at the bus's full rate. Reports
+    the ECU's deadline misses side by side (the ratio is what counts on a shared machine)."""
+
+    def run(flood: bool) -> tuple[int, int, int]:
+        channel = f"etv-hil-flood-{uuid.uuid4().hex}"
+        plant = build_plant(scenario)
+        ecu = build_ecu(
+            scenario.controller, scenario.profile, scenario.control_period_s, False, scenario.arith
+        )
+        stop = threading.Event()
+        buses = [can.Bus(interface="virtual", channel=channel, rx_queue_size=0) for _ in range(3)]
+        results: dict[str, object] = {}
+        sent = 0
+
+        def node(name: str, which: object, bus: can.BusABC) -> None:
+            results[name] = run_realtime(bus, which, scenario.control_period_s, stop)  # type: ignore[arg-type]
+
+        threads = [
+            threading.Thread(target=node, args=("plant", plant, buses[0])),
+            threading.Thread(target=node, args=("ecu", ecu, buses[1])),
+        ]
+        for thread in threads:
+            thread.start()
+        deadline = time.perf_counter() + seconds
+        generator = random.Random(7)
+        next_batch = time.perf_counter()
+        while time.perf_counter() < deadline:
+            if flood:
+                for _ in range(rate_fps // 100):
+                    buses[2].send(
+                        can.Message(
+                            arbitration_id=generator.randrange(0x400, 0x7FF), data=generator.randbytes(8)
+                        )
+                    )
+                    sent += 1
+            next_batch += 0.01
+            time.sleep(max(next_batch - time.perf_counter(), 0.0))
+        stop.set()
+        for thread in threads:
+            thread.join()
+        for bus in buses:
+            bus.shutdown()
+        statistics = results["ecu"]
+        return statistics.deadline_misses, statistics.steps, sent  # type: ignore[attr-defined]
+
+    # Three threads share one interpreter here; with the default 5 ms switch interval a thread can
+    # wait that long for the lock, which is the interpreter's latency, not the ECU's.
+    previous = sys.getswitchinterval()
+    sys.setswitchinterval(1e-4)
+    try:
+        quiet_misses, quiet_steps, _ = run(flood=False)
+        misses, steps, sent = run(flood=True)
+    finally:
+        sys.setswitchinterval(previous)
+    return {
+        "seconds": seconds,
+        "rate_fps": rate_fps,
+        "frames_flooded": sent,
+        "deadline_misses": misses,
+        "ecu_steps": steps,
+        "deadline_misses_without_flood": quiet_misses,
+        "ecu_steps_without_flood": quiet_steps,
+    }
