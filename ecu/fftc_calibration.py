@@ -102,38 +102,14 @@ def verify(document: dict, source: str) -> FftcCalibration:
             f"rule {index + 1} is not the T-S model of profile {profile.name} at {period} s",
         )
 
-    for name, section, gains in (("controller", controller, f_gains), ("tracking", tracking, g_gains)):
-        certificate = lmi.state_feedback_certificate(
-            a,
-            b,
-            gains,
-            np.asarray(section["X"]),
-            float(section["radius"]),
-            False,
-            float(document["supply_voltage_v"]),
-            _arrays(section["region_points"]),
-        )
-        _require(
-            certificate.min_eigenvalue > 0,
-            source,
-            f"{name} certificate fails: min eigenvalue {certificate.min_eigenvalue:.3g} <= 0",
-        )
-        _require(
-            certificate.min_bound_eigenvalue >= -BOUND_TOLERANCE,
-            source,
-            f"{name} input bound fails: min eigenvalue {certificate.min_bound_eigenvalue:.3g}",
-        )
-        _require(max(certificate.vertex_spectral_radii) < 1, source, f"{name} has an unstable vertex loop")
-    observer_gains = [np.vstack([k, fault]) for k, fault in zip(k_gains, l_gains, strict=True)]
-    observed = lmi.observer_certificate(
-        a, b, observer_gains, np.asarray(observer["P"]), float(observer["center"]), float(observer["radius"])
-    )
-    _require(
-        observed.min_eigenvalue > 0,
-        source,
-        f"observer certificate fails: min eigenvalue {observed.min_eigenvalue:.3g} <= 0",
-    )
-    _require(max(observed.vertex_spectral_radii) < 1, source, "observer has an unstable vertex loop")
+    checks = certificate_checks(a, b, f_gains, g_gains, k_gains, l_gains, document)
+    for name in ("controller", "tracking", "observer"):
+        smallest = checks[f"{name}_min_eigenvalue"]
+        _require(smallest > 0, source, f"{name} certificate fails: min eigenvalue {smallest:.3g} <= 0")
+        _require(checks[f"{name}_max_spectral_radius"] < 1, source, f"{name} has an unstable vertex loop")
+    for name in ("controller", "tracking"):
+        bound = checks[f"{name}_min_bound_eigenvalue"]
+        _require(bound >= -BOUND_TOLERANCE, source, f"{name} input bound fails: min eigenvalue {bound:.3g}")
 
     return FftcCalibration(
         source=source,
@@ -161,6 +137,46 @@ def calibration_path(profile: str, period_s: float) -> Path:
             f"create it with `etv-hil design --profile {profile} --period {period_s:g} --out {path}`"
         )
     return path
+
+
+def certificate_checks(
+    a: list[np.ndarray],
+    b: list[np.ndarray],
+    controller_gains: list[np.ndarray],
+    tracking_gains: list[np.ndarray],
+    observer_state_gains: list[np.ndarray],
+    observer_fault_gains: list[np.ndarray],
+    document: dict,
+) -> dict[str, float]:
+    """The design's LMIs rebuilt from these numbers and the document's Lyapunov matrices: the
+    smallest eigenvalue of each loop's LMIs (> 0 certifies), of its bounds, and its largest vertex
+    spectral radius. Used on load and to re-certify quantised gains."""
+    result: dict[str, float] = {}
+    for name, gains in (("controller", controller_gains), ("tracking", tracking_gains)):
+        section = document[name]
+        certificate = lmi.state_feedback_certificate(
+            a,
+            b,
+            gains,
+            np.asarray(section["X"]),
+            float(section["radius"]),
+            False,
+            float(document["supply_voltage_v"]),
+            _arrays(section["region_points"]),
+        )
+        result[f"{name}_min_eigenvalue"] = certificate.min_eigenvalue
+        result[f"{name}_min_bound_eigenvalue"] = certificate.min_bound_eigenvalue
+        result[f"{name}_max_spectral_radius"] = max(certificate.vertex_spectral_radii)
+    observer = document["observer"]
+    gains = [
+        np.vstack([k, fault]) for k, fault in zip(observer_state_gains, observer_fault_gains, strict=True)
+    ]
+    observed = lmi.observer_certificate(
+        a, b, gains, np.asarray(observer["P"]), float(observer["center"]), float(observer["radius"])
+    )
+    result["observer_min_eigenvalue"] = observed.min_eigenvalue
+    result["observer_max_spectral_radius"] = max(observed.vertex_spectral_radii)
+    return result
 
 
 def load_fftc_calibration(path: str | Path | None = None) -> FftcCalibration:

@@ -34,11 +34,10 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from dbc import PositionSensorCharacteristic
-from ecu import lmi
 from ecu.control import ControlInputs, ControlOutputs
 from ecu.fault_detection import HysteresisDetector
 from ecu.fftc import FftcSettings
-from ecu.fftc_calibration import FftcCalibration
+from ecu.fftc_calibration import FftcCalibration, certificate_checks
 from ecu.fixed_point import (
     Coefficient,
     coefficient,
@@ -376,37 +375,12 @@ class FixedPointFftcController:
         """The design's LMIs rebuilt with the quantised gains and rule matrices and the design's own
         Lyapunov matrices: smallest eigenvalues (> 0 certifies) and largest vertex spectral radii."""
         q = self.quantized_calibration()
-        document = self.calibration.document
-        result: dict[str, float] = {}
-        for name, section, gains in (
-            ("controller", document["controller"], q.controller_gains),
-            ("tracking", document["tracking"], q.tracking_gains),
-        ):
-            certificate = lmi.state_feedback_certificate(
-                q.a,
-                q.b,
-                gains,
-                np.asarray(section["X"]),
-                float(section["radius"]),
-                False,
-                q.supply_voltage_v,
-                [np.asarray(p) for p in section["region_points"]],
-            )
-            result[f"{name}_min_eigenvalue"] = certificate.min_eigenvalue
-            result[f"{name}_min_bound_eigenvalue"] = certificate.min_bound_eigenvalue
-            result[f"{name}_max_spectral_radius"] = max(certificate.vertex_spectral_radii)
-        observer = document["observer"]
-        observed = lmi.observer_certificate(
+        return certificate_checks(
             q.a,
             q.b,
-            [
-                np.vstack([k, fault])
-                for k, fault in zip(q.observer_state_gains, q.observer_fault_gains, strict=True)
-            ],
-            np.asarray(observer["P"]),
-            float(observer["center"]),
-            float(observer["radius"]),
+            q.controller_gains,
+            q.tracking_gains,
+            q.observer_state_gains,
+            q.observer_fault_gains,
+            self.calibration.document,
         )
-        result["observer_min_eigenvalue"] = observed.min_eigenvalue
-        result["observer_max_spectral_radius"] = max(observed.vertex_spectral_radii)
-        return result
