@@ -102,14 +102,15 @@ C_AUGMENTED = np.array([[1.0, 0.0, 0.0]])
 """The angle is measured; the speed and the fault are not."""
 
 
-def discrete_pdc_conditions(a, b, x, m, radius: float):
-    """Disk conditions centred at 0 of a discrete PDC design."""
-    import cvxpy as cp  # only the design tool builds with decision variables
+def discrete_pdc_conditions(a, b, x, m, radius: float, bmat: Bmat = np.block):
+    """Disk conditions centred at 0 of a discrete PDC design: numbers, or ``cvxpy`` variables with
+    ``bmat=cvxpy.bmat`` (the ECU never imports cvxpy)."""
+    return pdc_conditions(a, b, x, m, 0.0, radius, bmat)
 
-    return pdc_conditions(a, b, x, m, 0.0, radius, cp.bmat if isinstance(x, cp.Expression) else np.block)
 
-
-def continuous_pdc_conditions(a, b, x, m, alpha: float):
+def continuous_pdc_conditions(a, b, x, m, alpha: float, bmat: Bmat = np.block):
+    """Decay-rate conditions of a continuous PDC design (no blocks to build: ``bmat`` keeps the
+    signature of the discrete one)."""
     return tuan(lambda i, j: continuous_decay(a[i], b[i], x, m[j], alpha), len(a))
 
 

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import time
+
 import can
 
 from ecu.application import EcuOutputs, ThrottleControlTask
 from ecu.com import EcuCom
+from tools.runtime import LatencyLog
 
 
 class EcuNode:
@@ -17,6 +20,9 @@ class EcuNode:
         self.step_index = 0
         self.deadline_misses = 0
         self.last_outputs: EcuOutputs | None = None
+        self.loop_latency = LatencyLog()
+        """Position frame received -> its command frame ready to send."""
+        self._position_received_s: float | None = None
 
     @property
     def finished(self) -> bool:
@@ -26,7 +32,8 @@ class EcuNode:
         return []
 
     def on_frame(self, frame: can.Message) -> None:
-        self.com.receive(frame, self.step_index)
+        if self.com.receive(frame, self.step_index) == "TB_Sensors":
+            self._position_received_s = time.perf_counter()
 
     def ready(self) -> bool:
         rx = self.com.com
@@ -41,10 +48,13 @@ class EcuNode:
         self.last_outputs = outputs
         frames = self.com.frames(outputs, self.step_index, self.deadline_misses)
         self.step_index += 1
+        if self._position_received_s is not None:
+            self.loop_latency.add(time.perf_counter() - self._position_received_s)
+            self._position_received_s = None
         return frames
 
     def statistics(self) -> dict[str, object]:
-        return self.com.com.statistics()
+        return self.com.com.statistics() | {"loop_latency": self.loop_latency.summary()}
 
     def skip(self, periods: int) -> None:
         self.deadline_misses += periods

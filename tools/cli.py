@@ -9,6 +9,7 @@ import math
 import signal
 import sys
 import threading
+import time
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -185,8 +186,13 @@ def _hub(args: argparse.Namespace) -> int:
             file=sys.stderr,
             flush=True,
         )
+    wall_start, cpu_start = time.perf_counter(), time.process_time()
     stop.wait()
     hub.stop()
+    if args.announce:
+        wall = time.perf_counter() - wall_start
+        usage = {"wall_s": wall, "cpu_fraction_of_core": (time.process_time() - cpu_start) / wall}
+        print(json.dumps({"event": "stopped", "node": "hub", "statistics": usage}), flush=True)
     return 0
 
 
@@ -244,6 +250,17 @@ def _soak(args: argparse.Namespace) -> int:
             f"(without: {f['deadline_misses_without_flood']} of {f['ecu_steps_without_flood']})"
         )
     return 0 if report["crashes"] == 0 and report["unsafe_commands"] == 0 else EXIT_FAILURE
+
+
+def _bench(args: argparse.Namespace) -> int:
+    from tools.benchmark import format_report, run_benchmark
+
+    folder = Path(args.out) if args.out else Path("runs") / "bench"
+    report = run_benchmark(args.quick, folder)
+    if args.json:
+        Path(args.json).write_text(json.dumps(report, indent=2) + "\n")
+    print(format_report(report))
+    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -314,6 +331,14 @@ def build_parser() -> argparse.ArgumentParser:
     hub.add_argument("--port", type=_port, default=54701, help="TCP port (default 54701; 0 picks a free one)")
     hub.add_argument("--hub-channel", default="etv-hil", help="virtual channel behind the hub")
     hub.add_argument("--announce", action="store_true", help="print a JSON ready line on stdout")
+    bench = commands.add_parser(
+        "bench", help="benchmarks: control step, plant, lockstep and real time vs floors"
+    )
+    bench.add_argument(
+        "--quick", action="store_true", help="short runs, for checking the command (about 20 s)"
+    )
+    bench.add_argument("--json", help="write the numbers as JSON to this file")
+    bench.add_argument("--out", help="folder for the benchmark's runs (default runs/bench)")
     soak = commands.add_parser("soak", help="fuzz the running ECU with random and mutated frames (lockstep)")
     soak.add_argument("--frames", type=int, default=100_000, help="hostile frames to inject (default 100000)")
     soak.add_argument("--seed", type=int, default=1)
@@ -348,6 +373,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _design(args)
         if args.command == "soak":
             return _soak(args)
+        if args.command == "bench":
+            return _bench(args)
         return _hub(args)
     except (ScenarioError, ProfileError, ContractError, CalibrationError) as exc:
         print(f"etv-hil: error: {exc}", file=sys.stderr)

@@ -169,7 +169,7 @@ def synthesize_state_feedback(
     # No X <= I here: the ellipsoid must hold the region and the input bound caps M X^-1 M^T, which
     # fixes the scale of X; a fixed shape (X ~ I) would forbid the Lyapunov functions stiff vertices need.
     constraints = [eps <= 1.0]
-    for _, condition in build(a_s, b_s, x, m, region):
+    for _, condition in build(a_s, b_s, x, m, region, cp.bmat):
         constraints.append(lmi.symmetric(condition) >> eps * np.eye(condition.shape[0]))
     for point in region_points:
         constraints.append(lmi.symmetric(lmi.ellipsoid_contains(x, t_inv @ point, cp.bmat)) >> 0)

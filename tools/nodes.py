@@ -6,6 +6,7 @@ import json
 import signal
 import sys
 import threading
+import time
 from typing import TextIO
 
 from ecu.controllers import build_control_task
@@ -51,6 +52,14 @@ def node_statistics(node: EcuNode | PlantNode, scheduler: SchedulerStatistics) -
     }
 
 
+def _cpu_fraction(wall_start: float, cpu_start: float) -> dict[str, float]:
+    wall = time.perf_counter() - wall_start
+    return {
+        "wall_s": wall,
+        "cpu_fraction_of_core": (time.process_time() - cpu_start) / wall if wall > 0 else 0.0,
+    }
+
+
 def serve(
     name: str,
     node: EcuNode | PlantNode,
@@ -68,6 +77,7 @@ def serve(
 
     previous = {s: signal.signal(s, request_stop) for s in (signal.SIGINT, signal.SIGTERM)}
     bus = open_bus(settings)
+    wall_start, cpu_start = time.perf_counter(), time.process_time()
     try:
         if announce:
             print(
@@ -87,7 +97,7 @@ def serve(
         bus.shutdown()
         for signum, handler in previous.items():
             signal.signal(signum, handler)
-    statistics = node_statistics(node, scheduler)
+    statistics = node_statistics(node, scheduler) | _cpu_fraction(wall_start, cpu_start)
     if announce:
         print(json.dumps({"event": "stopped", "node": name, "statistics": statistics}), file=out, flush=True)
     return statistics

@@ -280,7 +280,7 @@ def run_processes(
         raise RunError(f"processes exited abnormally: {bad}; logs in {folder}")
     ecu_stats = (children[1].stopped or {}).get("statistics", {})
     plant_stats = (children[2].stopped or {}).get("statistics", {})
-    return _finish(
+    result = _finish(
         scenario,
         bench,
         mode,
@@ -293,6 +293,11 @@ def run_processes(
         wall_time,
         figures=True,  # type: ignore[arg-type]
     )
+    result.metrics["process_statistics"] = {
+        child.name: (child.stopped or {}).get("statistics") for child in children
+    }
+    (folder / "metrics.json").write_text(json.dumps(result.metrics, indent=2) + "\n")
+    return result
 
 
 def _shutdown_quietly(bus: can.BusABC) -> None:

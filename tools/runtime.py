@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from typing import Protocol
@@ -51,6 +52,26 @@ class Node(Protocol):
 
     @property
     def finished(self) -> bool: ...
+
+
+class LatencyLog:
+    """Latencies in seconds, the latest ``capacity`` of them, summarised as median and p99."""
+
+    def __init__(self, capacity: int = 200_000) -> None:
+        self.values: deque[float] = deque(maxlen=capacity)
+
+    def add(self, seconds: float) -> None:
+        self.values.append(seconds)
+
+    def summary(self) -> dict[str, float | int | None]:
+        if not self.values:
+            return {"count": 0, "median_s": None, "p99_s": None}
+        ordered = sorted(self.values)
+        return {
+            "count": len(ordered),
+            "median_s": ordered[len(ordered) // 2],
+            "p99_s": ordered[min(len(ordered) - 1, int(0.99 * len(ordered)))],
+        }
 
 
 class DeadlockError(RuntimeError):
