@@ -109,7 +109,11 @@ class _RuleEntry:
         return cls(tuple(to_fixed(v, fmt) for v in values), fmt)
 
     def blend(self, mu: tuple[int, ...]) -> Coefficient:
-        return Coefficient(mac([(m, MU, r, 0) for m, r in zip(mu, self.raws, strict=True)], 0, MU), self.frac)
+        """``sum_i mu_i M_i`` in this entry's format: four exact products, one rounding (the same
+        as ``mac`` at Q30, written out because it runs twenty times a step)."""
+        r = self.raws
+        total = mu[0] * r[0] + mu[1] * r[1] + mu[2] * r[2] + mu[3] * r[3]
+        return Coefficient(saturate32(shift_round(total, MU)), self.frac)
 
     def values(self) -> list[float]:
         return [to_float(r, self.frac) for r in self.raws]
