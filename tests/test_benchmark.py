@@ -1,0 +1,42 @@
+"""``etv-hil bench --quick`` runs and reports every number (correctness only: tests do not time)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+
+def test_the_quick_benchmark_reports_every_documented_key(tmp_path):
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "tools.cli",
+            "bench",
+            "--quick",
+            "--json",
+            str(tmp_path / "b.json"),
+            "--out",
+            str(tmp_path / "runs"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert result.returncode == 0, result.stderr
+    report = json.loads((tmp_path / "b.json").read_text())
+    for key in (
+        "lockstep_vs_floor_virtual",
+        "lockstep_vs_floor_hub",
+        "realtime_deadline_miss_pct",
+        "ecu_step_fraction_of_period_fixed",
+        "ecu_loop_latency_p99_s",
+        "design_time_s",
+        "realtime_factor_hub",
+    ):
+        assert isinstance(report[key], float) and report[key] >= 0, key
+    for law in ("fftc_float", "fftc_fixed", "pid"):
+        assert report["control_task"][law]["p99_s"] >= report["control_task"][law]["median_s"] > 0
+    assert set(report["realtime"]["cpu_fraction_of_core"]) == {"hub", "ECU", "plant"}
+    assert "goals:" in result.stdout
