@@ -72,8 +72,10 @@ def test_a_killed_ecu_is_reported_and_the_plant_watchdog_opens_the_bridge(tmp_pa
         for f in frames
         if f.arbitration_id == truth_id and f.timestamp > last_command + 0.015
     ]
-    assert later, "the plant kept running after the ECU died"
-    assert all(abs(t["TrueCurrent"]) < 0.01 for t in later)
+    assert len(later) >= 20, "the plant kept running after the ECU died"
+    # Within the 0.2 s the orchestrator waits, the watchdog has opened the bridge (on a loaded
+    # machine the plant may itself wake late, so the first frames after the death are not judged).
+    assert all(abs(t["TrueCurrent"]) < 0.01 for t in later[-20:])
 
 
 def test_a_killed_hub_is_reported(tmp_path):

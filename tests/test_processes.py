@@ -22,7 +22,7 @@ def test_a_lockstep_run_across_processes_equals_the_in_process_run(tmp_path):
     scenario = step_scenario(final_rad=0.9, duration_s=0.5)
     across = run_processes(scenario, "lockstep", tmp_path / "hub")
     alone = run_in_process(scenario, tmp_path / "virtual", figures=False)
-    assert across.metrics["transport"] == "hub" and across.metrics["frames_rejected"] == 0
+    assert across.metrics["transport"] == "etvhub hub" and across.metrics["frames_rejected"] == 0
     for column in ("true_angle_rad", "duty_pct", "tps1_counts", "target_rad"):
         assert np.array_equal(across.table[column], alone.table[column]), column
     assert (tmp_path / "hub" / "figures" / "tracking.png").exists()
@@ -54,9 +54,9 @@ def _wait_ready(process: subprocess.Popen) -> None:
     assert '"ready"' in line, process.stderr.read()
 
 
-def _listen(url: str, frames_wanted: int) -> tuple[list[float], list[float]]:
+def _listen(url: str, frames_wanted: int, interface: str = "remote") -> tuple[list[float], list[float]]:
     """Operating modes from ECU_Status and plate angles from TB_Truth, as a bench would see them."""
-    listener = can.Bus(interface="remote", channel=url)
+    listener = can.Bus(interface=interface, channel=url)
     com = Com("TestBench", 0.001)
     modes, angles = [], []
     try:
@@ -81,14 +81,15 @@ def _stop(*processes: subprocess.Popen) -> list[int]:
 
 def test_ecu_and_plant_started_by_hand_on_a_hub_hold_the_default_target_in_lockstep():
     hub = _start("hub", "--port", "0")
-    url = json.loads(hub.stdout.readline())["url"]
+    ready = json.loads(hub.stdout.readline())
+    url = ready["channel"]
     try:
-        bus_args = ("--interface", "remote", "--channel", url, "--mode", "lockstep")
+        bus_args = ("--interface", ready["interface"], "--channel", url, "--mode", "lockstep")
         ecu = _start("ecu", *bus_args, "--no-setpoint-barrier")
         _wait_ready(ecu)
         plant = _start("plant", *bus_args)
         _wait_ready(plant)
-        listener_modes, angles = _listen(url, 1500)
+        listener_modes, angles = _listen(url, 1500, ready["interface"])
         codes = _stop(ecu, plant)
     finally:
         assert _stop(hub) == [0]

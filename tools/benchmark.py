@@ -115,9 +115,9 @@ def virtual_floor(round_trips: int) -> float:
         b.shutdown()
 
 
-def echo(url: str) -> None:
+def echo(interface: str, channel: str) -> None:
     """The far end of the hub floor: send back every frame, until told to stop by an ID 0x7FF."""
-    bus = open_bus(BusSettings(interface="remote", channel=url))
+    bus = open_bus(BusSettings(interface=interface, channel=channel))
     print('{"event": "ready"}', flush=True)
     try:
         while True:
@@ -129,17 +129,19 @@ def echo(url: str) -> None:
         bus.shutdown()
 
 
-def hub_floor(round_trips: int, folder: Path) -> float:
-    """Round trips per second between this process and an echo process through the hub."""
-    hub = _Child("hub", ["hub", "--port", "0", "--announce"], folder / "floor-hub.log")
+def hub_floor(round_trips: int, folder: Path, transport: str) -> float:
+    """Round trips per second between this process and an echo process through a hub process."""
+    arguments = ["hub", "--port", "0", "--transport", transport, "--announce"]
+    hub = _Child("hub", arguments, folder / f"floor-{transport}.log")
     try:
-        url = str(hub.wait_ready(30)["url"])
+        ready = hub.wait_ready(30)
+        interface, channel = str(ready["interface"]), str(ready["channel"])
         far = subprocess.Popen(
-            [sys.executable, "-m", "tools.benchmark", url], stdout=subprocess.PIPE, text=True
+            [sys.executable, "-m", "tools.benchmark", interface, channel], stdout=subprocess.PIPE, text=True
         )
         assert far.stdout is not None
         far.stdout.readline()
-        bus = open_bus(BusSettings(interface="remote", channel=url))
+        bus = open_bus(BusSettings(interface=interface, channel=channel))
         frame = can.Message(arbitration_id=0x100, data=bytes(4), is_extended_id=False)
         try:
             for _ in range(20):  # warm up the connections
@@ -202,12 +204,14 @@ def run_benchmark(quick: bool, folder: Path) -> dict[str, object]:
         scenario.steps,
     )
     floor_virtual = virtual_floor(steps)
-    floor_hub = hub_floor(steps // 2, folder)
+    floor_hub = hub_floor(steps // 2, folder, "etvhub")
+    floor_remote = hub_floor(steps // 4, folder, "remote")
     report["lockstep"] = {
         "virtual_steps_per_s": virtual_rate,
         "virtual_floor_round_trips_per_s": floor_virtual,
         "hub_steps_per_s": hub_rate,
         "hub_floor_round_trips_per_s": floor_hub,
+        "python_can_remote_floor_round_trips_per_s": floor_remote,
     }
     report["lockstep_vs_floor_virtual"] = virtual_rate / floor_virtual
     report["lockstep_vs_floor_hub"] = hub_rate / floor_hub
@@ -263,6 +267,7 @@ def format_report(report: dict[str, object]) -> str:
 
     cpu = ", ".join(f"{name} {share:.2f}" for name, share in rt["cpu_fraction_of_core"].items())
     miss_pct = report["realtime_deadline_miss_pct"]
+    remote_floor = lock["python_can_remote_floor_round_trips_per_s"]
     lines = [
         f"{'quantity':<46} {'median':>11} {'p99':>11}",
         step("control step, FFTC float", c["fftc_float"]),
@@ -275,8 +280,9 @@ def format_report(report: dict[str, object]) -> str:
             lock["virtual_floor_round_trips_per_s"],
             report["lockstep_vs_floor_virtual"],
         ),
+        f"{'python-can-remote hub floor, for comparison':<46} {remote_floor:8.0f} /s",
         ratio(
-            "lockstep, hub: loop / floor",
+            "lockstep, etvhub: loop / floor",
             lock["hub_steps_per_s"],
             lock["hub_floor_round_trips_per_s"],
             report["lockstep_vs_floor_hub"],
@@ -301,4 +307,4 @@ def _us(value: object) -> str:
 
 
 if __name__ == "__main__":  # the echo end of the hub floor
-    echo(sys.argv[1])
+    echo(sys.argv[1], sys.argv[2])

@@ -3,7 +3,8 @@
 Every node takes python-can's standard arguments: ``--interface``, ``--channel``, ``--bitrate`` and a
 python-can configuration file or context (``~/can.conf``, ``CAN_INTERFACE``/``CAN_CHANNEL``/
 ``CAN_BITRATE`` environment variables). Only when none of them names an interface does a node
-connect to the embedded loopback hub on ``127.0.0.1``.
+connect to the embedded loopback hub (``etv-hil hub``, python-can interface ``etvhub``) on
+``127.0.0.1:54701``.
 """
 
 from __future__ import annotations
@@ -13,10 +14,11 @@ import socket
 from dataclasses import dataclass
 
 import can
-from can_remote import DEFAULT_PORT
 
 LOOPBACK_HOST = "127.0.0.1"
-DEFAULT_HUB_URL = f"ws://{LOOPBACK_HOST}:{DEFAULT_PORT}/"
+DEFAULT_HUB_PORT = 54701
+DEFAULT_HUB_CHANNEL = f"{LOOPBACK_HOST}:{DEFAULT_HUB_PORT}"
+"""Where a node looks for the embedded hub (``etv-hil hub``, interface ``etvhub``) by default."""
 
 
 class BusOpenError(RuntimeError):
@@ -74,7 +76,7 @@ def resolve_config(settings: BusSettings) -> dict[str, object]:
     except can.exceptions.CanInterfaceNotImplementedError as exc:
         if "interface" in explicit or "None" not in str(exc):
             raise BusOpenError(f"cannot open CAN bus {settings.describe()}: {exc}") from None
-    return {"interface": "remote", "channel": settings.channel or DEFAULT_HUB_URL} | (
+    return {"interface": "etvhub", "channel": settings.channel or DEFAULT_HUB_CHANNEL} | (
         {"bitrate": settings.bitrate} if settings.bitrate else {}
     )
 
@@ -87,7 +89,9 @@ def open_bus(settings: BusSettings | None = None, **overrides: object) -> can.Bu
         bus = can.Bus(**config)
     except Exception as exc:  # python-can backends raise anything from OSError to their own errors
         hint = (
-            " (is a hub running? start one with `etv-hil hub`)" if config.get("interface") == "remote" else ""
+            " (is a hub running? start one with `etv-hil hub`)"
+            if config.get("interface") in ("etvhub", "remote")
+            else ""
         )
         where = f"interface={config.get('interface')} channel={config.get('channel')}"
         raise BusOpenError(f"cannot open CAN bus {where}: {exc}{hint}") from None

@@ -21,6 +21,7 @@ from tools.bench import TestBench
 from tools.bus import LOOPBACK_HOST, BusOpenError, add_bus_arguments, settings_from_args
 from tools.experiment import comparison_markdown, run_experiment
 from tools.hub import Hub
+from tools.loopback import LoopbackHub
 from tools.nodes import MODES, build_ecu, build_plant, serve
 from tools.orchestrator import RunError, RunResult, default_run_folder, run_in_process, run_processes
 from tools.scenario import ScenarioError, builtin_scenario, load_scenario, parse_scenario
@@ -173,16 +174,22 @@ def _plant(args: argparse.Namespace) -> int:
 
 
 def _hub(args: argparse.Namespace) -> int:
-    hub = Hub(args.host, args.port, args.hub_channel)
+    if args.transport == "remote":
+        hub: Hub | LoopbackHub = Hub(args.host, args.port, args.hub_channel)
+        interface, channel = "remote", hub.url
+    else:
+        hub = LoopbackHub(args.host, args.port)
+        interface, channel = "etvhub", hub.channel
     stop = threading.Event()
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda *_: stop.set())
     hub.start()
     if args.announce:
-        print(json.dumps({"event": "ready", "node": "hub", "url": hub.url}), flush=True)
+        ready = {"event": "ready", "node": "hub", "interface": interface, "channel": channel}
+        print(json.dumps(ready), flush=True)
     else:
         print(
-            f"etv-hil hub: serving {hub.url} (python-can interface=remote channel={hub.url}); Ctrl-C to stop",
+            f"etv-hil hub: python-can interface={interface} channel={channel}; Ctrl-C to stop",
             file=sys.stderr,
             flush=True,
         )
@@ -329,7 +336,13 @@ def build_parser() -> argparse.ArgumentParser:
     hub = commands.add_parser("hub", help="run the loopback hub (python-can-remote server, virtual backend)")
     hub.add_argument("--host", default=LOOPBACK_HOST, help="address to bind (default 127.0.0.1)")
     hub.add_argument("--port", type=_port, default=54701, help="TCP port (default 54701; 0 picks a free one)")
-    hub.add_argument("--hub-channel", default="etv-hil", help="virtual channel behind the hub")
+    hub.add_argument("--hub-channel", default="etv-hil", help="virtual channel behind the remote hub")
+    hub.add_argument(
+        "--transport",
+        choices=("etvhub", "remote"),
+        default="etvhub",
+        help="etvhub (default, lean TCP relay) or remote (python-can-remote's websocket server)",
+    )
     hub.add_argument("--announce", action="store_true", help="print a JSON ready line on stdout")
     bench = commands.add_parser(
         "bench", help="benchmarks: control step, plant, lockstep and real time vs floors"

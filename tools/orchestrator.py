@@ -180,8 +180,8 @@ class _Child:
         return self.process.returncode
 
 
-def _bus_arguments(url: str) -> list[str]:
-    return ["--interface", "remote", "--channel", url, "--announce"]
+def _bus_arguments(interface: str, channel: str) -> list[str]:
+    return ["--interface", interface, "--channel", channel, "--announce"]
 
 
 def run_processes(
@@ -192,6 +192,7 @@ def run_processes(
     progress: Progress | None = None,
     arith: str | None = None,
     on_started: Callable[[dict[str, int]], None] | None = None,
+    transport: str = "etvhub",
 ) -> RunResult:
     """Hub, ECU and plant processes, the bench here; the ECU and plant talk only over CAN.
 
@@ -228,10 +229,19 @@ def run_processes(
     try:
         # The hub gets a process of its own: it relays every frame to every node, and must not share
         # an interpreter lock with the bench's recorder.
-        hub = _Child("hub", ["hub", "--port", "0", "--announce"], folder / "hub.log")
+        hub = _Child(
+            "hub", ["hub", "--port", "0", "--transport", transport, "--announce"], folder / "hub.log"
+        )
         children.append(hub)
-        hub_url = str(hub.wait_ready(START_TIMEOUT_S)["url"])
-        common = ["--mode", mode, "--period", repr(scenario.control_period_s), *_bus_arguments(hub_url)]
+        ready = hub.wait_ready(START_TIMEOUT_S)
+        interface, channel = str(ready["interface"]), str(ready["channel"])
+        common = [
+            "--mode",
+            mode,
+            "--period",
+            repr(scenario.control_period_s),
+            *_bus_arguments(interface, channel),
+        ]
         children.append(
             _Child(
                 "ECU",
@@ -240,7 +250,7 @@ def run_processes(
             )
         )
         children[-1].wait_ready(START_TIMEOUT_S)
-        bench_bus = open_bus(BusSettings(interface="remote", channel=hub_url))
+        bench_bus = open_bus(BusSettings(interface=interface, channel=channel))
         children.append(
             _Child("plant", ["plant", "--scenario", str(scenario_path), *common], folder / "plant.log")
         )
@@ -289,7 +299,7 @@ def run_processes(
         ecu_stats,
         plant_stats,
         folder,
-        "hub",
+        f"{transport} hub",
         wall_time,
         figures=True,  # type: ignore[arg-type]
     )
