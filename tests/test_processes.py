@@ -113,3 +113,28 @@ def test_ecu_and_plant_started_by_hand_run_in_real_time_and_stop_cleanly():
     assert codes == [0, 0]
     assert len(angles) >= 500 and modes
     assert all('"stopped"' in output for output in outputs)
+
+
+def test_the_ecu_process_runs_the_arithmetic_it_is_given(tmp_path):
+    import cantools
+
+    from dbc import DBC_PATH
+
+    run_processes(step_scenario(duration_s=0.1), "lockstep", tmp_path, controller="fftc", arith="float")
+    database = cantools.database.load_file(DBC_PATH)
+    status_id = database.get_message_by_name("ECU_Status").frame_id
+    with can.BLFReader(str(tmp_path / "can.blf")) as log:
+        types = {
+            str(database.decode_message(f.arbitration_id, f.data)["ControllerType"])
+            for f in log
+            if f.arbitration_id == status_id
+        }
+    assert types == {"FFTCFloat"}
+
+
+def test_an_ecu_locked_to_the_sensor_frame_runs_in_real_time(tmp_path):
+    result = run_processes(
+        step_scenario(final_rad=0.9, duration_s=1.0), "realtime", tmp_path, lock_to_sensor=True
+    )
+    ecu = result.metrics["process_statistics"]["ECU"]
+    assert ecu["steps"] > 500 and ecu["loop_latency"]["count"] > 500

@@ -137,10 +137,18 @@ def _run(args: argparse.Namespace, scenario_source: str | None) -> int:
 
 
 def _ecu(args: argparse.Namespace) -> int:
-    node = build_ecu(
-        args.controller, args.profile, args.period, wait_for_setpoint=not args.no_setpoint_barrier
+    # The setpoint barrier belongs to lockstep; in real time the latest setpoint is used.
+    barrier = args.mode == "lockstep" and not args.no_setpoint_barrier
+    node = build_ecu(args.controller, args.profile, args.period, wait_for_setpoint=barrier, arith=args.arith)
+    serve(
+        "ecu",
+        node,
+        settings_from_args(args),
+        args.mode,
+        args.period,
+        args.announce,
+        locked=args.lock_to_sensor,
     )
-    serve("ecu", node, settings_from_args(args), args.mode, args.period, args.announce)
     return 0
 
 
@@ -317,6 +325,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ecu.add_argument(
         "--period", type=_positive_float, default=0.001, help="control period in s (default 0.001)"
+    )
+    ecu.add_argument(
+        "--lock-to-sensor",
+        action="store_true",
+        help="real time: step on each sensor frame (rusEFI style) instead of on the ECU's own clock",
     )
     ecu.add_argument(
         "--no-setpoint-barrier",

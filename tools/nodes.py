@@ -15,7 +15,7 @@ from plant_emulator.emulator import ThrottleEmulator
 from plant_emulator.node import PlantNode
 from plant_emulator.profiles import get_profile
 from tools.bus import BusSettings, open_bus
-from tools.runtime import SchedulerStatistics, run_lockstep, run_realtime
+from tools.runtime import SchedulerStatistics, run_locked, run_lockstep, run_realtime
 from tools.scenario import Scenario
 
 MODES = ("lockstep", "realtime")
@@ -68,6 +68,7 @@ def serve(
     period_s: float,
     announce: bool,
     out: TextIO = sys.stdout,
+    locked: bool = False,
 ) -> dict[str, object]:
     """Run one node until SIGINT/SIGTERM; with ``announce``, JSON ready/stopped lines go to ``out``."""
     stop = threading.Event()
@@ -91,6 +92,8 @@ def serve(
             )
         if mode == "lockstep":
             scheduler = run_lockstep(bus, node, stop)
+        elif locked:
+            scheduler = run_locked(bus, node, period_s, stop)
         else:
             scheduler = run_realtime(bus, node, period_s, stop)
     finally:

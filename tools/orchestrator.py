@@ -193,6 +193,7 @@ def run_processes(
     arith: str | None = None,
     on_started: Callable[[dict[str, int]], None] | None = None,
     transport: str = "etvhub",
+    lock_to_sensor: bool = False,
 ) -> RunResult:
     """Hub, ECU and plant processes, the bench here; the ECU and plant talk only over CAN.
 
@@ -245,7 +246,8 @@ def run_processes(
         children.append(
             _Child(
                 "ECU",
-                ["ecu", "--controller", controller, "--arith", arith, "--profile", scenario.profile, *common],
+                ["ecu", "--controller", controller, "--arith", arith, "--profile", scenario.profile, *common]
+                + (["--lock-to-sensor"] if lock_to_sensor else []),
                 folder / "ecu.log",
             )
         )

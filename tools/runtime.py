@@ -201,3 +201,51 @@ def run_realtime(
         if on_step is not None:
             on_step(node)
     return stats
+
+
+WATCHDOG_PERIODS = 1.5
+"""A node locked to its input frames steps on its own clock when none came for this long."""
+
+
+def run_locked(
+    bus: can.BusABC,
+    node: Node,
+    period_s: float,
+    stop: threading.Event,
+    on_step: Callable[[Node], None] | None = None,
+    clock: Callable[[], float] = time.perf_counter,
+) -> SchedulerStatistics:
+    """Real time locked to the input frames, as rusEFI's throttle loop is locked to its ADC: the
+    node steps as soon as ``node.ready()`` (its sensor frame is in), and on its own clock only when
+    no frame came for ``WATCHDOG_PERIODS`` periods, so that its deadline monitoring still runs when
+    the producer goes silent. A step that starts more than a period after its frame is a deadline
+    miss; the periods elapsed without a step are accounted to the node (``skip``)."""
+    stats = SchedulerStatistics()
+    _send_all(bus, node.start())
+    last_step = clock()
+    frame_arrival: float | None = None
+    while not stop.is_set() and not node.finished:
+        watchdog = last_step + WATCHDOG_PERIODS * period_s
+        frame = bus.recv(timeout=min(max(watchdog - clock(), 0.0), RECEIVE_POLL_S))
+        if frame is not None:
+            node.on_frame(frame)
+            if frame_arrival is None and node.ready():
+                frame_arrival = clock()
+        now = clock()
+        if frame_arrival is None and now < watchdog:
+            continue
+        while (pending := bus.recv(timeout=0)) is not None:
+            node.on_frame(pending)
+        elapsed_periods = int((now - last_step) / period_s + 0.5)
+        if elapsed_periods > 1:
+            node.skip(elapsed_periods - 1)
+        if frame_arrival is not None:
+            lateness = now - frame_arrival
+            stats.max_lateness_s = max(stats.max_lateness_s, lateness)
+            stats.deadline_misses += int(lateness // period_s)
+        _send_all(bus, node.step())
+        stats.steps += 1
+        last_step, frame_arrival = now, None
+        if on_step is not None:
+            on_step(node)
+    return stats
