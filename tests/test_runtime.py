@@ -5,6 +5,7 @@ from __future__ import annotations
 import threading
 
 import can
+import numpy as np
 
 from tools.runtime import PeriodicTimer, run_realtime
 
@@ -104,3 +105,59 @@ def pytest_approx(value: float):
     import pytest
 
     return pytest.approx(value, abs=1e-12)
+
+
+class SensorNode(CountingNode):
+    """Ready when a frame came since its last step, like the ECU waiting for its sensor frame."""
+
+    def __init__(self, clock: FakeClock, stop: threading.Event, steps: int) -> None:
+        super().__init__(clock, stop, stall_at=-1, steps=steps)
+        self.fresh = False
+        self.step_times: list[float] = []
+
+    def on_frame(self, frame: can.Message) -> None:
+        super().on_frame(frame)
+        self.fresh = True
+
+    def ready(self) -> bool:
+        return self.fresh
+
+    def step(self) -> list[can.Message]:
+        self.fresh = False
+        self.step_times.append(self.clock.now)
+        return super().step()
+
+
+class TimedBus(FakeBus):
+    """Delivers frames at given times on the fake clock."""
+
+    def __init__(self, clock: FakeClock, arrivals: list[float]) -> None:
+        super().__init__(clock)
+        self.arrivals = sorted(arrivals)
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        if self.arrivals and self.arrivals[0] <= self.clock.now + (timeout or 0.0):
+            self.clock.now = max(self.clock.now, self.arrivals.pop(0))
+            return can.Message(arbitration_id=0x110)
+        self.clock.now += timeout or 0.0
+        return None
+
+
+def test_a_locked_node_steps_on_its_frames_and_on_its_watchdog_when_they_stop():
+    from tools.runtime import WATCHDOG_PERIODS, run_locked
+
+    clock = FakeClock()
+    stop = threading.Event()
+    node = SensorNode(clock, stop, steps=8)
+    arrivals = [0.0003, 0.0013, 0.0023]  # then the producer falls silent
+    stats = run_locked(TimedBus(clock, arrivals), node, PERIOD_S, stop, clock=clock)
+    assert node.step_times[:3] == pytest_approx_list(arrivals)  # no waiting for a clock tick
+    gaps = np.diff(node.step_times[3:])
+    assert np.allclose(gaps, WATCHDOG_PERIODS * PERIOD_S)  # then its own clock, as a watchdog
+    assert node.skipped > 0 and stats.deadline_misses == 0
+
+
+def pytest_approx_list(values: list[float]):
+    import pytest
+
+    return pytest.approx(values, abs=1e-12)
