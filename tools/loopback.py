@@ -20,6 +20,7 @@ import time
 import can
 
 from tools.bus import LOOPBACK_HOST
+from tools.hub import BackgroundServer
 
 RECORD = struct.Struct("<dIBB8s")
 """timestamp (s), arbitration ID, flags, DLC, data."""
@@ -51,7 +52,7 @@ def unpack(record: bytes, channel: str) -> can.Message:
     )
 
 
-class LoopbackHub:
+class LoopbackHub(BackgroundServer):
     """Relays every record a client sends to every other client."""
 
     def __init__(self, host: str = LOOPBACK_HOST, port: int = 0) -> None:
@@ -62,7 +63,6 @@ class LoopbackHub:
         self._selector.register(self._listener, selectors.EVENT_READ)
         self._clients: dict[socket.socket, bytearray] = {}
         self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
 
     @property
     def channel(self) -> str:
@@ -115,21 +115,8 @@ class LoopbackHub:
                 except OSError:
                     self._drop(other)
 
-    def start(self) -> LoopbackHub:
-        self._thread = threading.Thread(target=self.serve_forever, name="etv-loopback-hub", daemon=True)
-        self._thread.start()
-        return self
-
-    def stop(self) -> None:
+    def halt(self) -> None:
         self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2)
-
-    def __enter__(self) -> LoopbackHub:
-        return self.start()
-
-    def __exit__(self, *_: object) -> None:
-        self.stop()
 
 
 class LoopbackBus(can.BusABC):
