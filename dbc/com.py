@@ -24,6 +24,7 @@ from cantools.database.can import Database, Message
 from e2e.p01 import e2e_p01_check, e2e_p01_protect
 
 from dbc import e2e_profile, load_database, message_attribute, steps_per_transmission
+from dbc.codec import MessageCodec
 
 E2E_COUNTER_MODULO = 15
 """Profile 1 alive counter runs 0..14; 15 is not a valid counter value."""
@@ -69,6 +70,7 @@ class RxChannel:
     data_id: int
     max_delta_counter: int
     ranges: list[_SignalRange]
+    codec: MessageCodec
     signals: dict[str, float] | None = None
     last_valid_step: int | None = None
     last_counter: int | None = None
@@ -88,6 +90,7 @@ class TxChannel:
     protected: bool
     data_id: int
     ranges: list[_SignalRange]
+    codec: MessageCodec
     counter: int = 0
     sent: int = 0
     saturated: Counter = field(default_factory=Counter)
@@ -119,6 +122,7 @@ class Com:
                     protected,
                     data_id,
                     _signal_ranges(message),
+                    MessageCodec(message),
                 )
             if any(node in signal.receivers for signal in message.signals):
                 steps = steps_per_transmission(message, period_s)
@@ -131,6 +135,7 @@ class Com:
                     data_id=data_id,
                     max_delta_counter=int(message_attribute(message, "E2EMaxDeltaCounter")),
                     ranges=_signal_ranges(message),
+                    codec=MessageCodec(message),
                 )
                 self.rx[message.name] = channel
                 self._rx_by_id[message.frame_id] = channel
@@ -165,7 +170,7 @@ class Com:
         if channel.protected and not e2e_p01_check(data, channel.data_id, length=len(data)):
             return "crc"
         try:
-            signals = channel.message.decode(data, decode_choices=False, scaling=True)
+            signals = channel.codec.decode(data)
         except Exception:  # cantools raises several types for undecodable payloads
             return "decode"
         for signal_range in channel.ranges:
@@ -233,7 +238,7 @@ class Com:
                 channel.saturated[signal_range.name] += 1
                 value = 0.0 if math.isnan(value) else value
                 values[signal_range.name] = min(max(value, signal_range.minimum), signal_range.maximum)
-        data = bytearray(channel.message.encode(values, scaling=True, strict=False))
+        data = bytearray(channel.codec.encode(values))
         if channel.protected:
             e2e_p01_protect(data, channel.data_id, length=len(data), increment_counter=False)
             channel.counter = (channel.counter + 1) % E2E_COUNTER_MODULO

@@ -99,3 +99,21 @@ def test_the_readme_documents_every_message_of_the_dbc():
     readme = (DBC_PATH.parent.parent / "README.md").read_text()
     for message in DATABASE.messages:
         assert f"| `{message.name}` | 0x{message.frame_id:03X} |" in readme, message.name
+
+
+@pytest.mark.parametrize("message", DATABASE.messages, ids=lambda m: m.name)
+def test_the_compiled_codec_packs_and_unpacks_exactly_as_cantools(message):
+    from dbc.codec import MessageCodec
+
+    codec = MessageCodec(message)
+    assert codec.compiled
+    rng = random.Random(message.frame_id + 1)
+    for _ in range(300):
+        values = _random_signals(message, rng) | {
+            "CRC": rng.randint(0, 255),
+            "AliveCounter": rng.randint(0, 14),
+        }
+        values = {s.name: values[s.name] for s in message.signals}
+        assert codec.encode(values) == message.encode(values, scaling=True, strict=False)
+        data = rng.randbytes(message.length)
+        assert codec.decode(data) == message.decode(data, decode_choices=False, scaling=True)

@@ -57,3 +57,19 @@ def test_the_hub_binds_the_loopback_address_and_reports_a_dead_one(hub):
     assert hub.host == "127.0.0.1" and RECORD.size == 22
     with pytest.raises(can.CanInitializationError, match="cannot reach the etvhub"):
         can.Bus(interface="etvhub", channel="127.0.0.1:1")
+
+
+def test_a_client_that_dies_mid_relay_does_not_stop_the_hub(hub):
+    a, b, dying = _bus(hub), _bus(hub), _bus(hub)
+    try:
+        dying._socket.close()  # gone without a goodbye, as a killed process
+        for n in range(200):  # relays to the dead client fail while others go on
+            a.send(can.Message(arbitration_id=n, data=bytes(8), is_extended_id=False))
+        assert [b.recv(2.0).arbitration_id for _ in range(200)] == list(range(200))
+        late = _bus(hub)
+        a.send(can.Message(arbitration_id=0x123, data=b"\x01", is_extended_id=False))
+        assert late.recv(2.0).arbitration_id == 0x123
+        late.shutdown()
+    finally:
+        a.shutdown()
+        b.shutdown()

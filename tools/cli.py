@@ -202,7 +202,12 @@ def _hub(args: argparse.Namespace) -> int:
             flush=True,
         )
     wall_start, cpu_start = time.perf_counter(), time.process_time()
-    stop.wait()
+    while not stop.wait(0.2):
+        if not hub.running:
+            # Its thread died (the traceback is on stderr): a hub that relays nothing must not
+            # look alive to the nodes' orchestrator.
+            print("etv-hil: error: the hub stopped relaying", file=sys.stderr)
+            return EXIT_FAILURE
     hub.stop()
     if args.announce:
         wall = time.perf_counter() - wall_start

@@ -40,6 +40,10 @@ class BackgroundServer:
         self._thread.start()
         return self
 
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
     def stop(self) -> None:
         self.halt()
         if self._thread is not None:

@@ -73,7 +73,7 @@ class LoopbackHub(BackgroundServer):
             for key, _ in self._selector.select(timeout=0.05):
                 if key.fileobj is self._listener:
                     self._accept()
-                else:
+                elif key.fileobj in self._clients:
                     self._relay(key.fileobj)  # type: ignore[arg-type]
         for client in list(self._clients):
             self._drop(client)
@@ -89,8 +89,11 @@ class LoopbackHub(BackgroundServer):
         client.sendall(RECORD.pack(0.0, 0, WELCOME, 0, bytes(8)))
 
     def _drop(self, client: socket.socket) -> None:
+        # A client can fail twice in one round of events (a relay to it fails, then its own read
+        # event comes up): the second time it is already gone.
+        if self._clients.pop(client, None) is None:
+            return
         self._selector.unregister(client)
-        self._clients.pop(client, None)
         client.close()
 
     def _relay(self, client: socket.socket) -> None:
