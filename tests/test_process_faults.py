@@ -82,3 +82,6 @@ def test_a_killed_hub_is_reported(tmp_path):
     message = _run_and_kill(tmp_path, "hub")
     assert "hub process died with exit status -9" in message
     assert (tmp_path / "signals.csv").exists() and DBC_PATH.exists()
+    for node in ("ecu", "plant"):  # the nodes say they lost the bus, in one line each
+        log = (tmp_path / f"{node}.log").read_text()
+        assert "lost the CAN bus" in log and "Traceback" not in log

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import signal
 import sys
@@ -9,12 +10,14 @@ import threading
 import time
 from typing import TextIO
 
+import can
+
 from ecu.controllers import build_control_task
 from ecu.node import EcuNode
 from plant_emulator.emulator import ThrottleEmulator
 from plant_emulator.node import PlantNode
 from plant_emulator.profiles import get_profile
-from tools.bus import BusSettings, open_bus
+from tools.bus import BusOpenError, BusSettings, open_bus
 from tools.runtime import SchedulerStatistics, run_locked, run_lockstep, run_realtime
 from tools.scenario import Scenario
 
@@ -90,14 +93,18 @@ def serve(
             print(
                 f"etv-hil {name}: {mode} on {bus.channel_info}; Ctrl-C to stop", file=sys.stderr, flush=True
             )
-        if mode == "lockstep":
-            scheduler = run_lockstep(bus, node, stop)
-        elif locked:
-            scheduler = run_locked(bus, node, period_s, stop)
-        else:
-            scheduler = run_realtime(bus, node, period_s, stop)
+        try:
+            if mode == "lockstep":
+                scheduler = run_lockstep(bus, node, stop)
+            elif locked:
+                scheduler = run_locked(bus, node, period_s, stop)
+            else:
+                scheduler = run_realtime(bus, node, period_s, stop)
+        except (can.CanError, OSError) as exc:
+            raise BusOpenError(f"{name}: lost the CAN bus ({bus.channel_info}): {exc}") from None
     finally:
-        bus.shutdown()
+        with contextlib.suppress(can.CanError, OSError):
+            bus.shutdown()
         for signum, handler in previous.items():
             signal.signal(signum, handler)
     statistics = node_statistics(node, scheduler) | _cpu_fraction(wall_start, cpu_start)
