@@ -24,11 +24,15 @@ from ecu.application import EcuInputs, PositionSample
 from ecu.controllers import build_control_task
 from plant_emulator.emulator import ThrottleEmulator
 from plant_emulator.profiles import get_profile
+from tools.bench import TestBench
 from tools.bus import BusSettings, open_bus
+from tools.nodes import build_ecu, build_plant
 from tools.orchestrator import _Child, run_in_process, run_processes
+from tools.runtime import run_lockstep_in_process
 from tools.scenario import Scenario, parse_scenario
 
 PERIOD_S = 0.001
+PROFILE_FILE = "profile.txt"
 GOALS = {
     "lockstep_vs_floor_virtual": (">=", 0.5),
     "lockstep_vs_floor_hub": (">=", 0.5),
@@ -182,11 +186,55 @@ def _steady_rate(run: Callable[..., object], steps: int) -> float:
     return (steps - 1) / (marks["last"] - marks["first"])
 
 
+def profile_loop(folder: Path, duration_s: float, top: int = 15) -> list[dict[str, object]]:
+    """Where a lockstep step goes: cProfile of the whole loop in one process, by function
+    (own time), written to ``profile.txt`` and returned as the top rows."""
+    import cProfile
+    import io
+    import pstats
+
+    scenario = _scenario(duration_s)
+    plant, ecu = build_plant(scenario), build_ecu("fftc", scenario.profile, PERIOD_S, arith="fixed")
+    bench = TestBench(scenario.reference, PERIOD_S, scenario.steps, folder / "profile.blf")
+    channel = f"bench-profile-{uuid.uuid4().hex}"
+    buses = [can.Bus(interface="virtual", channel=channel) for _ in range(3)]
+    profiler = cProfile.Profile()
+    try:
+        profiler.enable()  # the loop only: building the nodes is start-up, not a step
+        run_lockstep_in_process(
+            [(plant, buses[0]), (ecu, buses[1]), (bench, buses[2])], lambda: bench.finished
+        )
+        profiler.disable()
+    finally:
+        for bus in buses:
+            bus.shutdown()
+        bench.recorder.close()
+    text = io.StringIO()
+    stats = pstats.Stats(profiler, stream=text).sort_stats("tottime")
+    stats.print_stats(40)
+    (folder / "profile.txt").write_text(text.getvalue())
+    total = sum(entry[2] for entry in stats.stats.values())  # type: ignore[attr-defined]
+    rows = []
+    for (filename, line, function), entry in sorted(
+        stats.stats.items(),
+        key=lambda item: item[1][2],
+        reverse=True,  # type: ignore[attr-defined]
+    )[:top]:
+        rows.append(
+            {
+                "function": f"{Path(filename).parent.name}/{Path(filename).name}:{line}({function})",
+                "own_time_per_step_us": entry[2] / scenario.steps * 1e6,
+                "share": entry[2] / total,
+            }
+        )
+    return rows
+
+
 def run_benchmark(quick: bool, folder: Path) -> dict[str, object]:
     folder.mkdir(parents=True, exist_ok=True)
     steps = 500 if quick else 5000
     lockstep_s = 0.3 if quick else 3.0
-    realtime_s = 1.0 if quick else 10.0
+    realtime_s = 0.5 if quick else 10.0
     report: dict[str, object] = {"quick": quick, "python": sys.version.split()[0]}
 
     costs = control_task_costs(steps)
@@ -245,6 +293,8 @@ def run_benchmark(quick: bool, folder: Path) -> dict[str, object]:
     # The latency goal is judged on the scheduler built for it: the ECU locked to its sensor frame.
     report["ecu_loop_latency_p99_s"] = locked_ecu["loop_latency"]["p99_s"]
     report["ecu_loop_latency_p99_s_own_clock"] = ecu["loop_latency"]["p99_s"]
+
+    report["profile"] = profile_loop(folder, 0.2 if quick else 1.0)
 
     from tools.design import design_fftc  # cvxpy only here
 
@@ -306,6 +356,12 @@ def format_report(report: dict[str, object]) -> str:
         step("locked to the sensor frame: end-to-end latency", locked["end_to_end_latency"]),
         f"{'real time: CPU per process (share of a core)':<46} {cpu}",
         f"{'LMI synthesis of the default calibration':<46} {report['design_time_s']:9.2f} s",
+        "",
+        f"where a lockstep step goes (cProfile, own time; full listing in {PROFILE_FILE}):",
+        *(
+            f"  {row['share'] * 100:5.1f} %  {row['own_time_per_step_us']:6.1f} us  {row['function']}"
+            for row in report["profile"][:10]
+        ),
         "",
         "goals:",
     ]
