@@ -22,9 +22,8 @@ from dataclasses import dataclass, field
 import can
 from cantools.database.can import Database, Message
 from e2e.p01 import e2e_p01_check, e2e_p01_protect
-
-from dbc import e2e_profile, load_database, message_attribute, steps_per_transmission
-from dbc.codec import MessageCodec
+from etv_hil.dbc import e2e_profile, load_database, message_attribute, steps_per_transmission
+from etv_hil.dbc.codec import MessageCodec
 
 E2E_COUNTER_MODULO = 15
 """Profile 1 alive counter runs 0..14; 15 is not a valid counter value."""

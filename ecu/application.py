@@ -11,9 +11,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from dbc import PositionSensorCharacteristic
-from ecu.calibration import EcuCalibration
-from ecu.control import ControlInputs, ControlLaw, ControlOutputs
+from etv_hil.dbc import PositionSensorCharacteristic, position_sensor_characteristics
+from etv_hil.ecu.calibration import EcuCalibration, SafetyCalibration
+from etv_hil.ecu.laws import build_law
+from etv_hil.ecu.laws.interface import ControlInputs, ControlLaw, ControlOutputs
 
 POSITION_TIMEOUT = "PositionTimeout"
 SETPOINT_TIMEOUT = "SetpointTimeout"
@@ -95,7 +96,7 @@ class ThrottleControlTask:
     def __init__(
         self,
         law: ControlLaw,
-        calibration: EcuCalibration,
+        calibration: SafetyCalibration,
         tps1: PositionSensorCharacteristic,
         tps2: PositionSensorCharacteristic,
     ) -> None:
@@ -233,3 +234,12 @@ class ThrottleControlTask:
             measured_angle_rad=angle,
             estimates=None,
         )
+
+
+def build_control_task(
+    calibration: EcuCalibration, controller: str, arith: str = "fixed"
+) -> ThrottleControlTask:
+    """The ECU's control task running ``controller`` (``ecu.laws``), all from its calibration; the
+    position sensors' characteristics are the DBC's."""
+    tps1, tps2 = position_sensor_characteristics()
+    return ThrottleControlTask(build_law(controller, calibration, arith), calibration.safety, tps1, tps2)

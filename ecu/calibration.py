@@ -1,49 +1,352 @@
-"""ECU calibration of the throttle control task (what a calibration engineer sets per throttle)."""
+"""The ECU's calibration: one versioned file with everything the firmware knows about its throttle.
+
+A production ECU is flashed with a calibration data set for the part it will drive; it never sees
+the part itself. This file is that data set, and the only source of every number the ECU uses
+about the throttle:
+
+* ``throttle``: the ECU's model of the throttle body (``ecu.model.throttle``), from which the
+  T-S model, the fault residual's ``R``, ``L`` and ``Kv`` and the design were derived;
+* ``safety``: the limp-home angle, the target clamp, the duty clamp and the thresholds of the
+  named safety checks (``ecu.application``);
+* ``pid``: the PID baseline's gains;
+* ``fftc``: the FFTC's settings, its T-S rules at the control period and its certified gains, with
+  the Lyapunov matrices that certify them (shared by the FFTC and the PDC baseline).
+
+``etv-hil design`` writes it (the one bridge from a plant profile to an ECU calibration);
+``load_calibration`` reads it and refuses a file whose format, hash, model or certificate does not
+check: the hash must match the content, the T-S rules must be the T-S model of the file's own
+``throttle`` section at its period, and every LMI of the design is rebuilt from the stored numbers
+(``ecu.model.lmi``) and must hold, with every vertex loop stable. Calibrations for the physical
+plant profiles at 1 ms and 2 ms ship in ``calibration_files/``.
+"""
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
+import json
+import math
 from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, TypeVar
 
-from plant_emulator.profiles import ThrottleParameters
+import numpy as np
+from etv_hil.ecu.model import lmi
+from etv_hil.ecu.model.throttle import ThrottleModel
+from etv_hil.ecu.model.ts_model import DiscreteTSModel, TSModel
 
-TARGET_MARGIN_RAD = 0.03
-"""Targets are kept 0.03 rad (1.7 deg) off the stops, as production ECUs keep clear of them."""
+FORMAT = "etv-hil/ecu-calibration"
+VERSION = 2
+SHIPPED_DIR = Path(__file__).with_name("calibration_files")
+BOUND_TOLERANCE = 1e-6
+"""Non-strict LMIs (ellipsoid, input bound) are active at the optimum; they may read -1e-9 or so."""
+MODEL_TOLERANCE = 1e-9
+
+
+class CalibrationError(ValueError):
+    """A calibration the ECU must not run; the message names the file and the failed check."""
+
+
+def calibration_file_name(profile: str, period_s: float) -> str:
+    """How calibrations are named, shipped or designed: ``ecu-<profile>-<period>ms.json``."""
+    return f"ecu-{profile}-{period_s * 1e3:g}ms.json"
+
+
+def shipped_calibration(profile: str, period_s: float) -> Path | None:
+    """The calibration shipped for a profile and period, if there is one."""
+    path = SHIPPED_DIR / calibration_file_name(profile, period_s)
+    return path if path.is_file() else None
 
 
 @dataclass(frozen=True)
-class EcuCalibration:
+class SafetyCalibration:
+    """Targets, clamps and the thresholds of the named safety checks (``ecu.application``)."""
+
     limp_home_angle_rad: float
     """Target held without a valid setpoint, and where the spring parks the plate."""
     target_min_rad: float
     target_max_rad: float
-    duty_limit_pct: float = 90.0
+    duty_limit_pct: float
     """H-bridge duty clamp, as rusEFI's +-90 %."""
-    tps_disagree_fraction: float = 0.05
+    tps_disagree_fraction: float
     """TPS1/TPS2 plausibility: largest allowed difference, as a fraction of travel."""
-    tps_disagree_debounce_s: float = 0.02
-    tps_range_margin_fraction: float = 0.05
+    tps_disagree_debounce_s: float
+    tps_range_margin_fraction: float
     """A TPS reading beyond its closed/open counts by more than this share of its span is out of range."""
-    jam_fraction: float = 0.10
-    jam_time_s: float = 1.0
-    """Jam: |target - angle| above 10 % of travel for longer than 1 s (rusEFI; 0 s gives false trips)."""
-    max_current_a: float = 10.0
+    jam_fraction: float
+    jam_time_s: float
+    """Jam: |target - angle| above this share of travel for longer than this (rusEFI; 0 s gives
+    false trips)."""
+    max_current_a: float
     """Above what the bridge can drive (1.25 x supply / R) the current reading is implausible ..."""
-    off_current_a: float = 0.5
+    off_current_a: float
     """... and so is any current above this while the bridge is off."""
-    current_debounce_s: float = 0.01
-    e2e_error_limit: int = 3
+    current_debounce_s: float
+    e2e_error_limit: int
     """Consecutive E2E failures of the position frame that latch ``E2EFault``."""
-
-    @classmethod
-    def for_throttle(cls, parameters: ThrottleParameters, travel_rad: float) -> EcuCalibration:
-        low = TARGET_MARGIN_RAD
-        high = travel_rad - TARGET_MARGIN_RAD
-        return cls(
-            limp_home_angle_rad=min(max(parameters.limp_home_angle_rad, low), high),
-            target_min_rad=low,
-            target_max_rad=high,
-            max_current_a=1.25 * parameters.supply_voltage_v / parameters.resistance_ohm,
-        )
 
     def clamp_target(self, target_rad: float) -> float:
         return min(max(target_rad, self.target_min_rad), self.target_max_rad)
+
+
+@dataclass(frozen=True)
+class PidCalibration:
+    """The PID baseline's gains and feed-forward (``ecu.laws.pid``)."""
+
+    kp_v_per_rad: float
+    ki_v_per_rad_s: float
+    kd_v_s_per_rad: float
+    derivative_filter_s: float
+    integrator_limit_v: float
+    integral_zone_rad: float
+    """The integrator only runs within this distance of the target (production ETC practice)."""
+    spring_rate_nm_per_rad: float
+    limp_home_preload_nm: float
+    limp_home_angle_rad: float
+    volts_per_nm: float
+    """Motor voltage per newton metre of static torque, R / Kt."""
+    duty_limit_pct: float
+
+
+@dataclass(frozen=True)
+class FftcSettings:
+    """The FFTC's calibration values beyond its gains (``ecu.laws.fftc``)."""
+
+    reference_voltage_share: float
+    """Share of the clamped supply the reference model may use; the rest is headroom for the
+    fault compensation and the tracking term."""
+    braking_rad_s2: float
+    """Deceleration the reference model plans its braking with."""
+    braking_band_rad_s: float
+    """Speed margin beyond the braking curve over which the braking blends in. The blend is a steep
+    element (volts per rad/s): the narrower, the harder the stop at the target, and the more the
+    fixed-point and float laws, whose reference speeds differ by about 1e-3 rad/s, part ways on the
+    same inputs (measured on the paper run: 0.3 rad/s -> 94 % duty apart, 0.6 -> 20 %, 1.0 -> 0.25 %)."""
+    detect_on_v: float
+    detect_on_s: float
+    detect_off_v: float
+    detect_off_s: float
+    residual_filter_s: float
+    """Low-pass of the current residual: 2 ms let the stop impacts through as false detections
+    on the paper's run, 5 ms do not (measured)."""
+    travel_low_rad: float
+    travel_high_rad: float
+    """The stops as the ECU's stop handling knows them."""
+    stop_zone_rad: float
+    """Within this of a mechanical stop the plate may be pressed against it."""
+
+
+@dataclass(frozen=True)
+class FftcCalibration:
+    """The FFTC's certified design: T-S rules at the period and the gains of eq. (25), (29), (30)."""
+
+    settings: FftcSettings
+    model: TSModel
+    a: list[np.ndarray]
+    b: list[np.ndarray]
+    controller_gains: list[np.ndarray]
+    tracking_gains: list[np.ndarray]
+    fault_compensation: list[float]
+    observer_state_gains: list[np.ndarray]
+    observer_fault_gains: list[np.ndarray]
+    document: dict
+    """The ``fftc`` section as stored, with its Lyapunov matrices (for re-certification)."""
+
+
+@dataclass(frozen=True)
+class EcuCalibration:
+    source: str
+    designed_for: str
+    """The plant profile whose data sheet the design started from (a label; nothing looks it up)."""
+    period_s: float
+    throttle: ThrottleModel
+    safety: SafetyCalibration
+    pid: PidCalibration
+    fftc: FftcCalibration
+    sha256: str
+    supply_voltage_v: float
+
+
+def content_hash(document: dict) -> str:
+    """SHA-256 of the canonical JSON of everything but the hash itself."""
+    content = {key: value for key, value in document.items() if key != "sha256"}
+    return hashlib.sha256(json.dumps(content, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+
+
+def _arrays(values: list) -> list[np.ndarray]:
+    return [np.asarray(v, dtype=float) for v in values]
+
+
+def _require(condition: bool, source: str, message: str) -> None:
+    if not condition:
+        raise CalibrationError(f"{source}: {message}")
+
+
+Section = TypeVar("Section")
+
+
+def _section(cls: type[Section], document: object, name: str, source: str) -> Section:
+    """A flat section of numbers as its dataclass: every field present, finite, nothing unknown."""
+    _require(isinstance(document, dict), source, f"{name}: expected a table")
+    assert isinstance(document, dict)
+    fields = {field.name: field.type for field in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    for key in sorted(set(document) - set(fields)):
+        raise CalibrationError(f"{source}: {name}.{key}: unknown key")
+    values: dict[str, Any] = {}
+    for key, kind in fields.items():
+        _require(key in document, source, f"{name}.{key}: missing")
+        value = document[key]
+        number = isinstance(value, int | float) and not isinstance(value, bool)
+        _require(
+            number and math.isfinite(value), source, f"{name}.{key}: expected a finite number, got {value!r}"
+        )
+        if kind == "int":
+            _require(float(value).is_integer(), source, f"{name}.{key}: expected an integer, got {value!r}")
+            value = int(value)
+        else:
+            value = float(value)
+        values[key] = value
+    return cls(**values)
+
+
+def section_document(section: object) -> dict[str, object]:
+    """The inverse of ``_section``: a calibration dataclass as the file stores it."""
+    return dataclasses.asdict(section)  # type: ignore[call-overload]
+
+
+def verify(document: dict, source: str) -> EcuCalibration:
+    """Check a calibration document completely; return it as numbers."""
+    _require(
+        document.get("format") == FORMAT, source, f"not an {FORMAT} file (format={document.get('format')!r})"
+    )
+    _require(
+        document.get("version") == VERSION, source, f"version {document.get('version')!r}, expected {VERSION}"
+    )
+    _require(
+        document.get("sha256") == content_hash(document), source, "content hash does not match (file changed)"
+    )
+    throttle = _section(ThrottleModel, document.get("throttle"), "throttle", source)
+    safety = _section(SafetyCalibration, document.get("safety"), "safety", source)
+    pid = _section(PidCalibration, document.get("pid"), "pid", source)
+    period = document.get("period_s")
+    _require(
+        isinstance(period, int | float) and not isinstance(period, bool) and 0 < period < 1,
+        source,
+        f"period_s: expected a period in seconds, got {period!r}",
+    )
+    fftc = _fftc(document.get("fftc"), throttle, float(period), source)  # type: ignore[arg-type]
+    return EcuCalibration(
+        source=source,
+        designed_for=str(document.get("designed_for", "")),
+        period_s=float(period),  # type: ignore[arg-type]
+        throttle=throttle,
+        safety=safety,
+        pid=pid,
+        fftc=fftc,
+        sha256=str(document["sha256"]),
+        supply_voltage_v=throttle.supply_voltage_v,
+    )
+
+
+def _fftc(section: object, throttle: ThrottleModel, period: float, source: str) -> FftcCalibration:
+    _require(isinstance(section, dict), source, "fftc: expected a table")
+    assert isinstance(section, dict)
+    settings = _section(FftcSettings, section.get("settings"), "fftc.settings", source)
+    try:
+        model = TSModel.from_parameters(throttle, float(section["model"]["speed_limit_rad_s"]))
+        rules = section["rules"]
+        a, b = _arrays(rules["A"]), _arrays(rules["B"])
+        f_gains, g_gains = _arrays(section["controller"]["F"]), _arrays(section["tracking"]["G"])
+        k_gains, l_gains = _arrays(section["observer"]["K"]), _arrays(section["observer"]["L"])
+        compensation = [float(s) for s in section["fault_compensation"]["S"]]
+    except (KeyError, TypeError, ValueError) as exc:
+        raise CalibrationError(f"{source}: fftc: missing or malformed entry {exc}") from None
+
+    expected = DiscreteTSModel.from_model(model, period, samples=0)
+    _require(len(a) == len(expected.A) == len(b), source, "fftc.rules: expected one A and B per T-S rule")
+    for index, (ai, bi) in enumerate(zip(a, b, strict=True)):
+        _require(
+            np.allclose(ai, expected.A[index], rtol=MODEL_TOLERANCE, atol=0)
+            and np.allclose(bi, expected.B[index], rtol=MODEL_TOLERANCE, atol=0),
+            source,
+            f"fftc.rules: rule {index + 1} is not the T-S model of this file's throttle at {period} s",
+        )
+
+    checks = certificate_checks(a, b, f_gains, g_gains, k_gains, l_gains, section, throttle.supply_voltage_v)
+    for name in ("controller", "tracking", "observer"):
+        smallest = checks[f"{name}_min_eigenvalue"]
+        _require(smallest > 0, source, f"fftc.{name} certificate fails: min eigenvalue {smallest:.3g} <= 0")
+        _require(
+            checks[f"{name}_max_spectral_radius"] < 1, source, f"fftc.{name} has an unstable vertex loop"
+        )
+    for name in ("controller", "tracking"):
+        bound = checks[f"{name}_min_bound_eigenvalue"]
+        _require(
+            bound >= -BOUND_TOLERANCE, source, f"fftc.{name} input bound fails: min eigenvalue {bound:.3g}"
+        )
+    return FftcCalibration(
+        settings=settings,
+        model=model,
+        a=a,
+        b=b,
+        controller_gains=f_gains,
+        tracking_gains=g_gains,
+        fault_compensation=compensation,
+        observer_state_gains=k_gains,
+        observer_fault_gains=l_gains,
+        document=section,
+    )
+
+
+def certificate_checks(
+    a: list[np.ndarray],
+    b: list[np.ndarray],
+    controller_gains: list[np.ndarray],
+    tracking_gains: list[np.ndarray],
+    observer_state_gains: list[np.ndarray],
+    observer_fault_gains: list[np.ndarray],
+    section: dict,
+    supply_voltage_v: float,
+) -> dict[str, float]:
+    """The design's LMIs rebuilt from these numbers and the ``fftc`` section's Lyapunov matrices:
+    the smallest eigenvalue of each loop's LMIs (> 0 certifies), of its bounds, and its largest
+    vertex spectral radius. Used on load and to re-certify quantised gains."""
+    result: dict[str, float] = {}
+    for name, gains in (("controller", controller_gains), ("tracking", tracking_gains)):
+        part = section[name]
+        certificate = lmi.state_feedback_certificate(
+            a,
+            b,
+            gains,
+            np.asarray(part["X"]),
+            float(part["radius"]),
+            False,
+            supply_voltage_v,
+            _arrays(part["region_points"]),
+        )
+        result[f"{name}_min_eigenvalue"] = certificate.min_eigenvalue
+        result[f"{name}_min_bound_eigenvalue"] = certificate.min_bound_eigenvalue
+        result[f"{name}_max_spectral_radius"] = max(certificate.vertex_spectral_radii)
+    observer = section["observer"]
+    gains = [
+        np.vstack([k, fault]) for k, fault in zip(observer_state_gains, observer_fault_gains, strict=True)
+    ]
+    observed = lmi.observer_certificate(
+        a, b, gains, np.asarray(observer["P"]), float(observer["center"]), float(observer["radius"])
+    )
+    result["observer_min_eigenvalue"] = observed.min_eigenvalue
+    result["observer_max_spectral_radius"] = max(observed.vertex_spectral_radii)
+    return result
+
+
+def load_calibration(path: str | Path) -> EcuCalibration:
+    path = Path(path)
+    try:
+        document = json.loads(path.read_bytes())
+    except OSError as exc:
+        raise CalibrationError(f"{path}: cannot read calibration: {exc.strerror or exc}") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise CalibrationError(f"{path}: not valid JSON: {exc}") from None
+    if not isinstance(document, dict):
+        raise CalibrationError(f"{path}: not a calibration document")
+    return verify(document, str(path))

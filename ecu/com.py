@@ -8,10 +8,9 @@ Receives ``TB_Sensors``, ``Bench_Setpoint`` and ``Bench_DiagRequest``; sends ``E
 from __future__ import annotations
 
 import can
-
-from dbc import choice_names
-from dbc.com import Com
-from ecu.application import DTCS, EcuInputs, EcuOutputs, PositionSample
+from etv_hil.dbc import choice_names
+from etv_hil.dbc.com import Com
+from etv_hil.ecu.application import DTCS, EcuInputs, EcuOutputs, PositionSample
 
 NODE_NAME = "ECU"
 

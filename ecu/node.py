@@ -1,14 +1,16 @@
-"""The virtual ECU as a node of the schedulers in ``tools.runtime``: COM + the control task."""
+"""The virtual ECU as a node of the HIL schedulers: COM + the control task, no clock and no bus.
+
+The scheduler that runs it (lockstep, real time, or locked to the sensor frame) hands it frames,
+asks whether its next step may run (``ready``) and sends what the step returns; it also owns the
+clock and measures the latencies. ``on_frame`` says which frame triggers a step: a valid
+``TB_Sensors``, as a throttle task is triggered by its ADC conversion.
+"""
 
 from __future__ import annotations
 
-import time
-
 import can
-
-from ecu.application import EcuOutputs, ThrottleControlTask
-from ecu.com import EcuCom
-from tools.runtime import LatencyLog
+from etv_hil.ecu.application import EcuOutputs, ThrottleControlTask
+from etv_hil.ecu.com import EcuCom
 
 
 class EcuNode:
@@ -20,9 +22,6 @@ class EcuNode:
         self.step_index = 0
         self.deadline_misses = 0
         self.last_outputs: EcuOutputs | None = None
-        self.loop_latency = LatencyLog()
-        """Position frame received -> its command frame ready to send."""
-        self._position_received_s: float | None = None
 
     @property
     def finished(self) -> bool:
@@ -31,9 +30,8 @@ class EcuNode:
     def start(self) -> list[can.Message]:
         return []
 
-    def on_frame(self, frame: can.Message) -> None:
-        if self.com.receive(frame, self.step_index) == "TB_Sensors":
-            self._position_received_s = time.perf_counter()
+    def on_frame(self, frame: can.Message) -> bool:
+        return self.com.receive(frame, self.step_index) == "TB_Sensors"
 
     def ready(self) -> bool:
         rx = self.com.com
@@ -48,13 +46,10 @@ class EcuNode:
         self.last_outputs = outputs
         frames = self.com.frames(outputs, self.step_index, self.deadline_misses)
         self.step_index += 1
-        if self._position_received_s is not None:
-            self.loop_latency.add(time.perf_counter() - self._position_received_s)
-            self._position_received_s = None
         return frames
 
     def statistics(self) -> dict[str, object]:
-        return self.com.com.statistics() | {"loop_latency": self.loop_latency.summary()}
+        return self.com.com.statistics()
 
     def skip(self, periods: int) -> None:
         self.deadline_misses += periods

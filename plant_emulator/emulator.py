@@ -4,12 +4,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from dbc import position_sensor_characteristics
-from plant_emulator.actuator import HBridge
-from plant_emulator.faults import ActiveFaults, FaultManager, ScheduledFault
-from plant_emulator.physics import FrictionModel, ThrottleBody
-from plant_emulator.profiles import ThrottleParameters
-from plant_emulator.sensors import SensorReadings, ThrottleSensors
+from etv_hil.dbc import position_sensor_characteristics
+from etv_hil.plant_emulator.actuator import HBridge
+from etv_hil.plant_emulator.faults import ActiveFaults, FaultManager, ScheduledFault
+from etv_hil.plant_emulator.physics import FrictionModel, ThrottleBody
+from etv_hil.plant_emulator.profiles import ThrottleParameters
+from etv_hil.plant_emulator.sensors import SensorReadings, ThrottleSensors
 
 MIN_SUBSTEP_RATE_HZ = 10_000.0
 

@@ -10,7 +10,7 @@ import math
 import re
 from dataclasses import dataclass, field
 
-from dbc import choice_names, load_database
+from etv_hil.dbc import choice_names, load_database
 
 CLEAR_ALL = "Clear"
 

@@ -7,13 +7,9 @@ that long, or before the first one, the H-bridge is off and the return spring dr
 
 from __future__ import annotations
 
-import time
-
 import can
-
-from dbc.com import Com
-from plant_emulator.emulator import ThrottleEmulator
-from tools.runtime import LatencyLog
+from etv_hil.dbc.com import Com
+from etv_hil.plant_emulator.emulator import ThrottleEmulator
 
 NODE_NAME = "ThrottleBody"
 
@@ -22,9 +18,6 @@ class PlantNode:
     def __init__(self, emulator: ThrottleEmulator, com: Com | None = None) -> None:
         self.emulator = emulator
         self.com = com or Com(NODE_NAME, emulator.period_s)
-        self.end_to_end_latency = LatencyLog()
-        """Sensor frame published -> the next valid command received."""
-        self._published_s: float | None = None
 
     @property
     def step_index(self) -> int:
@@ -37,17 +30,15 @@ class PlantNode:
     def start(self) -> list[can.Message]:
         return self.publish()
 
-    def on_frame(self, frame: can.Message) -> None:
+    def on_frame(self, frame: can.Message) -> bool:
         name = self.com.receive(frame, self.step_index)
-        if name == "ECU_Command" and self._published_s is not None:
-            self.end_to_end_latency.add(time.perf_counter() - self._published_s)
-            self._published_s = None
         if name == "Bench_FaultInject":
             signals = self.com.rx[name].signals
             assert signals is not None
             self.emulator.faults.command(
                 int(signals["FaultKind"]), bool(signals["FaultActive"]), signals["FaultValue"]
             )
+        return name == "ECU_Command"
 
     def ready(self) -> bool:
         return self.com.is_fresh("ECU_Command")
@@ -64,7 +55,7 @@ class PlantNode:
         return self.publish()
 
     def statistics(self) -> dict[str, object]:
-        return self.com.statistics() | {"end_to_end_latency": self.end_to_end_latency.summary()}
+        return self.com.statistics()
 
     def skip(self, periods: int) -> None:
         for _ in range(periods):
@@ -74,7 +65,6 @@ class PlantNode:
     def publish(self) -> list[can.Message]:
         """The sensor and ground-truth frames of the current period."""
         readings, truth = self.emulator.sample()
-        self._published_s = time.perf_counter()
         frames = [
             self.com.encode(
                 "TB_Sensors",

@@ -24,7 +24,7 @@ import math
 from dataclasses import dataclass
 from typing import Literal
 
-from plant_emulator.profiles import ThrottleParameters
+from etv_hil.plant_emulator.profiles import ThrottleParameters
 
 FrictionModel = Literal["stiction", "smooth"]
 FRICTION_MODELS: tuple[str, ...] = ("stiction", "smooth")

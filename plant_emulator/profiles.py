@@ -17,7 +17,7 @@ Profiles:
 * ``seed-table2``: the paper's Table 2, converted with J = 1 (the table only fixes ratios). It is
   NOT physical: break-away needs (lambda + mu) / gain = 86 V, the spring is destabilising
   (a21 = +1/18) and a22 = -1680 1/s is a 0.6 ms mechanical time constant. Kept so that the paper can
-  be reproduced as printed; see docs in README.
+  be reproduced as printed; see ``PHYSICS.md``.
 """
 
 from __future__ import annotations
@@ -69,24 +69,6 @@ class ThrottleParameters:
     @property
     def breakaway_static_nm(self) -> float:
         return self.coulomb_friction_nm if self.static_friction_nm is None else self.static_friction_nm
-
-    @property
-    def input_gain_rad_s2_per_v(self) -> float:
-        """Acceleration per motor volt at standstill, Kt / (R J) (the seed form's -a23/a33)."""
-        return self.torque_constant_nm_per_a / (self.resistance_ohm * self.inertia_kg_m2)
-
-    def seed_form(self) -> dict[str, float]:
-        """Coefficients in the notation of the paper's eq. (10), sign convention of eq. (8)."""
-        inertia = self.inertia_kg_m2
-        return {
-            "a21": -self.spring_rate_nm_per_rad / inertia,
-            "a22": -self.viscous_damping_nm_s_per_rad / inertia,
-            "a23": self.torque_constant_nm_per_a / inertia,
-            "a32": -self.back_emf_v_s_per_rad,
-            "a33": -self.resistance_ohm,
-            "lambda": self.limp_home_preload_nm / inertia,
-            "mu": self.coulomb_friction_nm / inertia,
-        }
 
 
 PROFILES: dict[str, ThrottleParameters] = {

@@ -8,8 +8,8 @@ from __future__ import annotations
 import random
 from dataclasses import dataclass
 
-from dbc import PositionSensorCharacteristic
-from plant_emulator.faults import ActiveFaults
+from etv_hil.dbc import PositionSensorCharacteristic
+from etv_hil.plant_emulator.faults import ActiveFaults
 
 
 @dataclass(frozen=True)

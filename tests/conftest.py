@@ -2,13 +2,18 @@
 
 from __future__ import annotations
 
+import functools
+import os
+import subprocess
+import sys
 import uuid
 from collections.abc import Iterator
 
 import can
 import pytest
-
-from tools.scenario import Scenario, parse_scenario
+from etv_hil.ecu.calibration import EcuCalibration, load_calibration, shipped_calibration
+from etv_hil.tools.design.store import CACHE_ENVIRONMENT
+from etv_hil.tools.testbench.scenario import Scenario, parse_scenario
 
 STEP_SCENARIO = """
 name = "step"
@@ -44,3 +49,30 @@ def bus_pair(virtual_channel: str) -> Iterator[tuple[can.BusABC, can.BusABC]]:
     yield first, second
     first.shutdown()
     second.shutdown()
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _calibration_cache(tmp_path_factory: pytest.TempPathFactory) -> Iterator[None]:
+    """Calibrations designed on first use go to a folder of this test session, not the user's cache
+    (subprocesses inherit it)."""
+    previous = os.environ.get(CACHE_ENVIRONMENT)
+    os.environ[CACHE_ENVIRONMENT] = str(tmp_path_factory.mktemp("calibration-cache"))
+    yield
+    if previous is None:
+        os.environ.pop(CACHE_ENVIRONMENT, None)
+    else:
+        os.environ[CACHE_ENVIRONMENT] = previous
+
+
+@functools.cache
+def default_calibration(profile: str = "loh2013", period_s: float = 0.001) -> EcuCalibration:
+    """A shipped calibration, loaded once per test session."""
+    path = shipped_calibration(profile, period_s)
+    assert path is not None, f"no shipped calibration for {profile} at {period_s} s"
+    return load_calibration(path)
+
+
+def etv_hil(*arguments: object, timeout: float = 120) -> subprocess.CompletedProcess[str]:
+    """``etv-hil ARGUMENTS`` as a user runs it, in a fresh interpreter, output captured."""
+    command = [sys.executable, "-m", "etv_hil.tools", *map(str, arguments)]
+    return subprocess.run(command, capture_output=True, text=True, timeout=timeout)

@@ -3,26 +3,13 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
+
+from .conftest import etv_hil
 
 
 def test_the_quick_benchmark_reports_every_documented_key(tmp_path):
-    result = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "tools.cli",
-            "bench",
-            "--quick",
-            "--json",
-            str(tmp_path / "b.json"),
-            "--out",
-            str(tmp_path / "runs"),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=300,
+    result = etv_hil(
+        "bench", "--quick", "--json", str(tmp_path / "b.json"), "--out", str(tmp_path / "runs"), timeout=300
     )
     assert result.returncode == 0, result.stderr
     report = json.loads((tmp_path / "b.json").read_text())

@@ -5,9 +5,8 @@ from __future__ import annotations
 import can
 import pytest
 from e2e.p01 import e2e_p01_protect
-
-from dbc import message_attribute
-from dbc.com import Com
+from etv_hil.dbc import message_attribute
+from etv_hil.dbc.com import Com
 
 PERIOD_S = 0.001
 

@@ -5,8 +5,7 @@ from __future__ import annotations
 import random
 
 import pytest
-
-from dbc import (
+from etv_hil.dbc import (
     DBC_PATH,
     ContractError,
     e2e_profile,
@@ -14,7 +13,7 @@ from dbc import (
     message_attribute,
     position_sensor_characteristics,
 )
-from dbc.com import Com
+from etv_hil.dbc.com import Com
 
 DATABASE = load_database()
 
@@ -103,7 +102,7 @@ def test_the_readme_documents_every_message_of_the_dbc():
 
 @pytest.mark.parametrize("message", DATABASE.messages, ids=lambda m: m.name)
 def test_the_compiled_codec_packs_and_unpacks_exactly_as_cantools(message):
-    from dbc.codec import MessageCodec
+    from etv_hil.dbc.codec import MessageCodec
 
     codec = MessageCodec(message)
     assert codec.compiled

@@ -5,20 +5,35 @@ from __future__ import annotations
 import json
 import shutil
 import subprocess
-import sys
 
 import numpy as np
 import pytest
+from etv_hil.ecu.calibration import (
+    SHIPPED_DIR,
+    CalibrationError,
+    content_hash,
+    load_calibration,
+    shipped_calibration,
+)
+from etv_hil.plant_emulator.profiles import PROFILES, get_profile
+from etv_hil.tools.design.export import c_header, calibration_document, design_report
+from etv_hil.tools.design.synthesis import BISECTION_STEPS, LOOSEST_RADIUS, DesignSettings, design_fftc
+from etv_hil.tools.design.tuning import throttle_model
 
-from ecu.fftc_calibration import DEFAULT_CALIBRATION, CalibrationError, content_hash, load_fftc_calibration
-from plant_emulator.profiles import get_profile
-from tools.design import design_fftc
-from tools.design_export import c_header, calibration_document, design_report
+from .conftest import etv_hil
+
+DEFAULT_CALIBRATION = shipped_calibration("loh2013", 0.001)
+PHYSICAL = [name for name, profile in PROFILES.items() if profile.physical]
+SHIPPED = [(profile, period) for profile in PHYSICAL for period in (0.001, 0.002)]
+
+
+def _design(profile: str, period_s: float):
+    return design_fftc(throttle_model(get_profile(profile)), DesignSettings(period_s=period_s), profile)
 
 
 @pytest.fixture(scope="module")
 def design():
-    return design_fftc(get_profile("loh2013"))
+    return _design("loh2013", 0.001)
 
 
 def test_the_papers_lmi_37_is_infeasible_with_its_own_data_and_says_why(design):
@@ -57,37 +72,59 @@ def test_the_discrete_and_continuous_designs_agree_on_the_decay_rate(design):
     assert design.full_travel.decay_rate_per_s < design.controller.decay_rate_per_s
 
 
-def test_the_shipped_calibration_is_what_the_design_produces(design):
-    shipped = json.loads(DEFAULT_CALIBRATION.read_text())
-    regenerated = calibration_document(design)
+def test_a_calibration_ships_for_every_physical_profile_at_1_and_2_ms():
+    names = sorted(path.name for path in SHIPPED_DIR.glob("*.json"))
+    assert names == sorted(f"ecu-{profile}-{period * 1e3:g}ms.json" for profile, period in SHIPPED)
+    for profile, period in SHIPPED:
+        calibration = load_calibration(shipped_calibration(profile, period))
+        assert calibration.designed_for == profile and calibration.period_s == period
+
+
+@pytest.mark.parametrize(("profile", "period_s"), SHIPPED)
+def test_the_shipped_calibrations_are_what_the_design_produces(profile, period_s, design):
+    """Regenerated with the installed solver: the same T-S rules and ECU sections exactly, the same
+    certified radius within the bisection's resolution, the same gains within 1e-3. Exact equality
+    of the gains is not the solver's to give: the margin is maximised on a face of optimal points,
+    and which one an interior-point method returns changes with its version (seen: 1e-5 apart)."""
+    regenerated = design if (profile, period_s) == ("loh2013", 0.001) else _design(profile, period_s)
+    regenerated = calibration_document(regenerated)
+    shipped = json.loads(shipped_calibration(profile, period_s).read_text())
+    for section in ("throttle", "safety", "pid"):
+        assert regenerated[section] == shipped[section], section
+    assert regenerated["fftc"]["settings"] == shipped["fftc"]["settings"]
+    assert np.allclose(regenerated["fftc"]["rules"]["A"], shipped["fftc"]["rules"]["A"], rtol=1e-12)
+    resolution = LOOSEST_RADIUS / 2**BISECTION_STEPS
+    for loop in ("controller", "tracking"):
+        assert abs(regenerated["fftc"][loop]["radius"] - shipped["fftc"][loop]["radius"]) <= 2 * resolution
     for section, key in (("controller", "F"), ("tracking", "G"), ("observer", "K"), ("observer", "L")):
-        assert np.allclose(regenerated[section][key], shipped[section][key], rtol=1e-6, atol=1e-9), key
-    assert np.allclose(regenerated["rules"]["A"], shipped["rules"]["A"], rtol=1e-12)
+        new, old = np.array(regenerated["fftc"][section][key]), np.array(shipped["fftc"][section][key])
+        assert np.allclose(new, old, rtol=1e-3, atol=1e-9 * np.abs(old).max()), key
 
 
 def test_the_ecu_loads_the_shipped_calibration():
-    calibration = load_fftc_calibration()
-    assert calibration.profile == "loh2013" and calibration.period_s == 0.001
-    assert len(calibration.controller_gains) == 4 and calibration.fault_compensation == [1.0] * 4
+    calibration = load_calibration(DEFAULT_CALIBRATION)
+    assert calibration.designed_for == "loh2013" and calibration.period_s == 0.001
+    assert len(calibration.fftc.controller_gains) == 4 and calibration.fftc.fault_compensation == [1.0] * 4
+    assert calibration.safety.max_current_a == pytest.approx(10.0)
 
 
 def test_the_ecu_refuses_a_changed_file(tmp_path):
     document = json.loads(DEFAULT_CALIBRATION.read_text())
-    document["controller"]["F"][0][0][0] *= 1.01
+    document["fftc"]["controller"]["F"][0][0][0] *= 1.01
     path = tmp_path / "edited.json"
     path.write_text(json.dumps(document))
     with pytest.raises(CalibrationError, match=r"edited\.json: content hash does not match"):
-        load_fftc_calibration(path)
+        load_calibration(path)
 
 
 def test_the_ecu_refuses_a_rehashed_calibration_whose_certificate_fails(tmp_path):
     document = json.loads(DEFAULT_CALIBRATION.read_text())
-    document["controller"]["F"][2][0][0] = -40.0  # destabilises a vertex
+    document["fftc"]["controller"]["F"][2][0][0] = -40.0  # destabilises a vertex
     document["sha256"] = content_hash(document)
     path = tmp_path / "bad.json"
     path.write_text(json.dumps(document))
-    with pytest.raises(CalibrationError, match=r"bad\.json: controller (certificate|has an unstable)"):
-        load_fftc_calibration(path)
+    with pytest.raises(CalibrationError, match=r"bad\.json: fftc\.controller (certificate|has an unstable)"):
+        load_calibration(path)
 
 
 def test_the_ecu_refuses_a_calibration_for_another_model(tmp_path):
@@ -96,8 +133,11 @@ def test_the_ecu_refuses_a_calibration_for_another_model(tmp_path):
     document["sha256"] = content_hash(document)
     path = tmp_path / "period.json"
     path.write_text(json.dumps(document))
-    with pytest.raises(CalibrationError, match=r"rule 1 is not the T-S model of profile loh2013 at 0\.002 s"):
-        load_fftc_calibration(path)
+    with pytest.raises(
+        CalibrationError,
+        match=r"fftc\.rules: rule 1 is not the T-S model of this file's throttle at 0\.002 s",
+    ):
+        load_calibration(path)
 
 
 def test_the_c_header_compiles(tmp_path):
@@ -117,12 +157,7 @@ def test_the_c_header_compiles(tmp_path):
 
 
 def test_the_design_command_reports_json_with_the_documented_keys(tmp_path):
-    result = subprocess.run(
-        [sys.executable, "-m", "tools.cli", "design", "--json", "--out", str(tmp_path / "c.json")],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    result = etv_hil("design", "--json", "--out", str(tmp_path / "c.json"), timeout=120)
     assert result.returncode == 0, result.stderr
     report = json.loads(result.stdout)
     for key in (
@@ -135,4 +170,4 @@ def test_the_design_command_reports_json_with_the_documented_keys(tmp_path):
     ):
         assert key in report
     assert report["paper_lmi_status"] == "infeasible" and report["corrected_status"] == "certified"
-    load_fftc_calibration(tmp_path / "c.json")
+    load_calibration(tmp_path / "c.json")

@@ -5,9 +5,8 @@ from __future__ import annotations
 import math
 
 import pytest
-
-from dbc import position_sensor_characteristics
-from ecu.application import (
+from etv_hil.dbc import position_sensor_characteristics
+from etv_hil.ecu.application import (
     MODE_INIT,
     MODE_LIMP_HOME,
     MODE_NOMINAL,
@@ -17,11 +16,14 @@ from ecu.application import (
     TPS_RANGE,
     EcuInputs,
     PositionSample,
+    build_control_task,
 )
-from ecu.control import ControlInputs
-from ecu.controllers import build_control_task
-from ecu.pid import PidCalibration, PidController
-from plant_emulator.profiles import get_profile
+from etv_hil.ecu.laws.interface import ControlInputs
+from etv_hil.ecu.laws.pid import PidController
+from etv_hil.plant_emulator.profiles import get_profile
+from etv_hil.tools.design.tuning import pid_calibration, throttle_model
+
+from .conftest import default_calibration
 
 PERIOD_S = 0.001
 LOH = get_profile("loh2013")
@@ -49,7 +51,7 @@ def _inputs(angle_rad: float | None = 0.5, target: float | None = 0.6, **flags) 
 
 @pytest.fixture
 def task():
-    return build_control_task("pid", LOH, PERIOD_S)
+    return build_control_task(default_calibration(), "pid")
 
 
 def test_the_bridge_stays_off_until_the_first_position_frame(task):
@@ -106,7 +108,7 @@ def _pid_inputs(target: float, angle: float) -> ControlInputs:
 
 
 def test_pid_feedforward_holds_the_spring_and_preload_at_the_target():
-    pid = PidController(PidCalibration.for_throttle(LOH, 90.0), PERIOD_S)
+    pid = PidController(pid_calibration(throttle_model(LOH), 90.0), PERIOD_S)
     pid.reset(0.8)
     duty = pid.step(_pid_inputs(0.8, 0.8)).duty_pct
     spring_nm = LOH.spring_rate_nm_per_rad * (0.8 - LOH.limp_home_angle_rad) + LOH.limp_home_preload_nm
@@ -114,7 +116,7 @@ def test_pid_feedforward_holds_the_spring_and_preload_at_the_target():
 
 
 def test_pid_duty_is_clamped_and_the_integrator_rests_during_a_slew():
-    pid = PidController(PidCalibration.for_throttle(LOH, 90.0), PERIOD_S)
+    pid = PidController(pid_calibration(throttle_model(LOH), 90.0), PERIOD_S)
     pid.reset(0.1)
     for _ in range(500):
         assert pid.step(_pid_inputs(1.5, 0.1)).duty_pct == pytest.approx(90.0)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from tools.experiment import run_experiment
+from etv_hil.tools.runs.experiment import run_experiment
 
 from .conftest import step_scenario
 

@@ -6,11 +6,10 @@ import math
 
 import numpy as np
 import pytest
-
-from plant_emulator.profiles import get_profile
-from tools.metrics import bang_bang_t90_s, fault_metrics, hold_phases
-from tools.orchestrator import run_in_process
-from tools.scenario import parse_scenario
+from etv_hil.plant_emulator.profiles import get_profile
+from etv_hil.tools.analysis.metrics import bang_bang_t90_s, fault_metrics, hold_phases
+from etv_hil.tools.runs.in_process import run_in_process
+from etv_hil.tools.testbench.scenario import parse_scenario
 
 from .conftest import step_scenario
 
@@ -94,7 +93,7 @@ def test_the_bang_bang_limit_is_the_published_opening_time():
 
 
 def test_the_detector_needs_its_debounce_to_set_and_its_hold_to_clear():
-    from ecu.fault_detection import HysteresisDetector
+    from etv_hil.ecu.laws.fault_detection import HysteresisDetector
 
     detector = HysteresisDetector(on=1.0, off=0.5, on_steps=2, off_steps=3)
     assert [detector.update(v) for v in (1.2, 0.9, 1.2, 1.2, 0.7, 0.4, 0.4, 0.6, 0.4, 0.4, 0.4)] == [

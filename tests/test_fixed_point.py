@@ -4,17 +4,21 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from etv_hil.dbc import position_sensor_characteristics
+from etv_hil.ecu.application import EcuInputs, PositionSample, build_control_task
+from etv_hil.ecu.laws.fftc_fixed import FixedPointFftcController
+from etv_hil.ecu.laws.fixed_point import (
+    INT32_MAX,
+    INT32_MIN,
+    coefficient,
+    mac,
+    product,
+    shift_round,
+    to_fixed,
+)
+from etv_hil.tools.runs.in_process import run_in_process
 
-from dbc import position_sensor_characteristics
-from ecu.application import EcuInputs, PositionSample
-from ecu.controllers import build_control_task
-from ecu.fftc_calibration import load_fftc_calibration
-from ecu.fftc_fixed import FixedPointFftcController
-from ecu.fixed_point import INT32_MAX, INT32_MIN, coefficient, mac, product, shift_round, to_fixed
-from plant_emulator.profiles import get_profile
-from tools.orchestrator import run_in_process
-
-from .conftest import step_scenario
+from .conftest import default_calibration, step_scenario
 
 
 def test_rounding_is_to_nearest_with_halves_away_from_zero():
@@ -42,7 +46,7 @@ def test_a_64_bit_accumulation_rounds_once():
 
 def test_quantised_gains_are_recertified_with_the_design_lyapunov_matrices():
     tps1, tps2 = position_sensor_characteristics()
-    controller = FixedPointFftcController(load_fftc_calibration(), tps1, tps2)
+    controller = FixedPointFftcController(default_calibration(), tps1, tps2)
     check = controller.recertify()
     for loop in ("controller", "tracking", "observer"):
         assert check[f"{loop}_min_eigenvalue"] > 0
@@ -51,7 +55,7 @@ def test_quantised_gains_are_recertified_with_the_design_lyapunov_matrices():
 
 
 def test_the_output_is_an_integer_duty_in_dbc_steps():
-    task = build_control_task("fftc", get_profile(), 0.001, "fixed")
+    task = build_control_task(default_calibration(), "fftc", "fixed")
     tps1, tps2 = position_sensor_characteristics()
     sample = PositionSample(round(tps1.counts_from_angle(0.4)), round(tps2.counts_from_angle(0.4)), 0.0, 12.0)
     for _ in range(50):
@@ -60,10 +64,10 @@ def test_the_output_is_an_integer_duty_in_dbc_steps():
 
 
 def test_fixed_point_stays_within_half_a_percent_of_float_on_the_same_inputs(tmp_path):
-    from tools.experiment import replay_duty_difference_pct
+    from etv_hil.tools.runs.experiment import replay_duty_difference_pct
 
     extra = '[[faults]]\nkind = "actuator_voltage"\nstart_s = 0.4\nvalue = -1.5\n'
     scenario = step_scenario(final_rad=1.4, duration_s=0.8, extra=extra)
     run = run_in_process(scenario, tmp_path, controller="fftc", arith="fixed", figures=False)
-    assert replay_duty_difference_pct(run.table, scenario, "fftc") < 0.5
+    assert replay_duty_difference_pct(run.table, default_calibration(), "fftc") < 0.5
     assert np.isfinite(run.table["duty_pct"]).all()

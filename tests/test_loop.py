@@ -9,14 +9,13 @@ import can
 import cantools
 import numpy as np
 import pytest
+from etv_hil.dbc import DBC_PATH
+from etv_hil.tools.runs.in_process import run_in_process
+from etv_hil.tools.runtime.assembly import build_ecu, build_plant
+from etv_hil.tools.runtime.schedulers import DeadlockError, run_lockstep_in_process
+from etv_hil.tools.testbench.node import TestBench
 
-from dbc import DBC_PATH
-from tools.bench import TestBench
-from tools.nodes import build_ecu, build_plant
-from tools.orchestrator import run_in_process
-from tools.runtime import DeadlockError, run_lockstep_in_process
-
-from .conftest import step_scenario
+from .conftest import default_calibration, step_scenario
 
 
 def test_the_pid_ecu_holds_a_step_target_over_can(tmp_path):
@@ -82,7 +81,7 @@ def test_a_scheduled_actuator_fault_reaches_the_plant_and_is_recorded(tmp_path):
 def test_a_fault_injection_frame_from_the_bench_sticks_the_plate(virtual_channel):
     scenario = step_scenario(final_rad=1.2, duration_s=0.3)
     plant = build_plant(scenario)
-    ecu = build_ecu("pid", "loh2013", scenario.control_period_s)
+    ecu = build_ecu(default_calibration(), "pid")
     bench = TestBench(scenario.reference, scenario.control_period_s, scenario.steps)
     buses = [can.Bus(interface="virtual", channel=virtual_channel) for _ in range(3)]
     try:
@@ -101,7 +100,7 @@ def test_a_fault_injection_frame_from_the_bench_sticks_the_plate(virtual_channel
 
 def test_a_missing_peer_is_reported_as_a_deadlock(virtual_channel):
     scenario = step_scenario(duration_s=0.1)
-    ecu = build_ecu("pid", "loh2013", scenario.control_period_s)
+    ecu = build_ecu(default_calibration(), "pid")
     bench = TestBench(scenario.reference, scenario.control_period_s, scenario.steps)
     buses = [can.Bus(interface="virtual", channel=virtual_channel) for _ in range(2)]
     try:

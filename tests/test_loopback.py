@@ -4,17 +4,16 @@ from __future__ import annotations
 
 import can
 import pytest
-
-from tools.loopback import RECORD, LoopbackHub
+from etv_hil.tools.runtime.transports.etvhub import RECORD, EtvHub
 
 
 @pytest.fixture
 def hub():
-    with LoopbackHub() as running:
+    with EtvHub() as running:
         yield running
 
 
-def _bus(hub: LoopbackHub) -> can.BusABC:
+def _bus(hub: EtvHub) -> can.BusABC:
     return can.Bus(interface="etvhub", channel=hub.channel)
 
 

@@ -7,11 +7,11 @@ import math
 
 import numpy as np
 import pytest
+from etv_hil.plant_emulator.emulator import ThrottleEmulator
+from etv_hil.plant_emulator.physics import ThrottleBody
+from etv_hil.plant_emulator.profiles import PROFILES, ProfileError, get_profile, with_overrides
+from etv_hil.tools.design.tuning import throttle_model
 from scipy.integrate import solve_ivp
-
-from plant_emulator.emulator import ThrottleEmulator
-from plant_emulator.physics import ThrottleBody
-from plant_emulator.profiles import PROFILES, ProfileError, get_profile, with_overrides
 
 LOH = get_profile("loh2013")
 PERIOD_S = 0.001
@@ -73,7 +73,7 @@ def test_the_stops_are_inelastic_and_never_passed():
 
 
 def test_full_voltage_opening_takes_the_published_80_ms():
-    """Loh et al.'s DV-E5 opens 0 -> 90 % of travel at 12 V in 0.080 s (etv-notes section 2)."""
+    """Loh et al.'s DV-E5 opens 0 -> 90 % of travel at 12 V in 0.080 s (plant_emulator/PHYSICS.md)."""
     body = ThrottleBody(LOH, "stiction", initial_angle_rad=0.0)
     steps = 0
     while body.state.angle_rad < 0.9 * math.pi / 2:
@@ -117,7 +117,7 @@ def test_every_profile_is_usable_and_the_seed_table_is_flagged_unphysical():
         body.advance(6.0, 0.01, 200)
         assert np.isfinite([body.state.angle_rad, body.state.speed_rad_s, body.state.current_a]).all(), name
     assert not PROFILES["seed-table2"].physical
-    seed = PROFILES["seed-table2"].seed_form()
+    seed = throttle_model(PROFILES["seed-table2"]).seed_form()
     assert seed["a21"] == pytest.approx(1 / 18) and seed["mu"] == pytest.approx(474.38)
 
 

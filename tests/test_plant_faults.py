@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import pytest
-
-from dbc import position_sensor_characteristics
-from plant_emulator.emulator import ThrottleEmulator
-from plant_emulator.faults import ActiveFaults, FaultManager, ScheduledFault, fault_kind, fault_kinds
-from plant_emulator.profiles import get_profile
-from plant_emulator.sensors import ThrottleSensors
+from etv_hil.dbc import position_sensor_characteristics
+from etv_hil.plant_emulator.emulator import ThrottleEmulator
+from etv_hil.plant_emulator.faults import ActiveFaults, FaultManager, ScheduledFault, fault_kind, fault_kinds
+from etv_hil.plant_emulator.profiles import get_profile
+from etv_hil.plant_emulator.sensors import ThrottleSensors
 
 TPS1, TPS2 = position_sensor_characteristics()
 

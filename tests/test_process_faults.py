@@ -11,9 +11,9 @@ import threading
 import can
 import numpy as np
 import pytest
-
-from dbc import DBC_PATH, load_database
-from tools.orchestrator import RunError, run_processes
+from etv_hil.dbc import DBC_PATH, load_database
+from etv_hil.tools.runs.folder import RunError
+from etv_hil.tools.runs.processes import run_processes
 
 from .conftest import step_scenario
 

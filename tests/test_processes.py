@@ -10,10 +10,10 @@ import time
 
 import can
 import numpy as np
-
-from dbc.com import Com
-from tools.hub import Hub
-from tools.orchestrator import run_in_process, run_processes
+from etv_hil.dbc.com import Com
+from etv_hil.tools.runs.in_process import run_in_process
+from etv_hil.tools.runs.processes import run_processes
+from etv_hil.tools.runtime.transports.remote import RemoteHub
 
 from .conftest import step_scenario
 
@@ -42,7 +42,7 @@ def test_a_real_time_run_across_processes_exchanges_frames_and_counts_deadline_m
 
 def _start(*arguments: str) -> subprocess.Popen:
     return subprocess.Popen(
-        [sys.executable, "-m", "tools.cli", *arguments, "--announce"],
+        [sys.executable, "-m", "etv_hil.tools", *arguments, "--announce"],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -101,7 +101,7 @@ def test_ecu_and_plant_started_by_hand_on_a_hub_hold_the_default_target_in_locks
 
 
 def test_ecu_and_plant_started_by_hand_run_in_real_time_and_stop_cleanly():
-    with Hub() as hub:
+    with RemoteHub() as hub:
         bus_args = ("--interface", "remote", "--channel", hub.url)
         ecu = _start("ecu", *bus_args)
         plant = _start("plant", *bus_args)
@@ -117,8 +117,7 @@ def test_ecu_and_plant_started_by_hand_run_in_real_time_and_stop_cleanly():
 
 def test_the_ecu_process_runs_the_arithmetic_it_is_given(tmp_path):
     import cantools
-
-    from dbc import DBC_PATH
+    from etv_hil.dbc import DBC_PATH
 
     run_processes(step_scenario(duration_s=0.1), "lockstep", tmp_path, controller="fftc", arith="float")
     database = cantools.database.load_file(DBC_PATH)

@@ -3,25 +3,22 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 import uuid
 
 import can
 import numpy as np
 from e2e.p01 import e2e_p01_protect
+from etv_hil.dbc.com import Com
+from etv_hil.ecu.application import MODE_LIMP_HOME
+from etv_hil.tools.checks.soak import run_soak
+from etv_hil.tools.runtime.assembly import build_ecu, build_plant
+from etv_hil.tools.runtime.schedulers import run_lockstep_in_process
+from etv_hil.tools.runtime.transports.remote import RemoteHub
+from etv_hil.tools.testbench.node import TestBench
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from dbc.com import Com
-from ecu.application import MODE_LIMP_HOME
-from tools.bench import TestBench
-from tools.hub import Hub
-from tools.nodes import build_ecu, build_plant
-from tools.runtime import run_lockstep_in_process
-from tools.soak import run_soak
-
-from .conftest import step_scenario
+from .conftest import default_calibration, etv_hil, step_scenario
 
 ECU_RX = Com("ECU", 0.001)
 RX_IDS = [channel.message.frame_id for channel in ECU_RX.rx.values()]
@@ -71,7 +68,7 @@ def test_random_frames_never_raise_and_never_yield_an_out_of_range_signal(sequen
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.lists(st.one_of(frames, crc_valid_frames), min_size=1, max_size=40))
 def test_no_frame_sequence_commands_a_duty_beyond_the_clamp_or_drive_in_limp_home(sequence):
-    ecu = build_ecu("pid", "loh2013", 0.001, wait_for_setpoint=False)
+    ecu = build_ecu(default_calibration(), "pid", wait_for_setpoint=False)
     limit = ecu.task.calibration.duty_limit_pct
     for frame in sequence:
         ecu.on_frame(frame)
@@ -92,21 +89,7 @@ def test_the_soak_reports_no_crash_and_no_unsafe_command(tmp_path):
 
 
 def test_the_soak_command_writes_its_json(tmp_path):
-    result = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "tools.cli",
-            "soak",
-            "--frames",
-            "2000",
-            "--json",
-            str(tmp_path / "soak.json"),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
+    result = etv_hil("soak", "--frames", "2000", "--json", str(tmp_path / "soak.json"), timeout=300)
     assert result.returncode == 0, result.stderr
     report = json.loads((tmp_path / "soak.json").read_text())
     assert report["crashes"] == 0 and report["flood"]["frames_flooded"] > 0
@@ -119,7 +102,7 @@ def test_a_flood_of_foreign_frames_changes_nothing_in_the_loop():
     def duties(flood: bool) -> list[float]:
         scenario = step_scenario(final_rad=0.9, duration_s=0.3)
         channel = f"flood-{uuid.uuid4().hex}"
-        plant, ecu = build_plant(scenario), build_ecu("pid", "loh2013", scenario.control_period_s)
+        plant, ecu = build_plant(scenario), build_ecu(default_calibration(), "pid")
         bench = TestBench(scenario.reference, scenario.control_period_s, scenario.steps)
         buses = [can.Bus(interface="virtual", channel=channel) for _ in range(4)]
         commands: list[float] = []
@@ -149,6 +132,6 @@ def test_a_flood_of_foreign_frames_changes_nothing_in_the_loop():
 
 
 def test_the_hub_listens_on_the_loopback_address_only():
-    with Hub() as hub:
+    with RemoteHub() as hub:
         address = hub._server.socket.getsockname()
         assert address[0] == "127.0.0.1" and hub.url.startswith("ws://127.0.0.1:")

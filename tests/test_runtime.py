@@ -6,8 +6,7 @@ import threading
 
 import can
 import numpy as np
-
-from tools.runtime import PeriodicTimer, run_realtime
+from etv_hil.tools.runtime.schedulers import PeriodicTimer, run_realtime
 
 PERIOD_S = 0.001
 
@@ -144,7 +143,7 @@ class TimedBus(FakeBus):
 
 
 def test_a_locked_node_steps_on_its_frames_and_on_its_watchdog_when_they_stop():
-    from tools.runtime import WATCHDOG_PERIODS, run_locked
+    from etv_hil.tools.runtime.schedulers import WATCHDOG_PERIODS, run_locked
 
     clock = FakeClock()
     stop = threading.Event()

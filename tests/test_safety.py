@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import can
 import pytest
-
-from dbc import choice_names, position_sensor_characteristics
-from dbc.com import Com
-from ecu.application import (
+from etv_hil.dbc import choice_names, position_sensor_characteristics
+from etv_hil.dbc.com import Com
+from etv_hil.ecu.application import (
     CURRENT_IMPLAUSIBLE,
     E2E_FAULT,
     JAM,
@@ -18,10 +17,12 @@ from ecu.application import (
     TPS_DISAGREE,
     TPS_RANGE,
 )
-from plant_emulator.emulator import ThrottleEmulator
-from plant_emulator.node import PlantNode
-from plant_emulator.profiles import get_profile
-from tools.nodes import build_ecu
+from etv_hil.plant_emulator.emulator import ThrottleEmulator
+from etv_hil.plant_emulator.node import PlantNode
+from etv_hil.plant_emulator.profiles import get_profile
+from etv_hil.tools.runtime.assembly import build_ecu
+
+from .conftest import default_calibration
 
 PERIOD_S = 0.001
 TPS1, TPS2 = position_sensor_characteristics()
@@ -31,7 +32,7 @@ class Rig:
     """The ECU stepped period by period as a real-time scheduler would, with frames made by hand."""
 
     def __init__(self, controller: str = "pid") -> None:
-        self.ecu = build_ecu(controller, "loh2013", PERIOD_S, wait_for_setpoint=False)
+        self.ecu = build_ecu(default_calibration(), controller, wait_for_setpoint=False)
         self.plant_com = Com("ThrottleBody", PERIOD_S)
         self.bench_com = Com("TestBench", PERIOD_S)
         self.angle_rad = 0.5

@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import math
-import subprocess
-import sys
 
 import pytest
+from etv_hil.tools.testbench.scenario import ScenarioError, builtin_scenario, load_scenario, parse_scenario
 
-from tools.scenario import ScenarioError, builtin_scenario, load_scenario, parse_scenario
+from .conftest import etv_hil
 
 MINIMAL = 'duration_s = 1.0\n[reference]\nkind = "step"\nfinal_rad = 0.5\n'
 
@@ -112,12 +111,7 @@ def test_a_missing_trace_names_the_scenario_key(tmp_path):
 def test_the_cli_reports_a_bad_scenario_in_one_line_with_exit_2(tmp_path):
     path = tmp_path / "bad.toml"
     path.write_text(MINIMAL + "[plant]\nfriction = 3\n")
-    result = subprocess.run(
-        [sys.executable, "-m", "tools.cli", "run", str(path), "--in-process"],
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
+    result = etv_hil("run", str(path), "--in-process", timeout=60)
     assert result.returncode == 2
     assert result.stderr.strip().splitlines() == [
         f"etv-hil: error: {path}: plant.friction: expected one of stiction, smooth, got 3"
@@ -126,12 +120,7 @@ def test_the_cli_reports_a_bad_scenario_in_one_line_with_exit_2(tmp_path):
 
 
 def test_the_cli_rejects_bad_values_without_a_traceback():
-    result = subprocess.run(
-        [sys.executable, "-m", "tools.cli", "ecu", "--period", "-1"],
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
+    result = etv_hil("ecu", "--period", "-1", timeout=60)
     assert result.returncode == 2
     assert "--period: expected a positive number, got '-1'" in result.stderr
     assert "Traceback" not in result.stderr

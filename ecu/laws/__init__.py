@@ -1,0 +1,59 @@
+"""The control laws the ECU can run, by name, each built from the ECU's calibration alone.
+
+* ``interface``: what every law implements (inputs in, outputs out; no I/O, no clock);
+* ``pid``: the production-style baseline;
+* ``fftc`` / ``fftc_fixed``: the paper's Fuzzy Fault Tolerant Controller in float (the reference)
+  and in 32-bit fixed point (what the ECU runs), on the primitives of ``fixed_point``;
+* ``fault_detection``: the detector both FFTC arithmetics share.
+
+``pdc`` is the FFTC without its fault compensation: the paper's point of comparison.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from etv_hil.dbc import position_sensor_characteristics
+from etv_hil.ecu.calibration import EcuCalibration
+from etv_hil.ecu.laws.fftc import FftcController
+from etv_hil.ecu.laws.fftc_fixed import FixedPointFftcController
+from etv_hil.ecu.laws.interface import ControlLaw
+from etv_hil.ecu.laws.pid import PidController
+
+ARITHMETIC = ("fixed", "float")
+"""FFTC and PDC run in fixed point (the ECU default) or as the float reference; the PID is float."""
+
+
+def _fftc_law(calibration: EcuCalibration, arith: str, compensate: bool) -> ControlLaw:
+    if arith == "float":
+        return FftcController(calibration, compensate)
+    tps1, tps2 = position_sensor_characteristics()
+    return FixedPointFftcController(calibration, tps1, tps2, compensate)
+
+
+def _fftc(calibration: EcuCalibration, arith: str) -> ControlLaw:
+    return _fftc_law(calibration, arith, compensate=True)
+
+
+def _pdc(calibration: EcuCalibration, arith: str) -> ControlLaw:
+    return _fftc_law(calibration, arith, compensate=False)
+
+
+def _pid(calibration: EcuCalibration, arith: str) -> ControlLaw:
+    return PidController(calibration.pid, calibration.period_s)
+
+
+CONTROLLERS: dict[str, Callable[[EcuCalibration, str], ControlLaw]] = {
+    "pid": _pid,
+    "fftc": _fftc,
+    "pdc": _pdc,
+}
+
+
+def build_law(controller: str, calibration: EcuCalibration, arith: str = "fixed") -> ControlLaw:
+    """The law named ``controller`` in ``arith``, calibrated by ``calibration``."""
+    if controller not in CONTROLLERS:
+        raise ValueError(f"unknown controller {controller!r}; expected one of {', '.join(CONTROLLERS)}")
+    if arith not in ARITHMETIC:
+        raise ValueError(f"unknown arithmetic {arith!r}; expected one of {', '.join(ARITHMETIC)}")
+    return CONTROLLERS[controller](calibration, arith)

@@ -1,0 +1,92 @@
+"""The package's shape: one import name, the ECU knows its throttle only through its calibration."""
+
+from __future__ import annotations
+
+import ast
+import hashlib
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import pytest
+from etv_hil.tools.runs.in_process import run_in_process
+from etv_hil.tools.testbench.scenario import builtin_scenario, parse_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+FOLDERS = {
+    "dbc": "etv_hil.dbc",
+    "ecu": "etv_hil.ecu",
+    "plant_emulator": "etv_hil.plant_emulator",
+    "tools": "etv_hil.tools",
+}
+
+
+def _imports(folder: str) -> dict[str, set[str]]:
+    """Every module a folder's files import, absolute names, by file."""
+    found: dict[str, set[str]] = {}
+    for path in sorted((ROOT / folder).rglob("*.py")):
+        names: set[str] = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                names.update(alias.name for alias in node.names)
+            elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                names.add(node.module)
+        found[str(path.relative_to(ROOT))] = names
+    return found
+
+
+def test_the_wheel_installs_one_top_level_package_etv_hil(tmp_path):
+    subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps", str(ROOT), "-w", str(tmp_path)],
+        check=True,
+        timeout=600,
+    )
+    (wheel,) = tmp_path.glob("*.whl")
+    names = zipfile.ZipFile(wheel).namelist()
+    top_level = {name.split("/")[0] for name in names if not name.split("/")[0].endswith(".dist-info")}
+    assert top_level == {"etv_hil"}
+    # Every module and data file of the four folders is in it, under its etv_hil name.
+    for folder, package in FOLDERS.items():
+        prefix = package.replace(".", "/")
+        for path in (ROOT / folder).rglob("*"):
+            if path.suffix in {".py", ".dbc", ".json", ".toml", ".csv"} and "__pycache__" not in path.parts:
+                assert f"{prefix}/{path.relative_to(ROOT / folder).as_posix()}" in names, path
+
+
+def test_the_ecu_imports_nothing_of_the_plant_and_the_nodes_nothing_of_the_tools():
+    for file, names in _imports("ecu").items():
+        assert not {n for n in names if n.startswith(("etv_hil.plant_emulator", "etv_hil.tools"))}, file
+    for file, names in _imports("plant_emulator").items():
+        assert not {n for n in names if n.startswith(("etv_hil.tools", "etv_hil.ecu"))}, file
+    for file, names in _imports("dbc").items():
+        assert not {n for n in names if n.startswith(("etv_hil.tools", "etv_hil.ecu", "etv_hil.plant_"))}, (
+            file
+        )
+
+
+def test_no_module_imports_a_folder_by_its_bare_name():
+    bare = set(FOLDERS)
+    for folder in (*FOLDERS, "tests"):
+        for file, names in _imports(folder).items():
+            assert not {n for n in names if n.split(".")[0] in bare}, file
+
+
+# Digests of signals.csv of the paper scenario cut to 3 s, recorded with the code of main before the
+# layout change (commit 5e0b1cc, the flat layout) and compared after it: the move changed no number.
+# A deliberate change of a law changes its digest in the same commit, with the reason.
+SIGNALS_BEFORE_THE_LAYOUT_CHANGE = {
+    ("pid", "float"): "015dcc68f3e0c5d893c99db71bd4c221da184609467e2d0bd0a6fce8d6c101f8",
+    ("fftc", "fixed"): "a9208b6d8c67ab73de9ebf8db0d510dd3ebfdf85663eb7576eed42640f2977cd",
+    ("fftc", "float"): "926da0c50953af202916a3d606c6ab3df669fdd4b3900755d4eca8a301d795ab",
+    ("pdc", "fixed"): "53b6f8eb14b175475fcd90ac610b1a395e87a749d182ecee1dc6658483d57125",
+}
+
+
+@pytest.mark.parametrize(("controller", "arith"), list(SIGNALS_BEFORE_THE_LAYOUT_CHANGE))
+def test_a_run_gives_the_same_signals_as_before_the_layout_change(tmp_path, controller, arith):
+    paper = builtin_scenario("paper")
+    scenario = parse_scenario(paper.text.replace("duration_s = 25.0", "duration_s = 3.0"), "paper-3s.toml")
+    run_in_process(scenario, tmp_path, controller=controller, arith=arith, figures=False)
+    digest = hashlib.sha256((tmp_path / "signals.csv").read_bytes()).hexdigest()
+    assert digest == SIGNALS_BEFORE_THE_LAYOUT_CHANGE[(controller, arith)]

@@ -1,0 +1,379 @@
+"""``etv-hil bench``: how fast the loop runs, side by side with the floor of the same machine.
+
+Everything is measured in one run, and every speed is also given against its floor measured in the
+same run (a bare ping-pong of one frame each way between the same endpoints), because the machine
+is shared and its absolute speed varies from run to run.
+"""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+import time
+import uuid
+from collections.abc import Callable
+from pathlib import Path
+
+import can
+import numpy as np
+from etv_hil.dbc import position_sensor_characteristics
+from etv_hil.ecu.application import EcuInputs, PositionSample, build_control_task
+from etv_hil.ecu.calibration import EcuCalibration, load_calibration
+from etv_hil.plant_emulator.emulator import ThrottleEmulator
+from etv_hil.plant_emulator.profiles import DEFAULT_PROFILE, get_profile
+from etv_hil.tools.design.store import calibration_for
+from etv_hil.tools.runs.in_process import run_in_process
+from etv_hil.tools.runs.processes import NodeProcess, run_processes
+from etv_hil.tools.runtime.assembly import build_ecu, build_plant
+from etv_hil.tools.runtime.bus import BusSettings, open_bus
+from etv_hil.tools.runtime.schedulers import run_lockstep_in_process
+from etv_hil.tools.runtime.timing import percentiles
+from etv_hil.tools.testbench.node import TestBench
+from etv_hil.tools.testbench.scenario import Scenario, parse_scenario
+
+PERIOD_S = 0.001
+PROFILE_FILE = "profile.txt"
+GOALS = {
+    "lockstep_vs_floor_virtual": (">=", 0.5),
+    "lockstep_vs_floor_hub": (">=", 0.5),
+    "realtime_factor_hub": (">=", 10.0),
+    "realtime_deadline_miss_pct": ("<", 0.1),
+    "ecu_loop_latency_p99_s": ("<", 0.0002),
+    "ecu_step_fraction_of_period_fixed": ("<", 0.02),
+}
+
+
+def _calibration() -> EcuCalibration:
+    return load_calibration(calibration_for(DEFAULT_PROFILE, PERIOD_S))
+
+
+def _time_steps(step: Callable[[int], object], count: int) -> dict[str, float]:
+    samples = []
+    for k in range(count):
+        started = time.perf_counter()
+        step(k)
+        samples.append(time.perf_counter() - started)
+    result: dict[str, float] = percentiles(samples)  # type: ignore[assignment]
+    result["fraction_of_period"] = result["median_s"] / PERIOD_S
+    return result
+
+
+def control_task_costs(steps: int) -> dict[str, dict[str, float]]:
+    """One control step of each law on a slewing, noisy measurement (median, p99, share of 1 ms)."""
+    tps1, tps2 = position_sensor_characteristics()
+    rng = np.random.default_rng(1)
+    angles = 0.8 + 0.6 * np.sin(np.linspace(0, 4 * np.pi, steps))
+    inputs = [
+        EcuInputs(
+            PositionSample(
+                round(tps1.counts_from_angle(a) + rng.normal()),
+                round(tps2.counts_from_angle(a) + rng.normal()),
+                1.0,
+                12.0,
+            ),
+            False,
+            1.2 if k % 1000 < 500 else 0.3,
+            False,
+        )
+        for k, a in enumerate(angles)
+    ]
+    results = {}
+    for label, controller, arith in (
+        ("fftc_float", "fftc", "float"),
+        ("fftc_fixed", "fftc", "fixed"),
+        ("pid", "pid", "float"),
+    ):
+        task = build_control_task(_calibration(), controller, arith)
+        results[label] = _time_steps(lambda k, task=task: task.step(inputs[k]), steps)
+    return results
+
+
+def plant_cost(steps: int) -> dict[str, float]:
+    emulator = ThrottleEmulator(get_profile(), PERIOD_S, initial_angle_rad=0.3)
+
+    def period(k: int) -> None:
+        emulator.sample()
+        emulator.advance(40.0 if (k // 200) % 2 == 0 else -30.0, True)
+
+    return _time_steps(period, steps) | {"substeps": emulator.substeps}
+
+
+def virtual_floor(round_trips: int) -> float:
+    """Round trips per second of one frame each way between two in-process virtual buses."""
+    channel = f"bench-{uuid.uuid4().hex}"
+    a, b = can.Bus(interface="virtual", channel=channel), can.Bus(interface="virtual", channel=channel)
+    frame = can.Message(arbitration_id=0x100, data=bytes(4), is_extended_id=False)
+    try:
+        started = time.perf_counter()
+        for _ in range(round_trips):
+            a.send(frame)
+            b.send(b.recv(1.0))
+            a.recv(1.0)
+        return round_trips / (time.perf_counter() - started)
+    finally:
+        a.shutdown()
+        b.shutdown()
+
+
+def echo(interface: str, channel: str) -> None:
+    """The far end of the hub floor: send back every frame, until told to stop by an ID 0x7FF."""
+    bus = open_bus(BusSettings(interface=interface, channel=channel))
+    print('{"event": "ready"}', flush=True)
+    try:
+        while True:
+            frame = bus.recv(5.0)
+            if frame is None or frame.arbitration_id == 0x7FF:
+                return
+            bus.send(can.Message(arbitration_id=0x101, data=frame.data, is_extended_id=False))
+    finally:
+        bus.shutdown()
+
+
+def hub_floor(round_trips: int, folder: Path, transport: str) -> float:
+    """Round trips per second between this process and an echo process through a hub process."""
+    arguments = ["hub", "--port", "0", "--transport", transport, "--announce"]
+    hub = NodeProcess("hub", arguments, folder / f"floor-{transport}.log")
+    try:
+        ready = hub.wait_ready(30)
+        interface, channel = str(ready["interface"]), str(ready["channel"])
+        far = subprocess.Popen(
+            [sys.executable, "-m", "etv_hil.tools.checks.benchmark", interface, channel],
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+        assert far.stdout is not None
+        far.stdout.readline()
+        bus = open_bus(BusSettings(interface=interface, channel=channel))
+        frame = can.Message(arbitration_id=0x100, data=bytes(4), is_extended_id=False)
+        try:
+            for _ in range(20):  # warm up the connections
+                bus.send(frame)
+                bus.recv(2.0)
+            started = time.perf_counter()
+            for _ in range(round_trips):
+                bus.send(frame)
+                bus.recv(2.0)
+            rate = round_trips / (time.perf_counter() - started)
+            bus.send(can.Message(arbitration_id=0x7FF, data=b"", is_extended_id=False))
+        finally:
+            bus.shutdown()
+        far.wait(10)
+        return rate
+    finally:
+        hub.stop()
+
+
+def _scenario(duration_s: float) -> Scenario:
+    text = (
+        f'name = "bench"\nduration_s = {duration_s}\nseed = 1\n[reference]\nkind = "square"\nlow_rad = 0.2\n'
+        f'high_rad = 1.2\nfrequency_hz = 1.0\n[controller]\nname = "fftc"\narith = "fixed"\n'
+    )
+    return parse_scenario(text, "<bench>")
+
+
+def _steady_rate(run: Callable[..., object], steps: int) -> float:
+    """Steps per second of a run, timed between its first and its last bench step (start-up excluded)."""
+    marks: dict[str, float] = {}
+
+    def progress(step: int, total: int, _bench: object) -> None:
+        if step == 1:
+            marks["first"] = time.perf_counter()
+        marks["last"] = time.perf_counter()
+
+    run(progress)
+    return (steps - 1) / (marks["last"] - marks["first"])
+
+
+def profile_loop(folder: Path, duration_s: float, top: int = 15) -> list[dict[str, object]]:
+    """Where a lockstep step goes: cProfile of the whole loop in one process, by function
+    (own time), written to ``profile.txt`` and returned as the top rows."""
+    import cProfile
+    import io
+    import pstats
+
+    scenario = _scenario(duration_s)
+    plant, ecu = build_plant(scenario), build_ecu(_calibration(), "fftc", "fixed")
+    bench = TestBench(scenario.reference, PERIOD_S, scenario.steps, folder / "profile.blf")
+    channel = f"bench-profile-{uuid.uuid4().hex}"
+    buses = [can.Bus(interface="virtual", channel=channel) for _ in range(3)]
+    profiler = cProfile.Profile()
+    try:
+        profiler.enable()  # the loop only: building the nodes is start-up, not a step
+        run_lockstep_in_process(
+            [(plant, buses[0]), (ecu, buses[1]), (bench, buses[2])], lambda: bench.finished
+        )
+        profiler.disable()
+    finally:
+        for bus in buses:
+            bus.shutdown()
+        bench.recorder.close()
+    text = io.StringIO()
+    stats = pstats.Stats(profiler, stream=text).sort_stats("tottime")
+    stats.print_stats(40)
+    (folder / "profile.txt").write_text(text.getvalue())
+    total = sum(entry[2] for entry in stats.stats.values())  # type: ignore[attr-defined]
+    rows = []
+    for (filename, line, function), entry in sorted(
+        stats.stats.items(),
+        key=lambda item: item[1][2],
+        reverse=True,  # type: ignore[attr-defined]
+    )[:top]:
+        rows.append(
+            {
+                "function": f"{Path(filename).parent.name}/{Path(filename).name}:{line}({function})",
+                "own_time_per_step_us": entry[2] / scenario.steps * 1e6,
+                "share": entry[2] / total,
+            }
+        )
+    return rows
+
+
+def run_benchmark(quick: bool, folder: Path) -> dict[str, object]:
+    folder.mkdir(parents=True, exist_ok=True)
+    steps = 500 if quick else 5000
+    lockstep_s = 0.3 if quick else 3.0
+    realtime_s = 0.5 if quick else 10.0
+    report: dict[str, object] = {"quick": quick, "python": sys.version.split()[0]}
+
+    costs = control_task_costs(steps)
+    report["control_task"] = costs
+    report["ecu_step_fraction_of_period_fixed"] = costs["fftc_fixed"]["fraction_of_period"]
+    report["plant"] = plant_cost(steps)
+
+    scenario = _scenario(lockstep_s)
+    virtual_rate = _steady_rate(
+        lambda progress: run_in_process(scenario, folder / "virtual", progress=progress, figures=False),
+        scenario.steps,
+    )
+    hub_rate = _steady_rate(
+        lambda progress: run_processes(scenario, "lockstep", folder / "hub", progress=progress),
+        scenario.steps,
+    )
+    floor_virtual = virtual_floor(steps)
+    floor_hub = hub_floor(steps // 2, folder, "etvhub")
+    floor_remote = hub_floor(steps // 4, folder, "remote")
+    report["lockstep"] = {
+        "virtual_steps_per_s": virtual_rate,
+        "virtual_floor_round_trips_per_s": floor_virtual,
+        "hub_steps_per_s": hub_rate,
+        "hub_floor_round_trips_per_s": floor_hub,
+        "python_can_remote_floor_round_trips_per_s": floor_remote,
+    }
+    report["lockstep_vs_floor_virtual"] = virtual_rate / floor_virtual
+    report["lockstep_vs_floor_hub"] = hub_rate / floor_hub
+    report["realtime_factor_virtual"] = virtual_rate * PERIOD_S
+    report["realtime_factor_hub"] = hub_rate * PERIOD_S
+    report["paper_scenario_wall_s_hub"] = 25.0 / report["realtime_factor_hub"]  # type: ignore[operator]
+
+    locked = run_processes(_scenario(realtime_s), "realtime", folder / "realtime-locked", lock_to_sensor=True)
+    locked_ecu = locked.metrics["process_statistics"]["ECU"]  # type: ignore[index]
+    report["realtime_locked_to_sensor"] = {
+        "deadline_misses": int(locked_ecu["deadline_misses"]),
+        "ecu_steps": int(locked_ecu["steps"]),
+        "ecu_loop_latency": locked_ecu["loop_latency"],
+        "end_to_end_latency": locked.metrics["process_statistics"]["plant"]["response_latency"],  # type: ignore[index]
+    }
+    realtime = run_processes(_scenario(realtime_s), "realtime", folder / "realtime")
+    processes = realtime.metrics["process_statistics"]
+    ecu = processes["ECU"]  # type: ignore[index]
+    misses, ecu_steps = int(ecu["deadline_misses"]), int(ecu["steps"])
+    report["realtime"] = {
+        "seconds": realtime_s,
+        "deadline_misses": misses,
+        "ecu_steps": ecu_steps,
+        "ecu_loop_latency": ecu["loop_latency"],
+        "end_to_end_latency": processes["plant"]["response_latency"],  # type: ignore[index]
+        "cpu_fraction_of_core": {
+            name: stats["cpu_fraction_of_core"] for name, stats in processes.items() if stats
+        },  # type: ignore[union-attr]
+    }
+    report["realtime_deadline_miss_pct"] = 100.0 * misses / max(misses + ecu_steps, 1)
+    # The latency goal is judged on the scheduler built for it: the ECU locked to its sensor frame.
+    report["ecu_loop_latency_p99_s"] = locked_ecu["loop_latency"]["p99_s"]
+    report["ecu_loop_latency_p99_s_own_clock"] = ecu["loop_latency"]["p99_s"]
+
+    report["profile"] = profile_loop(folder, 0.2 if quick else 1.0)
+
+    from etv_hil.tools.design.synthesis import design_fftc  # cvxpy only here
+    from etv_hil.tools.design.tuning import throttle_model
+
+    started = time.perf_counter()
+    design_fftc(throttle_model(get_profile()))
+    report["design_time_s"] = time.perf_counter() - started
+    report["goals"] = {
+        key: {"goal": f"{op} {limit:g}", "measured": report[key], "met": _met(report[key], op, limit)}
+        for key, (op, limit) in GOALS.items()
+    }
+    return report
+
+
+def _met(value: object, op: str, limit: float) -> bool | None:
+    if not isinstance(value, int | float) or math.isnan(value):
+        return None
+    return value >= limit if op == ">=" else value < limit
+
+
+def format_report(report: dict[str, object]) -> str:
+    c = report["control_task"]
+    lock = report["lockstep"]
+    rt = report["realtime"]
+    locked = report["realtime_locked_to_sensor"]
+
+    def step(label: str, numbers: dict[str, float]) -> str:
+        return f"{label:<46} {_us(numbers['median_s'])} {_us(numbers['p99_s'])}"
+
+    def ratio(label: str, loop: float, floor: float, value: float) -> str:
+        return f"{label:<46} {loop:8.0f} /s {floor:7.0f} /s = {value:.2f}"
+
+    cpu = ", ".join(f"{name} {share:.2f}" for name, share in rt["cpu_fraction_of_core"].items())
+    miss_pct = report["realtime_deadline_miss_pct"]
+    remote_floor = lock["python_can_remote_floor_round_trips_per_s"]
+    lines = [
+        f"{'quantity':<46} {'median':>11} {'p99':>11}",
+        step("control step, FFTC float", c["fftc_float"]),
+        step("control step, FFTC fixed", c["fftc_fixed"]),
+        step("control step, PID", c["pid"]),
+        step("plant period with its sub-steps", report["plant"]),
+        ratio(
+            "lockstep, virtual bus: loop / floor",
+            lock["virtual_steps_per_s"],
+            lock["virtual_floor_round_trips_per_s"],
+            report["lockstep_vs_floor_virtual"],
+        ),
+        f"{'python-can-remote hub floor, for comparison':<46} {remote_floor:8.0f} /s",
+        ratio(
+            "lockstep, etvhub: loop / floor",
+            lock["hub_steps_per_s"],
+            lock["hub_floor_round_trips_per_s"],
+            report["lockstep_vs_floor_hub"],
+        ),
+        f"{'real-time factor of lockstep on the hub':<46} {report['realtime_factor_hub']:11.2f}",
+        f"{'real time 1 kHz: deadline misses':<46} {rt['deadline_misses']:11d} ({miss_pct:.2f} %)",
+        step("real time: ECU loop latency", rt["ecu_loop_latency"]),
+        step("real time: end-to-end latency", rt["end_to_end_latency"]),
+        step("locked to the sensor frame: ECU loop latency", locked["ecu_loop_latency"]),
+        step("locked to the sensor frame: end-to-end latency", locked["end_to_end_latency"]),
+        f"{'real time: CPU per process (share of a core)':<46} {cpu}",
+        f"{'LMI synthesis of the default calibration':<46} {report['design_time_s']:9.2f} s",
+        "",
+        f"where a lockstep step goes (cProfile, own time; full listing in {PROFILE_FILE}):",
+        *(
+            f"  {row['share'] * 100:5.1f} %  {row['own_time_per_step_us']:6.1f} us  {row['function']}"
+            for row in report["profile"][:10]
+        ),
+        "",
+        "goals:",
+    ]
+    for key, goal in report["goals"].items():
+        verdict = "met" if goal["met"] else "NOT met"
+        lines.append(f"  {key:<36} {goal['goal']:>8}  measured {goal['measured']:.4g}  {verdict}")
+    return "\n".join(lines)
+
+
+def _us(value: object) -> str:
+    return "          -" if value is None else f"{float(value) * 1e6:8.1f} us"  # type: ignore[arg-type]
+
+
+if __name__ == "__main__":  # the echo end of the hub floor
+    echo(sys.argv[1], sys.argv[2])

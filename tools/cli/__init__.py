@@ -1,0 +1,54 @@
+"""``etv-hil``: the command line of the HIL emulator, one module per subcommand.
+
+Each subcommand module registers its parser and its handler (``register``); ``main`` parses and
+calls the handler, and turns the errors a user can cause into one line and an exit status:
+2 for bad input (a file, a key, an option), 1 for a run or a bus that failed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+from etv_hil.dbc import ContractError
+from etv_hil.ecu.calibration import CalibrationError
+from etv_hil.plant_emulator.profiles import ProfileError
+from etv_hil.tools.cli import bench, demo, design, ecu, hub, plant, run, soak
+from etv_hil.tools.cli.common import EXIT_FAILURE, EXIT_USAGE, UsageError
+from etv_hil.tools.design.store import CalibrationDesignError
+from etv_hil.tools.runs.folder import RunError
+from etv_hil.tools.runtime.bus import BusOpenError
+from etv_hil.tools.testbench.scenario import ScenarioError
+
+SUBCOMMANDS = (demo, run, ecu, plant, hub, design, soak, bench)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="etv-hil",
+        description="CAN-bus hardware-in-the-loop emulator of an electronic throttle, with a virtual ECU.",
+    )
+    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for module in SUBCOMMANDS:
+        module.register(commands)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.handler(args)
+    except (ScenarioError, ProfileError, ContractError, CalibrationError, UsageError) as exc:
+        print(f"etv-hil: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except (BusOpenError, RunError, CalibrationDesignError) as exc:
+        print(f"etv-hil: error: {exc}", file=sys.stderr)
+        return EXIT_FAILURE
+    except KeyboardInterrupt:
+        print("etv-hil: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,30 @@
+"""``etv-hil bench``: the benchmarks, each measured next to its floor in the same run."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+
+def register(commands: argparse._SubParsersAction) -> None:
+    bench = commands.add_parser(
+        "bench", help="benchmarks: control step, plant, lockstep and real time vs floors"
+    )
+    bench.add_argument(
+        "--quick", action="store_true", help="short runs, for checking the command (about 20 s)"
+    )
+    bench.add_argument("--json", help="write the numbers as JSON to this file")
+    bench.add_argument("--out", help="folder for the benchmark's runs (default runs/bench)")
+    bench.set_defaults(handler=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from etv_hil.tools.checks.benchmark import format_report, run_benchmark
+
+    folder = Path(args.out) if args.out else Path("runs") / "bench"
+    report = run_benchmark(args.quick, folder)
+    if args.json:
+        Path(args.json).write_text(json.dumps(report, indent=2) + "\n")
+    print(format_report(report))
+    return 0

@@ -1,0 +1,36 @@
+"""``etv-hil demo``: the paper's experiment, the FFTC across processes, then its baselines."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from etv_hil.tools.cli.common import Progress, UsageError, add_run_options, log, print_summary
+from etv_hil.tools.cli.run import run_scenario
+from etv_hil.tools.runs.experiment import comparison_markdown, run_experiment
+from etv_hil.tools.runs.folder import default_run_folder
+from etv_hil.tools.testbench.scenario import builtin_scenario
+
+
+def register(commands: argparse._SubParsersAction) -> None:
+    demo = commands.add_parser(
+        "demo", help="the paper's experiment: FFTC over hub, plant and ECU processes, then its baselines"
+    )
+    add_run_options(demo)
+    demo.set_defaults(handler=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    scenario = builtin_scenario("paper")
+    if args.controller or args.arith:
+        return run_scenario(args, scenario)
+    if args.in_process and args.mode != "lockstep":
+        raise UsageError("--in-process runs in lockstep only")
+    out = Path(args.out) if args.out else default_run_folder(scenario)
+    calibration = Path(args.calibration) if args.calibration else None
+    result = run_experiment(scenario, out, args.mode, args.in_process, Progress(), log, calibration)
+    print_summary(result.main)
+    print("\n" + comparison_markdown(result.comparison), end="")
+    print(f"fixed vs float duty on the same inputs: {result.fixed_vs_float_max_duty_diff_pct:.3f} % at most")
+    print(f"figures 2-7 and comparison.md in {result.folder}")
+    return 0

@@ -1,0 +1,81 @@
+"""``etv-hil ecu``: the virtual ECU alone on a bus, until SIGINT/SIGTERM."""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+from etv_hil.ecu.calibration import load_calibration
+from etv_hil.ecu.laws import ARITHMETIC, CONTROLLERS
+from etv_hil.plant_emulator.profiles import DEFAULT_PROFILE, PROFILES
+from etv_hil.tools.cli.common import UsageError, log, positive_float
+from etv_hil.tools.design.store import calibration_for
+from etv_hil.tools.runtime.assembly import MODES, build_ecu, serve
+from etv_hil.tools.runtime.bus import add_bus_arguments, settings_from_args
+
+DEFAULT_PERIOD_S = 0.001
+
+
+def add_node_options(command: argparse.ArgumentParser, default_mode: str) -> None:
+    """The options every node command has: its scheduler, the JSON announcements, the bus."""
+    command.add_argument("--mode", choices=MODES, default=default_mode, help=f"default {default_mode}")
+    command.add_argument("--announce", action="store_true", help="print JSON ready/stopped lines on stdout")
+    add_bus_arguments(command)
+
+
+def register(commands: argparse._SubParsersAction) -> None:
+    ecu = commands.add_parser("ecu", help="run the virtual ECU alone on a bus until SIGINT/SIGTERM")
+    ecu.add_argument("--controller", choices=tuple(CONTROLLERS), default="pid")
+    ecu.add_argument(
+        "--arith", choices=ARITHMETIC, default="fixed", help="FFTC/PDC arithmetic (default fixed)"
+    )
+    ecu.add_argument(
+        "--profile",
+        choices=tuple(PROFILES),
+        default=DEFAULT_PROFILE,
+        help="run the nominal calibration of this throttle (shipped, or designed once into the cache)",
+    )
+    ecu.add_argument(
+        "--period",
+        type=positive_float,
+        help=f"control period in s (default {DEFAULT_PERIOD_S:g}, or the file's)",
+    )
+    ecu.add_argument("--calibration", help="calibration file to run instead (from `etv-hil design --out`)")
+    ecu.add_argument(
+        "--lock-to-sensor",
+        action="store_true",
+        help="real time: step on each sensor frame (rusEFI style) instead of on the ECU's own clock",
+    )
+    ecu.add_argument(
+        "--no-setpoint-barrier",
+        action="store_true",
+        help="lockstep: step on the sensor frame alone, using the latest setpoint",
+    )
+    add_node_options(ecu, "realtime")
+    ecu.set_defaults(handler=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.calibration:
+        calibration = load_calibration(args.calibration)
+        if args.period is not None and not math.isclose(args.period, calibration.period_s, rel_tol=1e-9):
+            raise UsageError(
+                f"--period {args.period:g}: the calibration {args.calibration} "
+                f"is for {calibration.period_s:g} s"
+            )
+    else:
+        period = DEFAULT_PERIOD_S if args.period is None else args.period
+        calibration = load_calibration(calibration_for(args.profile, period, log))
+    # The setpoint barrier belongs to lockstep; in real time the latest setpoint is used.
+    barrier = args.mode == "lockstep" and not args.no_setpoint_barrier
+    node = build_ecu(calibration, args.controller, args.arith, wait_for_setpoint=barrier)
+    serve(
+        "ecu",
+        node,
+        settings_from_args(args),
+        args.mode,
+        calibration.period_s,
+        args.announce,
+        locked=args.lock_to_sensor,
+    )
+    return 0

@@ -1,0 +1,48 @@
+"""``etv-hil plant``: the throttle body emulator alone on a bus, until SIGINT/SIGTERM."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+
+from etv_hil.plant_emulator.profiles import DEFAULT_PROFILE, PROFILES
+from etv_hil.tools.cli.common import positive_float
+from etv_hil.tools.cli.ecu import add_node_options
+from etv_hil.tools.runtime.assembly import build_plant, serve
+from etv_hil.tools.runtime.bus import settings_from_args
+from etv_hil.tools.testbench.scenario import load_scenario, scenario_from_data
+
+
+def register(commands: argparse._SubParsersAction) -> None:
+    plant = commands.add_parser(
+        "plant", help="run the throttle body emulator alone on a bus until SIGINT/SIGTERM"
+    )
+    plant.add_argument("--scenario", help="scenario file for the plant profile, faults, noise and seed")
+    plant.add_argument("--profile", choices=tuple(PROFILES), default=DEFAULT_PROFILE)
+    plant.add_argument("--period", type=positive_float, help="control period in s (default: the scenario's)")
+    add_node_options(plant, "realtime")
+    plant.set_defaults(handler=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.scenario:
+        scenario = load_scenario(args.scenario)
+    else:
+        # A plant started alone needs no reference; the scenario only carries profile and defaults.
+        defaults = {
+            "duration_s": 1.0,
+            "reference": {"kind": "step", "final_rad": 0.0},
+            "plant": {"profile": args.profile},
+        }
+        scenario = scenario_from_data(defaults, "<etv-hil plant defaults>", None)  # type: ignore[arg-type]
+    if args.period is not None:
+        scenario = dataclasses.replace(scenario, control_period_s=args.period)
+    serve(
+        "plant",
+        build_plant(scenario),
+        settings_from_args(args),
+        args.mode,
+        scenario.control_period_s,
+        args.announce,
+    )
+    return 0

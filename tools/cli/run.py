@@ -1,0 +1,43 @@
+"""``etv-hil run SCENARIO.toml``: run any scenario file."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from etv_hil.tools.cli.common import Progress, UsageError, add_run_options, log, print_summary
+from etv_hil.tools.design.store import scenario_calibration
+from etv_hil.tools.runs.in_process import run_in_process
+from etv_hil.tools.runs.processes import run_processes
+from etv_hil.tools.testbench.scenario import Scenario, load_scenario
+
+
+def register(commands: argparse._SubParsersAction) -> None:
+    run = commands.add_parser("run", help="run a scenario file")
+    run.add_argument("scenario", help="scenario TOML file")
+    add_run_options(run)
+    run.set_defaults(handler=lambda args: run_scenario(args, load_scenario(args.scenario)))
+
+
+def run_scenario(args: argparse.Namespace, scenario: Scenario) -> int:
+    out = Path(args.out) if args.out else None
+    override = Path(args.calibration) if args.calibration else None
+    calibration_path, calibration = scenario_calibration(scenario, override, log)
+    if args.in_process:
+        if args.mode != "lockstep":
+            raise UsageError("--in-process runs in lockstep only")
+        result = run_in_process(
+            scenario, out, args.controller, Progress(), arith=args.arith, calibration=calibration
+        )
+    else:
+        result = run_processes(
+            scenario,
+            args.mode,
+            out,
+            args.controller,
+            Progress(),
+            arith=args.arith,
+            calibration_path=calibration_path,
+        )
+    print_summary(result)
+    return 0

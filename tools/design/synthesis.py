@@ -1,0 +1,371 @@
+"""LMI synthesis of the FFTC gains (cvxpy + Clarabel), certified by an independent check.
+
+What is solved (discrete time at the ECU period; every LMI built by ``ecu.model.lmi``):
+
+1. PDC gains ``F_i`` of the nominal reference model, eq. (25) with ``u = -sum_j mu_j F_j x``:
+   Tuan-relaxed disk conditions (poles of every vertex pair ``A_i - B_i F_j`` in the blend inside
+   ``|z - c| < r``) and ``|u| <= u_max`` on the invariant ellipsoid that holds the operating region.
+2. FTC gains ``G_j`` of the tracking-error loop, eq. (33): the same problem on the tracking region.
+   ``S_j`` solves ``B_i S_j = E_i``; with the fault at the actuator input ``E_i = B_i``, so ``S_j = 1``.
+3. PI observer gains ``K_i, L_i`` of eq. (30) from the augmented state ``[x; f]`` with
+   ``A_ai = [[Ad_i, Bd_i], [0, 1]]``, ``C_a = [C, 0]`` and a full Lyapunov matrix ``P``.
+
+Each problem is normalised (for the state feedbacks, the ellipsoid that must hold the region and
+the input bound fix the scale of ``X``; for the observer ``I <= P <= kappa I``) and maximises a
+margin: the state feedbacks the decay rate (the smallest disk radius, by bisection), then the
+smallest eigenvalue margin ``eps`` of their LMIs at a slightly backed-off radius; the observer
+``eps`` in its disk. After solving, every LMI is rebuilt from the returned numbers with numpy and checked with
+``eigvalsh``; the vertex loops are checked for spectral radius < 1.
+
+Why the whole FFTC error system (34)-(36) is then stable: its matrix is block triangular. The
+estimation errors ``(e_x, e_f)`` evolve on their own (eq. 31, certified by the observer's common
+``P``; the premises use the measured angle and the estimated speed, so this holds where the speed
+estimate has converged), and the tracking error ``e`` (eq. 33) is a certified loop (common ``X``)
+driven by ``-E e_f``. A stable system driven by a signal that decays geometrically decays too: the
+cascade of the two certified blocks is stable, with no need for one Lyapunov matrix for both,
+which is exactly where the paper's LMI (37) fails.
+
+``paper_lmi_37`` writes the paper's LMI literally. It cannot be feasible: its (3,3) block is 0 while
+its (1,3) block is ``-E_i``; a negative semidefinite matrix with a zero diagonal block has zero
+off-diagonal blocks in that row and column, so no data with ``E_i != 0`` satisfies it.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import cvxpy as cp
+import numpy as np
+from etv_hil.ecu.model import lmi
+from etv_hil.ecu.model.lmi import C_AUGMENTED, ObserverCertificate, StateFeedbackCertificate, augmented
+from etv_hil.ecu.model.throttle import ThrottleModel
+from etv_hil.ecu.model.ts_model import RULES, DiscreteTSModel, TSModel, paper_table2_seed, paper_vertices
+
+SOLVER = cp.CLARABEL
+MIN_MARGIN = 1e-7
+BISECTION_STEPS = 14
+LOOSEST_RADIUS = 0.9999
+LOOSEST_DECAY_PER_S = 0.01
+HARDEST_DECAY_PER_S = 2000.0
+OBSERVER_CONDITION_BOUND = 1e4
+
+
+class DesignError(RuntimeError):
+    """A synthesis problem the solver could not solve; the message names it and the status."""
+
+
+@dataclass(frozen=True)
+class DesignSettings:
+    period_s: float = 0.001
+    observer_center: float = 0.5
+    observer_radius: float = 0.48
+    """Observer poles in ``|z - 0.5| < 0.48``: decay >= 20 1/s (faster than the loops it serves), and
+    kept away from 0 so that the gains do not turn the 1-count TPS noise into volts of fault
+    estimate (a disk at 0 of radius 0.95 gives 5x the fault gain and 5x the noise, measured)."""
+    speed_limit_rad_s: float = 80.0
+    """Speed bound of the T-S region (the paper's 80 rad/s)."""
+    reference_angle_rad: float = 0.25
+    reference_speed_rad_s: float = 40.0
+    """Largest error of the nominal reference model, eq. (25) + PDC, held without saturation.
+
+    Over the full travel the 12 V bound certifies only about 2 1/s of decay (``full_travel`` in the
+    report): large target steps are to be shaped into this region by the ECU instead."""
+    tracking_angle_rad: float = 0.2
+    tracking_speed_rad_s: float = 20.0
+    """Largest tracking error ``x - x_f`` the FTC loop, eq. (33), must handle without saturating."""
+
+
+@dataclass
+class StateFeedbackDesign:
+    """Gains ``F_j`` (1 x 2 each, volts per state) of one PDC problem, with their certificate."""
+
+    name: str
+    gains: list[np.ndarray]
+    lyapunov_x: np.ndarray
+    """``X = P^-1`` in physical units."""
+    region: float
+    """Discrete: the certified disk radius (poles in ``|z| < region``); continuous: the decay rate
+    ``alpha`` in 1/s (poles left of ``-alpha``)."""
+    continuous: bool
+    period_s: float
+    u_max_v: float
+    region_points: list[np.ndarray]
+    margin: float
+    solve_time_s: float
+    certificate: StateFeedbackCertificate
+
+    @property
+    def decay_rate_per_s(self) -> float:
+        return self.region if self.continuous else -math.log(self.region) / self.period_s
+
+
+@dataclass
+class ObserverDesign:
+    gains: list[np.ndarray]
+    """``[K_i; L_i]``: 3 x 1 per rule, the state rows then the fault row."""
+    lyapunov_p: np.ndarray
+    center: float
+    radius: float
+    margin: float
+    solve_time_s: float
+    certificate: ObserverCertificate
+
+
+def _region_points(angle_rad: float, speed_rad_s: float) -> list[np.ndarray]:
+    """Vertices of the diamond ``|angle| / angle_rad + |speed| / speed_rad_s <= 1``."""
+    return [
+        np.array([angle_rad, 0.0]),
+        np.array([-angle_rad, 0.0]),
+        np.array([0.0, speed_rad_s]),
+        np.array([0.0, -speed_rad_s]),
+    ]
+
+
+def _bisect(solve_at: Callable[[float], float], feasible_end: float, hard_end: float, name: str) -> float:
+    """The value closest to ``hard_end`` at which ``solve_at`` still returns a positive margin."""
+    if solve_at(feasible_end) <= MIN_MARGIN:
+        raise DesignError(f"{name}: infeasible even for the loosest region ({feasible_end:g})")
+    good, bad = feasible_end, hard_end
+    for _ in range(BISECTION_STEPS):
+        middle = 0.5 * (good + bad)
+        if solve_at(middle) > MIN_MARGIN:
+            good = middle
+        else:
+            bad = middle
+    return good
+
+
+def synthesize_state_feedback(
+    name: str,
+    a: list[np.ndarray],
+    b: list[np.ndarray],
+    u_max_v: float,
+    region_points: list[np.ndarray],
+    scale: np.ndarray,
+    period_s: float,
+    continuous: bool = False,
+    backoff: float = 0.1,
+) -> StateFeedbackDesign:
+    """The fastest certifiable PDC: bisect the decay, then back off and maximise the margin.
+
+    Discrete: the disk ``|z| < r`` with the smallest feasible ``r`` (the largest decay rate the input
+    bound allows); continuous: the largest decay rate ``alpha``. The design is then solved
+    ``backoff`` of the way back towards the loosest region, maximising the LMI margin there, so the
+    certificate has room to spare. Solved in coordinates scaled by ``scale``.
+    """
+    build = lmi.continuous_pdc_conditions if continuous else lmi.discrete_pdc_conditions
+    t = np.diag(scale)
+    t_inv = np.diag(1.0 / scale)
+    a_s = [t_inv @ ai @ t for ai in a]
+    b_s = [t_inv @ bi for bi in b]
+    x = cp.Variable((2, 2), symmetric=True)
+    m = [cp.Variable((1, 2)) for _ in range(RULES)]
+    eps = cp.Variable()
+    region = cp.Parameter(nonneg=True)
+    # No X <= I here: the ellipsoid must hold the region and the input bound caps M X^-1 M^T, which
+    # fixes the scale of X; a fixed shape (X ~ I) would forbid the Lyapunov functions stiff vertices need.
+    constraints = [eps <= 1.0]
+    for _, condition in build(a_s, b_s, x, m, region, cp.bmat):
+        constraints.append(lmi.symmetric(condition) >> eps * np.eye(condition.shape[0]))
+    for point in region_points:
+        constraints.append(lmi.symmetric(lmi.ellipsoid_contains(x, t_inv @ point, cp.bmat)) >> 0)
+    for mi in m:
+        constraints.append(lmi.symmetric(lmi.input_bound(x, mi, u_max_v, cp.bmat)) >> 0)
+    problem = cp.Problem(cp.Maximize(eps), constraints)
+    started = time.perf_counter()
+
+    def margin_at(value: float) -> float:
+        region.value = value
+        try:
+            problem.solve(solver=SOLVER)
+        except cp.error.SolverError:
+            return -np.inf
+        return float(eps.value) if problem.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) else -np.inf
+
+    loosest, hardest = (LOOSEST_DECAY_PER_S, HARDEST_DECAY_PER_S) if continuous else (LOOSEST_RADIUS, 0.0)
+    tightest = _bisect(margin_at, loosest, hardest, name)
+    chosen = tightest + backoff * (loosest - tightest)
+    margin = margin_at(chosen)
+    if margin <= MIN_MARGIN:
+        raise DesignError(f"{name}: no margin at the backed-off region {chosen:g}")
+    gains = [mi.value @ np.linalg.inv(x.value) @ t_inv for mi in m]
+    lyapunov_x = t @ x.value @ t
+    return StateFeedbackDesign(
+        name=name,
+        gains=gains,
+        lyapunov_x=lyapunov_x,
+        region=chosen,
+        continuous=continuous,
+        period_s=period_s,
+        u_max_v=u_max_v,
+        region_points=region_points,
+        margin=margin,
+        solve_time_s=time.perf_counter() - started,
+        certificate=lmi.state_feedback_certificate(
+            a, b, gains, lyapunov_x, chosen, continuous, u_max_v, region_points
+        ),
+    )
+
+
+def synthesize_observer(
+    a: list[np.ndarray], b: list[np.ndarray], center: float, radius: float, scale: np.ndarray
+) -> ObserverDesign:
+    """PI observer gains from the augmented rules with a full ``P``, maximising the disk margin."""
+    t = np.diag(scale)
+    t_inv = np.diag(1.0 / scale)
+    a_aug = [t_inv @ augmented(ai, bi) @ t for ai, bi in zip(a, b, strict=True)]
+    c_aug = C_AUGMENTED @ t
+    p = cp.Variable((3, 3), symmetric=True)
+    w = [cp.Variable((3, 1)) for _ in range(RULES)]
+    eps = cp.Variable()
+    constraints = [p >> np.eye(3), p << OBSERVER_CONDITION_BOUND * np.eye(3)]
+    for ai, wi in zip(a_aug, w, strict=True):
+        condition = lmi.observer_disk(p, ai, wi, c_aug, center, radius, cp.bmat)
+        constraints.append(lmi.symmetric(condition) >> eps * np.eye(6))
+    problem = cp.Problem(cp.Maximize(eps), constraints)
+    started = time.perf_counter()
+    try:
+        problem.solve(solver=SOLVER)
+    except cp.error.SolverError as exc:
+        raise DesignError(f"observer: solver failed: {exc}") from None
+    if problem.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or eps.value <= MIN_MARGIN:
+        raise DesignError(f"observer: solver status {problem.status}, margin {eps.value}")
+    # Scaled gains L_s = P_s^-1 W_s act on the scaled output error; in physical units L = T L_s.
+    gains = [t @ np.linalg.solve(p.value, wi.value) for wi in w]
+    lyapunov_p = t_inv @ p.value @ t_inv
+    return ObserverDesign(
+        gains=gains,
+        lyapunov_p=lyapunov_p,
+        center=center,
+        radius=radius,
+        margin=float(eps.value),
+        solve_time_s=time.perf_counter() - started,
+        certificate=lmi.observer_certificate(a, b, gains, lyapunov_p, center, radius),
+    )
+
+
+def paper_lmi_37(vertices: list[np.ndarray], b: np.ndarray, margin: float = 1e-6) -> dict[str, object]:
+    """The paper's Theorem, LMI (37), for all 16 (i, j) pairs, exactly as printed (continuous time).
+
+    Variables: X, P2 symmetric positive definite (P3 = I), H1_i, H2_i, G_j; E_i = B_i, C_i = [1 0].
+    """
+    c = np.array([[1.0, 0.0]])
+    e = b
+    x = cp.Variable((2, 2), symmetric=True)
+    p2 = cp.Variable((2, 2), symmetric=True)
+    h1 = [cp.Variable((2, 1)) for _ in range(RULES)]
+    h2 = [cp.Variable((1, 1)) for _ in range(RULES)]
+    g = [cp.Variable((1, 2)) for _ in range(RULES)]
+    z21, z22, z12 = np.zeros((2, 1)), np.zeros((2, 2)), np.zeros((1, 2))
+    constraints = [x >> margin * np.eye(2), p2 >> margin * np.eye(2)]
+    for i, ai in enumerate(vertices):
+        for j in range(RULES):
+            bg = -b @ g[j]
+            matrix = cp.bmat(
+                [
+                    [ai @ x + x @ ai.T, z22, -e, bg, x],
+                    [z22, ai.T @ p2 - c.T @ h1[i].T + p2 @ ai - h1[i] @ c, -c.T @ h2[i].T - p2 @ e, z22, z22],
+                    [-e.T, -e.T @ p2 - h2[i] @ c, np.zeros((1, 1)), z12, z12],
+                    [bg.T, z22, z21, -np.eye(2), z22],
+                    [x, z22, z21, z22, -np.eye(2)],
+                ]
+            )
+            constraints.append(lmi.symmetric(matrix) << 0)
+    problem = cp.Problem(cp.Minimize(0), constraints)
+    started = time.perf_counter()
+    try:
+        problem.solve(solver=SOLVER)
+        status = str(problem.status)
+    except cp.error.SolverError:
+        status = "solver_error"
+    return {
+        "status": status,
+        "solve_time_s": time.perf_counter() - started,
+        "reason": (
+            "block (3,3) of LMI (37) is 0 while block (1,3) is -E_i with max |E_i| = "
+            f"{float(np.max(np.abs(e))):.4g}: a negative semidefinite matrix with a zero diagonal block "
+            "must have zero off-diagonal blocks in that row, so (37) has no solution whenever E_i != 0"
+        ),
+    }
+
+
+@dataclass
+class Design:
+    throttle: ThrottleModel
+    designed_for: str
+    model: TSModel
+    discrete: DiscreteTSModel
+    settings: DesignSettings
+    controller: StateFeedbackDesign
+    tracking: StateFeedbackDesign
+    observer: ObserverDesign
+    continuous: StateFeedbackDesign
+    full_travel: StateFeedbackDesign
+    paper_lmi: dict[str, object]
+    paper_form_corrected_model: dict[str, object]
+    solve_time_s: float
+
+
+def design_fftc(
+    throttle: ThrottleModel, settings: DesignSettings | None = None, designed_for: str = ""
+) -> Design:
+    """The whole FFTC design for the ECU's model of one throttle (see the module docstring)."""
+    settings = settings or DesignSettings()
+    started = time.perf_counter()
+    model = TSModel.from_parameters(throttle, settings.speed_limit_rad_s)
+    discrete = DiscreteTSModel.from_model(model, settings.period_s)
+    a, b = list(discrete.A), list(discrete.B)
+    u_max = throttle.supply_voltage_v
+    period = settings.period_s
+    scale = np.array([np.pi / 2, settings.speed_limit_rad_s])
+    reference = _region_points(settings.reference_angle_rad, settings.reference_speed_rad_s)
+    controller = synthesize_state_feedback("nominal PDC F_i", a, b, u_max, reference, scale, period)
+    tracking = synthesize_state_feedback(
+        "FTC tracking G_j",
+        a,
+        b,
+        u_max,
+        _region_points(settings.tracking_angle_rad, settings.tracking_speed_rad_s),
+        np.array([settings.tracking_angle_rad, settings.tracking_speed_rad_s]),
+        period,
+    )
+    observer = synthesize_observer(
+        a,
+        b,
+        settings.observer_center,
+        settings.observer_radius,
+        np.array([np.pi / 2, settings.speed_limit_rad_s, u_max]),
+    )
+    continuous = synthesize_state_feedback(
+        "continuous PDC F_i",
+        model.vertices(),
+        [model.B] * RULES,
+        u_max,
+        reference,
+        scale,
+        period,
+        continuous=True,
+    )
+    travel = model.angle_range_rad[1] - model.angle_range_rad[0]
+    full_travel = synthesize_state_feedback(
+        "full-travel PDC", a, b, u_max, _region_points(travel, settings.speed_limit_rad_s), scale, period
+    )
+    paper_a, paper_b = paper_vertices(paper_table2_seed())
+    return Design(
+        throttle=throttle,
+        designed_for=designed_for,
+        model=model,
+        discrete=discrete,
+        settings=settings,
+        controller=controller,
+        tracking=tracking,
+        observer=observer,
+        continuous=continuous,
+        full_travel=full_travel,
+        paper_lmi=paper_lmi_37(paper_a, paper_b),
+        paper_form_corrected_model=paper_lmi_37(model.vertices(), model.B),
+        solve_time_s=time.perf_counter() - started,
+    )

@@ -1,0 +1,167 @@
+"""The paper's experiment: the fixed-point FFTC on the paper's scenario, its baselines, the comparison.
+
+``run_experiment`` runs the FFTC in fixed point (across processes, as ``etv-hil demo`` does, or in
+one process), the same scenario with the float FFTC, the PDC without fault compensation and the
+PID (in one process on the virtual bus: lockstep gives the same signals there, as a test shows),
+replays the fixed-point run's recorded inputs through both arithmetics, and writes the paper's
+Figures 2-7, ``comparison.md`` and the extra keys of ``metrics.json``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from etv_hil.ecu.application import EcuInputs, PositionSample, build_control_task
+from etv_hil.ecu.calibration import EcuCalibration
+from etv_hil.tools.analysis.paper_figures import write_paper_figures
+from etv_hil.tools.design.store import scenario_calibration
+from etv_hil.tools.runs.folder import Progress, RunResult
+from etv_hil.tools.runs.in_process import run_in_process
+from etv_hil.tools.runs.processes import run_processes
+from etv_hil.tools.testbench.scenario import Scenario
+
+BASELINES = (("fftc", "float"), ("pdc", "fixed"), ("pid", "float"))
+
+
+@dataclass
+class ExperimentResult:
+    folder: Path
+    main: RunResult
+    baselines: dict[str, RunResult]
+    comparison: list[dict[str, object]]
+    fixed_vs_float_max_duty_diff_pct: float
+
+
+def replay_duty_difference_pct(
+    table: dict[str, np.ndarray], calibration: EcuCalibration, controller: str
+) -> float:
+    """Largest duty difference between the fixed-point and float laws fed the same recorded inputs
+    (the TPS counts, current and supply of every step, and the target the ECU tracked)."""
+    tasks = [build_control_task(calibration, controller, arith) for arith in ("fixed", "float")]
+    worst = 0.0
+    columns = [
+        table[name]
+        for name in ("tps1_counts", "tps2_counts", "measured_current_a", "supply_voltage_v", "target_rad")
+    ]
+    for tps1, tps2, current, supply, target in zip(*columns, strict=True):
+        if not np.isfinite(tps1) or not np.isfinite(target):
+            continue
+        inputs = EcuInputs(
+            PositionSample(int(tps1), int(tps2), float(current), float(supply)), False, float(target), False
+        )
+        fixed, reference = (task.step(inputs).duty_pct for task in tasks)
+        worst = max(worst, abs(fixed - reference))
+    return worst
+
+
+def _label(controller: str, arith: str) -> str:
+    return "PID" if controller == "pid" else f"{controller.upper()} ({arith})"
+
+
+def comparison_row(label: str, metrics: dict[str, object]) -> dict[str, object]:
+    steps = metrics["steps"]
+    full = [s for s in steps if abs(s["to_rad"] - s["from_rad"]) > 1.0]  # type: ignore[index, operator]
+    ratios = [s["t90_vs_bang_bang"] for s in full if s.get("t90_vs_bang_bang")]  # type: ignore[union-attr]
+    steady = [s["steady_state_error_rad"] for s in steps if s["steady_state_error_rad"] is not None]  # type: ignore[index]
+    return {
+        "controller": label,
+        "t90_mean_s": float(np.mean([s["t90_s"] for s in full if s["t90_s"]])) if full else None,  # type: ignore[index]
+        "t90_vs_bang_bang_max": max(ratios) if ratios else None,
+        "overshoot_max_deg": math.degrees(max(s["overshoot_rad"] for s in steps)) if steps else None,  # type: ignore[index]
+        "steady_state_error_max_deg": math.degrees(max(steady)) if steady else None,
+        "rms_error_during_faults_hold_deg": _degrees(metrics.get("rms_error_during_faults_hold_rad")),
+        "rms_error_during_faults_deg": _degrees(metrics.get("rms_error_during_faults_rad")),
+        "fault_estimate_error_v_max": metrics.get("fault_estimate_error_v_max"),
+        "detection_delay_s": metrics.get("detection_delay_s"),
+        "false_detections": metrics.get("false_detections"),
+    }
+
+
+def _degrees(value: object) -> float | None:
+    return None if value is None else math.degrees(float(value))  # type: ignore[arg-type]
+
+
+def _cell(value: object) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, list):
+        return ", ".join(_cell(v) for v in value) or "-"
+    if isinstance(value, float):
+        return f"{value:.3g}"
+    return str(value)
+
+
+COMPARISON_HEADERS = {
+    "controller": "controller",
+    "t90_mean_s": "t90 [s]",
+    "t90_vs_bang_bang_max": "t90 / bang-bang (worst)",
+    "overshoot_max_deg": "overshoot [deg]",
+    "steady_state_error_max_deg": "steady-state error [deg]",
+    "rms_error_during_faults_hold_deg": "RMS error, faults, holds [deg]",
+    "rms_error_during_faults_deg": "RMS error, fault windows [deg]",
+    "fault_estimate_error_v_max": "fault estimate error [V]",
+    "detection_delay_s": "detection delay [s]",
+    "false_detections": "false detections",
+}
+
+
+def comparison_markdown(rows: list[dict[str, object]]) -> str:
+    lines = ["| " + " | ".join(COMPARISON_HEADERS.values()) + " |", "|" + "---|" * len(COMPARISON_HEADERS)]
+    for row in rows:
+        lines.append("| " + " | ".join(_cell(row[key]) for key in COMPARISON_HEADERS) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def run_experiment(
+    scenario: Scenario,
+    out: Path,
+    mode: str = "lockstep",
+    in_process: bool = False,
+    progress: Progress | None = None,
+    log: Callable[[str], None] = print,
+    calibration_path: Path | None = None,
+) -> ExperimentResult:
+    calibration_path, calibration = scenario_calibration(scenario, calibration_path, log)
+    if in_process:
+        main = run_in_process(scenario, out, "fftc", progress, arith="fixed", calibration=calibration)
+    else:
+        main = run_processes(
+            scenario, mode, out, "fftc", progress, arith="fixed", calibration_path=calibration_path
+        )
+    baselines: dict[str, RunResult] = {}
+    for controller, arith in BASELINES:
+        log(f"baseline {_label(controller, arith)} (in one process, lockstep) ...")
+        baselines[_label(controller, arith)] = run_in_process(
+            scenario,
+            out / "baselines" / f"{controller}-{arith}",
+            controller,
+            None,
+            figures=False,
+            arith=arith,
+            calibration=calibration,
+        )
+    log("replaying the recorded inputs through the fixed-point and float laws ...")
+    difference = replay_duty_difference_pct(main.table, calibration, "fftc")
+    rows = [comparison_row(_label("fftc", "fixed"), main.metrics)]
+    rows += [comparison_row(label, run.metrics) for label, run in baselines.items()]
+    (out / "comparison.md").write_text(
+        f"# {scenario.name}: FFTC against its baselines\n\nSame scenario, same plant, same seed; "
+        f"fixed vs float duty on the same recorded inputs: {difference:.3f} % at most.\n\n"
+        + comparison_markdown(rows)
+    )
+    write_paper_figures(
+        main.table,
+        calibration.fftc.model,
+        out / "figures",
+        "FFTC, fixed point",
+    )
+    main.metrics["fixed_vs_float_max_duty_diff_pct"] = difference
+    main.metrics["comparison"] = rows
+    (out / "metrics.json").write_text(json.dumps(main.metrics, indent=2) + "\n")
+    return ExperimentResult(out, main, baselines, rows, difference)

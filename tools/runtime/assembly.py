@@ -1,0 +1,103 @@
+"""Putting the nodes together, and running one node as a process on any bus.
+
+The plant is built from a scenario (what the throttle is); the ECU from its calibration alone (which
+calibration it runs), as a real ECU is flashed with a data set and knows nothing of the part.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import signal
+import sys
+import threading
+from typing import TextIO
+
+import can
+from etv_hil.ecu.application import build_control_task
+from etv_hil.ecu.calibration import EcuCalibration
+from etv_hil.ecu.node import EcuNode
+from etv_hil.plant_emulator.emulator import ThrottleEmulator
+from etv_hil.plant_emulator.node import PlantNode
+from etv_hil.tools.runtime.bus import BusOpenError, BusSettings, open_bus
+from etv_hil.tools.runtime.schedulers import SchedulerStatistics, run_locked, run_lockstep, run_realtime
+from etv_hil.tools.runtime.timing import CpuMeter
+from etv_hil.tools.testbench.scenario import Scenario
+
+MODES = ("lockstep", "realtime")
+
+
+def build_plant(scenario: Scenario) -> PlantNode:
+    emulator = ThrottleEmulator(
+        scenario.plant_parameters(),
+        scenario.control_period_s,
+        friction=scenario.friction,  # type: ignore[arg-type]
+        substep_rate_hz=scenario.substep_rate_hz,
+        initial_angle_rad=scenario.initial_angle_rad,
+        seed=scenario.seed,
+        tps_noise_counts=scenario.tps_noise_counts,
+        current_noise_a=scenario.current_noise_a,
+        schedule=list(scenario.faults),
+    )
+    return PlantNode(emulator)
+
+
+def build_ecu(
+    calibration: EcuCalibration, controller: str, arith: str = "fixed", wait_for_setpoint: bool = True
+) -> EcuNode:
+    """The ECU running ``controller`` on ``calibration``; it knows nothing of the plant it drives."""
+    return EcuNode(build_control_task(calibration, controller, arith), wait_for_setpoint)
+
+
+def node_statistics(node: EcuNode | PlantNode, scheduler: SchedulerStatistics) -> dict[str, object]:
+    return scheduler.to_json() | node.statistics()
+
+
+def serve(
+    name: str,
+    node: EcuNode | PlantNode,
+    settings: BusSettings,
+    mode: str,
+    period_s: float,
+    announce: bool,
+    out: TextIO = sys.stdout,
+    locked: bool = False,
+) -> dict[str, object]:
+    """Run one node until SIGINT/SIGTERM; with ``announce``, JSON ready/stopped lines go to ``out``."""
+    stop = threading.Event()
+
+    def request_stop(signum: int, _frame: object) -> None:
+        stop.set()
+
+    previous = {s: signal.signal(s, request_stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    bus = open_bus(settings)
+    cpu = CpuMeter()
+    try:
+        if announce:
+            print(
+                json.dumps({"event": "ready", "node": name, "channel": bus.channel_info}),
+                file=out,
+                flush=True,
+            )
+        else:
+            print(
+                f"etv-hil {name}: {mode} on {bus.channel_info}; Ctrl-C to stop", file=sys.stderr, flush=True
+            )
+        try:
+            if mode == "lockstep":
+                scheduler = run_lockstep(bus, node, stop)
+            elif locked:
+                scheduler = run_locked(bus, node, period_s, stop)
+            else:
+                scheduler = run_realtime(bus, node, period_s, stop)
+        except (can.CanError, OSError) as exc:
+            raise BusOpenError(f"{name}: lost the CAN bus ({bus.channel_info}): {exc}") from None
+    finally:
+        with contextlib.suppress(can.CanError, OSError):
+            bus.shutdown()
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+    statistics = node_statistics(node, scheduler) | cpu.summary()
+    if announce:
+        print(json.dumps({"event": "stopped", "node": name, "statistics": statistics}), file=out, flush=True)
+    return statistics

@@ -1,0 +1,103 @@
+"""Opening a CAN bus the way python-can users expect, with the loopback hub as the fallback.
+
+Every node takes python-can's standard arguments: ``--interface``, ``--channel``, ``--bitrate`` and a
+python-can configuration file or context (``~/can.conf``, ``CAN_INTERFACE``/``CAN_CHANNEL``/
+``CAN_BITRATE`` environment variables). Only when none of them names an interface does a node
+connect to the embedded loopback hub (``etv-hil hub``, python-can interface ``etvhub``) on
+``127.0.0.1:54701``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import socket
+from dataclasses import dataclass
+
+import can
+from etv_hil.tools.runtime.transports import DEFAULT_HUB_CHANNEL
+
+
+class BusOpenError(RuntimeError):
+    """A bus that cannot be opened; the message names the interface and channel."""
+
+
+@dataclass(frozen=True)
+class BusSettings:
+    interface: str | None = None
+    channel: str | None = None
+    bitrate: int | None = None
+    config_file: str | None = None
+    context: str | None = None
+
+    def describe(self) -> str:
+        return f"interface={self.interface or '(config)'} channel={self.channel or '(config)'}"
+
+
+def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_argument_group("CAN bus (python-can)")
+    group.add_argument(
+        "--interface",
+        "-i",
+        help="python-can interface: socketcan, pcan, kvaser, vector, slcan, virtual, remote ...",
+    )
+    group.add_argument(
+        "--channel", "-c", help="channel: vcan0, PCAN_USBBUS1, /dev/ttyACM0@115200, ws://host:port/ ..."
+    )
+    group.add_argument("--bitrate", "-b", type=int, help="bit rate in bit/s, e.g. 500000")
+    group.add_argument("--bus-config", dest="bus_config", help="python-can configuration file")
+    group.add_argument(
+        "--bus-context", dest="bus_context", help="section of the python-can configuration file"
+    )
+
+
+def settings_from_args(args: argparse.Namespace) -> BusSettings:
+    return BusSettings(args.interface, args.channel, args.bitrate, args.bus_config, args.bus_context)
+
+
+def resolve_config(settings: BusSettings) -> dict[str, object]:
+    """Merge explicit settings with python-can's config files and environment; default to the hub."""
+    explicit = {
+        key: value
+        for key, value in (
+            ("interface", settings.interface),
+            ("channel", settings.channel),
+            ("bitrate", settings.bitrate),
+        )
+        if value is not None
+    }
+    try:
+        return dict(
+            can.util.load_config(path=settings.config_file, config=explicit, context=settings.context)
+        )
+    except can.exceptions.CanInterfaceNotImplementedError as exc:
+        if "interface" in explicit or "None" not in str(exc):
+            raise BusOpenError(f"cannot open CAN bus {settings.describe()}: {exc}") from None
+    return {"interface": "etvhub", "channel": settings.channel or DEFAULT_HUB_CHANNEL} | (
+        {"bitrate": settings.bitrate} if settings.bitrate else {}
+    )
+
+
+def open_bus(settings: BusSettings | None = None, **overrides: object) -> can.BusABC:
+    """Open the bus the settings describe (``overrides`` win, e.g. ``receive_own_messages``)."""
+    settings = settings or BusSettings()
+    config = resolve_config(settings) | overrides
+    try:
+        bus = can.Bus(**config)
+    except Exception as exc:  # python-can backends raise anything from OSError to their own errors
+        hint = (
+            " (is a hub running? start one with `etv-hil hub`)"
+            if config.get("interface") in ("etvhub", "remote")
+            else ""
+        )
+        where = f"interface={config.get('interface')} channel={config.get('channel')}"
+        raise BusOpenError(f"cannot open CAN bus {where}: {exc}{hint}") from None
+    _disable_nagle(bus)
+    return bus
+
+
+def _disable_nagle(bus: can.BusABC) -> None:
+    """python-can-remote's client leaves Nagle's algorithm on: small frames then wait for the peer's
+    delayed ACK, stalling a 1 ms loop by up to 40 ms. Its server side already sets TCP_NODELAY."""
+    connection = getattr(bus, "socket", None)
+    if isinstance(connection, socket.socket) and connection.family in (socket.AF_INET, socket.AF_INET6):
+        connection.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)

@@ -1,0 +1,281 @@
+"""Schedulers shared by every node: lockstep (event driven, deterministic) and real time (periodic).
+
+A node (the ECU, the plant emulator, the test bench) is a small object that takes frames, says when
+its next control step may run, and returns the frames that step sends; the scheduler owns the bus
+and the clock, the node owns neither. The scheduler also measures the node's timing: from the frame
+that triggers a step (``on_frame`` says which) to the step's frames sent (``loop_latency``), and from
+those frames sent to the next trigger frame (``response_latency``: for the plant, its sensor frame to
+the ECU's command).
+
+* Lockstep: a node steps as soon as every frame due for that step has arrived (the plant on the
+  ECU's command, the ECU on the sensor frame and, on setpoint cycles, the setpoint). Simulated time
+  advances one control period per step, so runs are exactly repeatable and as fast as the bus.
+* Real time: a node steps every control period on its own clock, with whatever frames arrived.
+  A step that starts more than one period late is a deadline miss; the missed periods are skipped.
+  On a host without a real-time kernel (a shared VM) the process can be descheduled for tens of
+  milliseconds; the statistics count those misses, and the ECU's deadline monitoring reacts to a
+  peer that went quiet exactly as it would on a real bus.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import can
+from etv_hil.tools.runtime.timing import LatencyLog
+
+RECEIVE_POLL_S = 0.05
+"""Longest a scheduler blocks on the bus before it looks at its stop flag again."""
+
+
+class Node(Protocol):
+    step_index: int
+
+    def start(self) -> list[can.Message]:
+        """Frames to send before the first step."""
+        ...
+
+    def on_frame(self, frame: can.Message) -> bool:
+        """Take one frame; True if it is the trigger of the node's next step (its input frame)."""
+        ...
+
+    def ready(self) -> bool:
+        """Lockstep: every frame the next step needs has arrived."""
+        ...
+
+    def step(self) -> list[can.Message]:
+        """Run one control period; return the frames it sends."""
+        ...
+
+    def skip(self, periods: int) -> None:
+        """Real time: account for control periods that passed without a step (deadline misses)."""
+        ...
+
+    @property
+    def finished(self) -> bool: ...
+
+
+class DeadlockError(RuntimeError):
+    """Lockstep nodes are all waiting for frames nobody will send."""
+
+
+@dataclass
+class SchedulerStatistics:
+    steps: int = 0
+    deadline_misses: int = 0
+    max_lateness_s: float = 0.0
+    loop_latency: LatencyLog = field(default_factory=LatencyLog)
+    """Trigger frame received -> the step's frames sent."""
+    response_latency: LatencyLog = field(default_factory=LatencyLog)
+    """The step's frames sent -> the next trigger frame received."""
+
+    def to_json(self) -> dict[str, object]:
+        return {
+            "steps": self.steps,
+            "deadline_misses": self.deadline_misses,
+            "max_lateness_s": self.max_lateness_s,
+            "loop_latency": self.loop_latency.summary(),
+            "response_latency": self.response_latency.summary(),
+        }
+
+
+class _Timing:
+    """The latency bookkeeping of one node on one clock."""
+
+    def __init__(self, stats: SchedulerStatistics, clock: Callable[[], float]) -> None:
+        self.stats = stats
+        self.clock = clock
+        self.trigger_at: float | None = None
+        self.sent_at: float | None = None
+
+    def frame(self, node: Node, frame: can.Message) -> None:
+        if node.on_frame(frame) and self.trigger_at is None:
+            self.trigger_at = self.clock()
+            if self.sent_at is not None:
+                self.stats.response_latency.add(self.trigger_at - self.sent_at)
+                self.sent_at = None
+
+    def stepped(self) -> None:
+        self.sent_at = self.clock()
+        if self.trigger_at is not None:
+            self.stats.loop_latency.add(self.sent_at - self.trigger_at)
+            self.trigger_at = None
+
+
+def _send_all(bus: can.BusABC, frames: Iterable[can.Message]) -> None:
+    for frame in frames:
+        bus.send(frame)
+
+
+def run_lockstep(
+    bus: can.BusABC,
+    node: Node,
+    stop: threading.Event,
+    on_step: Callable[[Node], None] | None = None,
+    stall_timeout_s: float | None = None,
+) -> SchedulerStatistics:
+    """Step the node whenever its frames are in, until it is finished or ``stop`` is set.
+
+    With ``stall_timeout_s``, no frame for that long is a ``DeadlockError`` (a peer is gone).
+    """
+    stats = SchedulerStatistics()
+    timing = _Timing(stats, time.perf_counter)
+    _send_all(bus, node.start())
+    timing.stepped()
+    last_frame = time.monotonic()
+    while not stop.is_set() and not node.finished:
+        frame = bus.recv(timeout=RECEIVE_POLL_S)
+        if frame is None:
+            if stall_timeout_s is not None and time.monotonic() - last_frame > stall_timeout_s:
+                raise DeadlockError(
+                    f"lockstep stalled at step {node.step_index}: no frame for {stall_timeout_s:g} s"
+                )
+            continue
+        last_frame = time.monotonic()
+        timing.frame(node, frame)
+        while node.ready() and not node.finished:
+            _send_all(bus, node.step())
+            timing.stepped()
+            stats.steps += 1
+            if on_step is not None:
+                on_step(node)
+    return stats
+
+
+def run_lockstep_in_process(
+    pairs: Sequence[tuple[Node, can.BusABC]],
+    until: Callable[[], bool],
+    on_step: Callable[[Node], None] | None = None,
+) -> None:
+    """Run several lockstep nodes in one thread on in-process buses (python-can ``virtual``).
+
+    Frames sent on a virtual bus are queued at the others at once, so if a full round delivers no
+    frame and runs no step while ``until`` is still false, the nodes are deadlocked.
+    """
+    for node, bus in pairs:
+        _send_all(bus, node.start())
+    while not until():
+        progressed = False
+        for node, bus in pairs:
+            while (frame := bus.recv(timeout=0)) is not None:
+                node.on_frame(frame)
+                progressed = True
+            while node.ready() and not node.finished:
+                _send_all(bus, node.step())
+                progressed = True
+                if on_step is not None:
+                    on_step(node)
+        if not progressed:
+            raise DeadlockError(
+                "lockstep nodes are all waiting: " + ", ".join(type(n).__name__ for n, _ in pairs)
+            )
+
+
+class PeriodicTimer:
+    """Deadlines every ``period_s`` on a monotonic clock (injectable for tests)."""
+
+    def __init__(self, period_s: float, clock: Callable[[], float] = time.perf_counter) -> None:
+        self.period_s = period_s
+        self.clock = clock
+        self.deadline = clock() + period_s
+
+    def remaining_s(self) -> float:
+        return self.deadline - self.clock()
+
+    def next_period(self) -> tuple[float, int]:
+        """Move to the next deadline; return the lateness of this step and the periods it missed."""
+        lateness = self.clock() - self.deadline
+        missed = int(lateness // self.period_s) if lateness >= self.period_s else 0
+        self.deadline += self.period_s * (1 + missed)
+        return max(lateness, 0.0), missed
+
+
+def run_realtime(
+    bus: can.BusABC,
+    node: Node,
+    period_s: float,
+    stop: threading.Event,
+    on_step: Callable[[Node], None] | None = None,
+    clock: Callable[[], float] = time.perf_counter,
+) -> SchedulerStatistics:
+    """Step the node every control period, receiving frames in between, until ``stop`` is set."""
+    stats = SchedulerStatistics()
+    timing = _Timing(stats, clock)
+    timer = PeriodicTimer(period_s, clock)
+    _send_all(bus, node.start())
+    timing.stepped()
+    while not stop.is_set() and not node.finished:
+        while (remaining := timer.remaining_s()) > 0:
+            frame = bus.recv(timeout=min(remaining, RECEIVE_POLL_S))
+            if frame is not None:
+                timing.frame(node, frame)
+        # Like a COM main function, take every frame already received before the task runs: after
+        # a late wake-up the peer's frames are waiting, and are not missing.
+        while (frame := bus.recv(timeout=0)) is not None:
+            timing.frame(node, frame)
+        lateness, missed = timer.next_period()
+        stats.deadline_misses += missed
+        stats.max_lateness_s = max(stats.max_lateness_s, lateness)
+        if missed:
+            node.skip(missed)
+        _send_all(bus, node.step())
+        timing.stepped()
+        stats.steps += 1
+        if on_step is not None:
+            on_step(node)
+    return stats
+
+
+WATCHDOG_PERIODS = 1.5
+"""A node locked to its input frames steps on its own clock when none came for this long."""
+
+
+def run_locked(
+    bus: can.BusABC,
+    node: Node,
+    period_s: float,
+    stop: threading.Event,
+    on_step: Callable[[Node], None] | None = None,
+    clock: Callable[[], float] = time.perf_counter,
+) -> SchedulerStatistics:
+    """Real time locked to the input frames, as rusEFI's throttle loop is locked to its ADC: the
+    node steps as soon as ``node.ready()`` (its sensor frame is in), and on its own clock only when
+    no frame came for ``WATCHDOG_PERIODS`` periods, so that its deadline monitoring still runs when
+    the producer goes silent. A step that starts more than a period after its frame is a deadline
+    miss; the periods elapsed without a step are accounted to the node (``skip``)."""
+    stats = SchedulerStatistics()
+    timing = _Timing(stats, clock)
+    _send_all(bus, node.start())
+    timing.stepped()
+    last_step = clock()
+    frame_arrival: float | None = None
+    while not stop.is_set() and not node.finished:
+        watchdog = last_step + WATCHDOG_PERIODS * period_s
+        frame = bus.recv(timeout=min(max(watchdog - clock(), 0.0), RECEIVE_POLL_S))
+        if frame is not None:
+            timing.frame(node, frame)
+            if frame_arrival is None and node.ready():
+                frame_arrival = clock()
+        now = clock()
+        if frame_arrival is None and now < watchdog:
+            continue
+        while (pending := bus.recv(timeout=0)) is not None:
+            timing.frame(node, pending)
+        elapsed_periods = int((now - last_step) / period_s + 0.5)
+        if elapsed_periods > 1:
+            node.skip(elapsed_periods - 1)
+        if frame_arrival is not None:
+            lateness = now - frame_arrival
+            stats.max_lateness_s = max(stats.max_lateness_s, lateness)
+            stats.deadline_misses += int(lateness // period_s)
+        _send_all(bus, node.step())
+        timing.stepped()
+        stats.steps += 1
+        last_step, frame_arrival = now, None
+        if on_step is not None:
+            on_step(node)
+    return stats

@@ -1,0 +1,15 @@
+"""The embedded hubs that carry CAN frames between processes on one machine.
+
+* ``etvhub``: this package's lean loopback relay and its python-can interface ``etvhub``;
+* ``remote``: python-can-remote's websocket server, for tools that speak it;
+* ``server``: the background-thread server both run in.
+
+Both bind the loopback address by default.
+"""
+
+LOOPBACK_HOST = "127.0.0.1"
+DEFAULT_HUB_PORT = 54701
+DEFAULT_HUB_CHANNEL = f"{LOOPBACK_HOST}:{DEFAULT_HUB_PORT}"
+"""Where a node looks for the embedded hub (``etv-hil hub``, interface ``etvhub``) by default."""
+REMOTE_VIRTUAL_CHANNEL = "etv-hil"
+"""The python-can virtual channel behind python-can-remote's server."""

@@ -1,0 +1,99 @@
+"""The test bench node: sends the scenario's setpoints, diagnostic and fault frames; records the bus.
+
+In lockstep it steps on each ``TB_Truth`` frame (one per plant period) and sends the setpoint on
+the setpoint's DBC cycle, which is exactly when the ECU waits for it. In real time it steps on its
+own clock. It is finished when the scenario's steps are done and, in lockstep, the ECU's frames of
+the last step have been recorded.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import can
+from etv_hil.dbc import choice_names, steps_per_transmission
+from etv_hil.dbc.com import Com
+from etv_hil.tools.testbench.recorder import Recorder
+
+NODE_NAME = "TestBench"
+
+
+class TestBench:
+    __test__ = False  # not a pytest test class
+
+    def __init__(
+        self,
+        reference: Callable[[float], float],
+        period_s: float,
+        total_steps: int,
+        blf_path: Path | None = None,
+        lockstep: bool = True,
+        com: Com | None = None,
+    ) -> None:
+        self.com = com or Com(NODE_NAME, period_s)
+        self.reference = reference
+        self.period_s = period_s
+        self.total_steps = total_steps
+        self.lockstep = lockstep
+        self.recorder = Recorder(self.com, blf_path)
+        self.step_index = 0
+        setpoint = self.com.database.get_message_by_name("Bench_Setpoint")
+        self._setpoint_every = steps_per_transmission(setpoint, period_s)
+        self._target_limits = (
+            setpoint.get_signal_by_name("TargetAngle").minimum,
+            setpoint.get_signal_by_name("TargetAngle").maximum,
+        )
+
+    @property
+    def finished(self) -> bool:
+        if self.step_index < self.total_steps:
+            return False
+        return not self.lockstep or self.recorder.count("ECU_Command") >= self.total_steps
+
+    def start(self) -> list[can.Message]:
+        return []
+
+    def on_frame(self, frame: can.Message) -> bool:
+        self.recorder.log_frame(frame)
+        name = self.com.receive(frame, self.step_index)
+        if name is not None:
+            signals = self.com.rx[name].signals
+            assert signals is not None
+            self.recorder.add(name, frame.timestamp, signals)
+        return name == "TB_Truth"
+
+    def ready(self) -> bool:
+        return self.step_index < self.total_steps and self.com.is_fresh("TB_Truth")
+
+    def step(self) -> list[can.Message]:
+        self.com.take_fresh("TB_Truth")
+        frames = []
+        if self.com.scheduled("Bench_Setpoint", self.step_index):
+            low, high = self._target_limits
+            target = min(max(self.reference(self.step_index * self.period_s), low), high)
+            frames.append(self._sent("Bench_Setpoint", {"TargetAngle": target}))
+        self.step_index += 1
+        return frames
+
+    def skip(self, periods: int) -> None:
+        self.step_index += periods
+
+    def _sent(self, name: str, signals: dict[str, float]) -> can.Message:
+        frame = self.com.encode(name, signals)
+        frame.timestamp = time.time()
+        self.recorder.log_frame(frame)
+        self.recorder.add(name, frame.timestamp, signals)
+        return frame
+
+    def fault_injection(self, kind: str, active: bool, value: float = 0.0) -> can.Message:
+        """A ``Bench_FaultInject`` frame; ``kind`` is a DBC FaultKind name (``Clear`` removes all)."""
+        kinds = choice_names(self.com.database, "Bench_FaultInject", "FaultKind")
+        return self._sent(
+            "Bench_FaultInject", {"FaultKind": kinds[kind], "FaultActive": int(active), "FaultValue": value}
+        )
+
+    def clear_faults_request(self) -> can.Message:
+        services = choice_names(self.com.database, "Bench_DiagRequest", "DiagService")
+        return self._sent("Bench_DiagRequest", {"DiagService": services["ClearLatchedFaults"]})

@@ -1,0 +1,488 @@
+"""Scenario files (TOML): what a run does, checked strictly so a typo is an error, not a default.
+
+Example (the paper's experiment, ``tools/testbench/scenarios/paper.toml``)::
+
+    name = "paper"
+    duration_s = 25.0
+    control_period_s = 0.001
+    seed = 1
+
+    [reference]
+    kind = "square"          # step | square | sine | ramp | points | csv
+    low_rad = 0.0
+    high_rad = 1.5708
+    frequency_hz = 0.2
+
+    [plant]                  # what the throttle is
+    profile = "loh2013"      # loh2013 | griffiths2002 | seed-table2
+    friction = "stiction"    # stiction | smooth
+    initial_angle_rad = 0.1
+    [plant.overrides]        # any ThrottleParameters field: this part is not the data sheet's
+    coulomb_friction_nm = 0.3
+
+    [ecu]                    # which calibration the ECU runs (default: the plant profile's nominal)
+    profile = "loh2013"      # or: file = "my-calibration.json" (relative to the scenario)
+
+    [sensors]
+    tps_noise_counts = 1.0
+    current_noise_a = 0.01
+
+    [[faults]]
+    kind = "actuator_voltage"
+    start_s = 1.0
+    end_s = 8.0
+    value = 1.2
+
+    [controller]
+    name = "pid"             # pid | fftc | pdc
+    arith = "fixed"          # fftc and pdc: fixed (the ECU's) | float (the reference)
+
+    [metrics]
+    settle_window_s = 0.3
+
+The file is validated by a pydantic model (``extra="forbid"``, strict types, no NaN or infinity);
+every problem becomes one ``ScenarioError`` line naming the file and the key.
+"""
+
+from __future__ import annotations
+
+import bisect
+import csv
+import io
+import itertools
+import math
+import re
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from etv_hil.ecu.laws import ARITHMETIC, CONTROLLERS
+from etv_hil.plant_emulator.faults import ScheduledFault, fault_kind
+from etv_hil.plant_emulator.physics import FRICTION_MODELS
+from etv_hil.plant_emulator.profiles import (
+    DEFAULT_PROFILE,
+    PROFILES,
+    ProfileError,
+    ThrottleParameters,
+    get_profile,
+    with_overrides,
+)
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
+
+SCENARIO_DIR = Path(__file__).with_name("scenarios")
+REFERENCE_KINDS = ("step", "square", "sine", "ramp", "points", "csv")
+SAFE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,99}")
+"""A scenario's name becomes a folder name: letters, digits, '.', '_' and '-', no path."""
+
+
+class ScenarioError(ValueError):
+    """A scenario that cannot run; the message names the file and the key."""
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, frozen=True)
+
+
+Interpolation = Literal["linear", "hold"]
+
+
+class _Step(_Strict):
+    kind: Literal["step"]
+    initial_rad: float = 0.0
+    final_rad: float
+    time_s: float = Field(0.0, ge=0.0)
+
+
+class _Periodic(_Strict):
+    low_rad: float
+    high_rad: float
+    frequency_hz: float = Field(gt=0.0)
+
+
+class _Square(_Periodic):
+    kind: Literal["square"]
+
+
+class _Sine(_Periodic):
+    kind: Literal["sine"]
+
+
+class _Ramp(_Strict):
+    kind: Literal["ramp"]
+    start_rad: float
+    end_rad: float
+    start_s: float = Field(0.0, ge=0.0)
+    end_s: float
+
+    @model_validator(mode="after")
+    def _ends_after_start(self) -> _Ramp:
+        if not self.end_s > self.start_s:
+            raise _KeyError("end_s", f"expected a finite number > {self.start_s:g}", self.end_s)
+        return self
+
+
+class _Points(_Strict):
+    kind: Literal["points"]
+    points: list[Annotated[list[float], Field(min_length=2, max_length=2)]] = Field(min_length=1)
+    interpolation: Interpolation = "linear"
+
+    @field_validator("points")
+    @classmethod
+    def _increasing(cls, points: list[list[float]]) -> list[list[float]]:
+        times = [t for t, _ in points]
+        if any(b <= a for a, b in itertools.pairwise(times)):
+            raise ValueError(f"expected strictly increasing times, got {times!r}")
+        return points
+
+
+class _Csv(_Strict):
+    kind: Literal["csv"]
+    file: str
+    interpolation: Interpolation = "linear"
+
+
+class _Plant(_Strict):
+    profile: Literal[tuple(PROFILES)] = DEFAULT_PROFILE  # type: ignore[valid-type]
+    friction: Literal[FRICTION_MODELS] = "stiction"  # type: ignore[valid-type]
+    initial_angle_rad: float | None = None
+    substep_rate_hz: float = Field(20_000.0, ge=10_000.0, le=1e6)
+    overrides: dict[str, Any] = Field(default_factory=dict)
+
+
+class _Ecu(_Strict):
+    profile: Literal[tuple(PROFILES)] | None = None  # type: ignore[valid-type]
+    file: str | None = None
+
+    @model_validator(mode="after")
+    def _one_source(self) -> _Ecu:
+        if self.profile is not None and self.file is not None:
+            raise _KeyError("file", "either ecu.profile or ecu.file, not both", self.file)
+        return self
+
+
+class _Sensors(_Strict):
+    tps_noise_counts: float = Field(1.0, ge=0.0)
+    current_noise_a: float = Field(0.01, ge=0.0)
+
+
+class _Fault(_Strict):
+    kind: str
+    start_s: float = Field(ge=0.0)
+    end_s: float | None = None
+    value: float = 0.0
+
+    @field_validator("kind")
+    @classmethod
+    def _known(cls, kind: str) -> str:
+        return fault_kind(kind)
+
+    @model_validator(mode="after")
+    def _ends_after_start(self) -> _Fault:
+        if self.end_s is not None and not self.end_s > self.start_s:
+            raise _KeyError("end_s", f"expected a finite number > {self.start_s:g}", self.end_s)
+        return self
+
+
+class _Controller(_Strict):
+    name: Literal[tuple(CONTROLLERS)] = "pid"  # type: ignore[valid-type]
+    arith: Literal[ARITHMETIC] = "fixed"  # type: ignore[valid-type]
+
+
+class _Metrics(_Strict):
+    settle_window_s: float = Field(0.3, ge=0.0)
+
+
+class _ScenarioFile(_Strict):
+    name: str | None = None
+    duration_s: float = Field(gt=0.0, le=86_400.0)
+    control_period_s: float = Field(0.001, ge=1e-4, le=0.1)
+    seed: int = Field(0, ge=0)
+    reference: Annotated[_Step | _Square | _Sine | _Ramp | _Points | _Csv, Field(discriminator="kind")]
+    plant: _Plant = _Plant()
+    ecu: _Ecu = _Ecu()
+    sensors: _Sensors = _Sensors()
+    faults: list[_Fault] = Field(default_factory=list)
+    controller: _Controller = _Controller()
+    metrics: _Metrics = _Metrics()
+
+    @field_validator("name")
+    @classmethod
+    def _safe(cls, name: str | None) -> str | None:
+        if name is not None and not SAFE_NAME.fullmatch(name):
+            raise ValueError(f"expected a plain file name (letters, digits, '.', '_', '-'), got {name!r}")
+        return name
+
+
+class _KeyError(ValueError):
+    """A check on one key inside a model validator: names the key, not the table."""
+
+    def __init__(self, key: str, expected: str, value: object) -> None:
+        super().__init__(f"{expected}, got {value!r}")
+        self.key = key
+
+
+# --- one line per validation error --------------------------------------------------------------
+
+
+def _where(loc: tuple[Any, ...], data: object) -> str:
+    """``("faults", 0, "kind")`` -> ``faults[0].kind``; the reference union's branch name is dropped."""
+    parts: list[str] = []
+    node = data
+    for position, item in enumerate(loc):
+        if isinstance(item, int):
+            parts[-1:] = [f"{parts[-1] if parts else ''}[{item}]"]
+            node = node[item] if isinstance(node, list) and 0 <= item < len(node) else None
+            continue
+        if position == 1 and loc[0] == "reference" and isinstance(node, dict) and node.get("kind") == item:
+            continue  # the discriminated union's branch, not a key of the file
+        parts.append(str(item))
+        node = node.get(item) if isinstance(node, dict) else None
+    return ".".join(parts)
+
+
+def _point_error(loc: tuple[Any, ...], data: dict[str, Any]) -> str | None:
+    """An element of ``reference.points`` that is no ``[time_s, angle_rad]`` pair, named as a whole."""
+    if loc[:1] != ("reference",) or "points" not in loc:
+        return None
+    after = loc[loc.index("points") + 1 :]
+    indices = [item for item in after if isinstance(item, int)]
+    if not indices:
+        return None
+    points = data.get("reference", {}).get("points", [])
+    element = points[indices[0]] if isinstance(points, list) and indices[0] < len(points) else None
+    return f"reference.points[{indices[0]}]: expected [time_s, angle_rad], got {element!r}"
+
+
+def _bound(ctx: dict[str, Any]) -> str:
+    words = {"ge": ">=", "gt": ">", "le": "<=", "lt": "<"}
+    return " and ".join(f"{words[k]} {v:g}" for k, v in ctx.items() if k in words)
+
+
+def _message(error: dict[str, Any], data: object) -> str:
+    kind, ctx, value = error["type"], error.get("ctx") or {}, error.get("input")
+    loc = tuple(error["loc"])
+    if isinstance(data, dict) and (point := _point_error(loc, data)) is not None:
+        return point
+    where = _where(loc, data)
+    if kind == "missing":
+        return f"{where}: missing"
+    if kind == "extra_forbidden":
+        return f"{where}: unknown key"
+    if kind == "union_tag_not_found":
+        return f"{where}.kind: missing"
+    if kind == "union_tag_invalid":
+        return f"{where}.kind: expected one of {', '.join(REFERENCE_KINDS)}, got {ctx.get('tag')!r}"
+    if kind == "literal_error":
+        expected = ", ".join(part.strip(" '") for part in re.split(r",| or ", str(ctx.get("expected"))))
+        return f"{where}: expected one of {expected}, got {value!r}"
+    if kind in ("greater_than", "greater_than_equal", "less_than", "less_than_equal"):
+        return f"{where}: expected a finite number {_bound(ctx)}, got {value!r}"
+    if kind in ("float_type", "float_parsing", "finite_number"):
+        return f"{where}: expected a finite number, got {value!r}"
+    if kind in ("int_type", "int_parsing"):
+        return f"{where}: expected an integer, got {value!r}"
+    if kind == "string_type":
+        return f"{where}: expected a string, got {value!r}"
+    if kind in ("model_type", "model_attributes_type", "dict_type"):
+        return f"{where or 'top level'}: expected a table, got {value!r}"
+    if kind in ("list_type", "tuple_type", "too_short", "too_long"):
+        if isinstance(value, list) and kind == "too_short":
+            return f"{where}: expected at least one point, got []"
+        return f"{where}: expected [time_s, angle_rad] pairs, got {value!r}"
+    if kind == "value_error":
+        cause = ctx.get("error")
+        if isinstance(cause, _KeyError):
+            return f"{where}.{cause.key}: {cause}"
+        return f"{where}: {cause}"
+    return f"{where}: {error['msg']}, got {value!r}"
+
+
+# --- the scenario a run uses ----------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Reference:
+    """Target plate angle over time, as the test bench sends it."""
+
+    kind: str
+    times_s: tuple[float, ...] = ()
+    angles_rad: tuple[float, ...] = ()
+    hold: bool = False
+    low_rad: float = 0.0
+    high_rad: float = 0.0
+    frequency_hz: float = 0.0
+
+    def __call__(self, time_s: float) -> float:
+        if self.kind == "square":
+            phase = (time_s * self.frequency_hz) % 1.0
+            return self.high_rad if phase < 0.5 else self.low_rad
+        if self.kind == "sine":
+            middle = 0.5 * (self.low_rad + self.high_rad)
+            amplitude = 0.5 * (self.high_rad - self.low_rad)
+            return middle + amplitude * math.sin(2 * math.pi * self.frequency_hz * time_s)
+        index = bisect.bisect_right(self.times_s, time_s) - 1
+        if index < 0:
+            return self.angles_rad[0]
+        if index >= len(self.times_s) - 1 or self.hold:
+            return self.angles_rad[index]
+        t0, t1 = self.times_s[index], self.times_s[index + 1]
+        a0, a1 = self.angles_rad[index], self.angles_rad[index + 1]
+        return a0 + (a1 - a0) * (time_s - t0) / (t1 - t0)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    duration_s: float
+    control_period_s: float
+    seed: int
+    reference: Reference
+    profile: str
+    plant_overrides: dict[str, float]
+    friction: str
+    initial_angle_rad: float | None
+    substep_rate_hz: float
+    tps_noise_counts: float
+    current_noise_a: float
+    faults: tuple[ScheduledFault, ...]
+    controller: str
+    arith: str
+    settle_window_s: float
+    ecu_profile: str | None = None
+    """The profile whose nominal calibration the ECU runs; None: the plant's profile."""
+    ecu_file: Path | None = None
+    """A calibration file the ECU runs instead."""
+    source: str = "<scenario>"
+    text: str = field(default="", repr=False)
+
+    @property
+    def steps(self) -> int:
+        return round(self.duration_s / self.control_period_s)
+
+    def plant_parameters(self) -> ThrottleParameters:
+        return with_overrides(get_profile(self.profile), self.plant_overrides)
+
+
+def _reference(model: BaseModel, base_dir: Path, source: str) -> Reference:
+    if isinstance(model, _Step):
+        return Reference("points", (0.0, model.time_s), (model.initial_rad, model.final_rad), hold=True)
+    if isinstance(model, _Square | _Sine):
+        return Reference(
+            model.kind, low_rad=model.low_rad, high_rad=model.high_rad, frequency_hz=model.frequency_hz
+        )
+    if isinstance(model, _Ramp):
+        angles = (model.start_rad, model.start_rad, model.end_rad)
+        return Reference("points", (0.0, model.start_s, model.end_s), angles)
+    if isinstance(model, _Points):
+        times, angles = zip(*model.points, strict=True)
+        return Reference("points", tuple(times), tuple(angles), hold=model.interpolation == "hold")
+    assert isinstance(model, _Csv)
+    times, angles = _read_trace((base_dir / model.file).resolve(), source)
+    return Reference("points", tuple(times), tuple(angles), hold=model.interpolation == "hold")
+
+
+def _read_trace(path: Path, source: str) -> tuple[list[float], list[float]]:
+    """A CSV trace with columns ``time_s`` and ``angle_rad`` (finite numbers, increasing times)."""
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except OSError as exc:
+        raise ScenarioError(f"{source}: reference.file: cannot read {path}: {exc.strerror}") from None
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(f"{path}: not UTF-8 text (byte {exc.start})") from None
+    times, angles = [], []
+    for line, row in enumerate(csv.DictReader(io.StringIO(text, newline="")), start=2):
+        try:
+            time_s, angle = float(row["time_s"]), float(row["angle_rad"])
+        except (KeyError, TypeError, ValueError):
+            raise ScenarioError(
+                f"{path}:{line}: expected numeric columns time_s and angle_rad, got {row!r}"
+            ) from None
+        if not (math.isfinite(time_s) and math.isfinite(angle)):
+            raise ScenarioError(f"{path}:{line}: expected finite numbers, got {row!r}")
+        if times and time_s <= times[-1]:
+            raise ScenarioError(f"{path}:{line}: expected strictly increasing times, got {time_s:g}")
+        times.append(time_s)
+        angles.append(angle)
+    if not times:
+        raise ScenarioError(f"{path}: no rows (columns time_s, angle_rad)")
+    return times, angles
+
+
+def parse_scenario(text: str, source: str = "<scenario>", base_dir: Path | None = None) -> Scenario:
+    """Parse and check a scenario; every problem is a ``ScenarioError`` naming the file and key."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{source}: not valid TOML: {exc}") from None
+    return scenario_from_data(data, source, base_dir or Path.cwd(), text)
+
+
+def scenario_from_data(data: dict[str, Any], source: str, base_dir: Path, text: str = "") -> Scenario:
+    """A scenario from already parsed TOML (campaigns vary these dictionaries)."""
+    if "reference" not in data:
+        raise ScenarioError(f"{source}: reference: missing (a table with a kind is required)")
+    try:
+        model = _ScenarioFile.model_validate(data)
+    except ValidationError as exc:
+        raise ScenarioError(f"{source}: {_message(exc.errors()[0], data)}") from None
+    plant = model.plant
+    try:
+        with_overrides(get_profile(plant.profile), plant.overrides)
+    except ProfileError as exc:
+        raise ScenarioError(f"{source}: plant.overrides: {exc}") from None
+    reference = _reference(model.reference, base_dir, source)
+    faults = tuple(
+        ScheduledFault(f.kind, f.start_s, math.inf if f.end_s is None else f.end_s, f.value)
+        for f in model.faults
+    )
+    ecu_file = None if model.ecu.file is None else (base_dir / model.ecu.file).resolve()
+    return Scenario(
+        name=model.name or _default_name(source),
+        duration_s=model.duration_s,
+        control_period_s=model.control_period_s,
+        seed=model.seed,
+        reference=reference,
+        profile=plant.profile,
+        plant_overrides={key: float(value) for key, value in plant.overrides.items()},
+        friction=plant.friction,
+        initial_angle_rad=plant.initial_angle_rad,
+        substep_rate_hz=plant.substep_rate_hz,
+        tps_noise_counts=model.sensors.tps_noise_counts,
+        current_noise_a=model.sensors.current_noise_a,
+        faults=faults,
+        controller=model.controller.name,
+        arith=model.controller.arith,
+        settle_window_s=model.metrics.settle_window_s,
+        ecu_profile=model.ecu.profile,
+        ecu_file=ecu_file,
+        source=source,
+        text=text,
+    )
+
+
+def _default_name(source: str) -> str:
+    stem = Path(source).stem
+    return stem if SAFE_NAME.fullmatch(stem) else "scenario"
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise ScenarioError(f"{path}: cannot read scenario: {exc.strerror}") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(f"{path}: not UTF-8 text (byte {exc.start})") from None
+    return parse_scenario(text, str(path), path.parent)
+
+
+def builtin_scenario(name: str = "paper") -> Scenario:
+    return load_scenario(SCENARIO_DIR / f"{name}.toml")
