@@ -1,0 +1,137 @@
+"""The run folder both kinds of run write: the scenario, the signals, the metrics, the figures.
+
+``can.blf`` (every frame the bench saw and sent), ``signals.csv`` (one row per control step),
+``metrics.json`` (``tools.analysis.metrics`` plus what ran: the plant and the ECU's calibration),
+``figures/*.png`` and ``scenario.toml``; process runs add one log file per process.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from dataclasses import dataclass
+from datetime import datetime
+from pathlib import Path
+
+import numpy as np
+
+from etv_hil.dbc import choice_names
+from etv_hil.ecu.calibration import EcuCalibration
+from etv_hil.tools.analysis.figures import write_figures
+from etv_hil.tools.analysis.metrics import evaluate_run
+from etv_hil.tools.testbench.node import TestBench
+from etv_hil.tools.testbench.recorder import write_csv
+from etv_hil.tools.testbench.scenario import Scenario
+
+Progress = Callable[[int, int, TestBench], None]
+
+
+class RunError(RuntimeError):
+    """A run that could not complete; the message says which part failed and how."""
+
+
+@dataclass
+class RunResult:
+    folder: Path
+    metrics: dict[str, object]
+    table: dict[str, np.ndarray]
+
+
+def default_run_folder(scenario: Scenario) -> Path:
+    return Path("runs") / f"{datetime.now():%Y%m%d-%H%M%S}-{scenario.name}"
+
+
+def prepare_folder(folder: Path, scenario: Scenario) -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "scenario.toml").write_text(scenario.text)
+    return folder
+
+
+def bench_progress(progress: Progress | None, bench: TestBench) -> Callable[[object], None] | None:
+    """A scheduler ``on_step`` hook that reports the bench's progress."""
+    if progress is None:
+        return None
+
+    def on_step(node: object) -> None:
+        if node is bench:
+            progress(bench.step_index, bench.total_steps, bench)
+
+    return on_step
+
+
+def sides(scenario: Scenario, calibration: EcuCalibration) -> dict[str, object]:
+    """What ran on each side: the plant as the scenario made it, the ECU's calibration."""
+    return {
+        "plant": {
+            "profile": scenario.profile,
+            "overrides": scenario.plant_overrides,
+            "friction": scenario.friction,
+        },
+        "ecu": {
+            "calibration": calibration.source,
+            "designed_for": calibration.designed_for,
+            "period_s": calibration.period_s,
+            "sha256": calibration.sha256,
+        },
+    }
+
+
+def write_partial(
+    scenario: Scenario, bench: TestBench, mode: str, folder: Path, failure: str, statuses: dict[str, int]
+) -> None:
+    """What a failed run leaves: the signals up to the failure and a metrics.json naming it."""
+    table = bench.recorder.table(lockstep=mode == "lockstep", max_steps=scenario.steps)
+    write_csv(table, folder / "signals.csv")
+    metrics = {
+        "scenario": scenario.name,
+        "mode": mode,
+        "failure": failure,
+        "exit_status": statuses,
+        "steps_recorded": len(table["time_s"]),
+    }
+    (folder / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+
+
+def finish(
+    scenario: Scenario,
+    calibration: EcuCalibration,
+    bench: TestBench,
+    mode: str,
+    controller: str,
+    arith: str,
+    ecu_stats: dict[str, object],
+    plant_stats: dict[str, object],
+    folder: Path,
+    transport: str,
+    wall_time_s: float,
+    figures: bool,
+) -> RunResult:
+    """Write the signals, the metrics and (optionally) the figures of a completed run."""
+    table = bench.recorder.table(lockstep=mode == "lockstep", max_steps=scenario.steps)
+    write_csv(table, folder / "signals.csv")
+    accommodated = choice_names(bench.com.database, "ECU_Status", "OperatingMode")["FaultAccommodated"]
+    rejected = ecu_stats.get("frames_rejected", {})
+    metrics: dict[str, object] = {
+        "scenario": scenario.name,
+        "controller": controller,
+        "arith": arith,
+        "mode": mode,
+        "transport": transport,
+        "profile": scenario.profile,
+        **sides(scenario, calibration),
+        "control_period_s": scenario.control_period_s,
+        "duration_s": scenario.duration_s,
+        "steps_recorded": len(table["time_s"]),
+        **evaluate_run(table, scenario, accommodated),
+        "deadline_misses": int(ecu_stats.get("deadline_misses", 0)),  # type: ignore[arg-type]
+        "frames_rx": int(ecu_stats.get("frames_rx", 0)),  # type: ignore[arg-type]
+        "frames_rejected": sum(rejected.values()) if isinstance(rejected, dict) else 0,
+        "frames_rejected_by_reason": rejected,
+        "plant_frames_rejected_by_reason": plant_stats.get("frames_rejected", {}),
+        "wall_time_s": wall_time_s,
+        "realtime_factor": scenario.duration_s / wall_time_s if wall_time_s > 0 else None,
+    }
+    (folder / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    if figures:
+        write_figures(table, folder / "figures", f"{scenario.name} / {controller} ({arith}) / {mode}")
+    return RunResult(folder, metrics, table)

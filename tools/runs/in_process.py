@@ -1,0 +1,78 @@
+"""The whole loop in one thread on python-can's virtual bus, in lockstep: tests and quick studies.
+
+The same three nodes as a process run (``tools.runs.processes``), stepped by
+``run_lockstep_in_process``; the signals are the same as across processes (a test checks it).
+"""
+
+from __future__ import annotations
+
+import time
+import uuid
+from pathlib import Path
+
+import can
+
+from etv_hil.ecu.calibration import EcuCalibration
+from etv_hil.tools.design.store import scenario_calibration
+from etv_hil.tools.runs.folder import (
+    Progress,
+    RunResult,
+    bench_progress,
+    default_run_folder,
+    finish,
+    prepare_folder,
+)
+from etv_hil.tools.runtime.assembly import build_ecu, build_plant, node_statistics
+from etv_hil.tools.runtime.schedulers import SchedulerStatistics, run_lockstep_in_process
+from etv_hil.tools.testbench.node import TestBench
+from etv_hil.tools.testbench.scenario import Scenario
+
+
+def run_in_process(
+    scenario: Scenario,
+    out_dir: Path | None = None,
+    controller: str | None = None,
+    progress: Progress | None = None,
+    figures: bool = True,
+    arith: str | None = None,
+    calibration: EcuCalibration | None = None,
+) -> RunResult:
+    """The whole loop in one thread on the python-can virtual bus, in lockstep.
+
+    ``calibration`` is the ECU's; by default the scenario's (``[ecu]``, else the plant profile's
+    nominal calibration at the scenario's period)."""
+    controller = controller or scenario.controller
+    arith = arith or scenario.arith
+    calibration = calibration or scenario_calibration(scenario)[1]
+    folder = prepare_folder(out_dir or default_run_folder(scenario), scenario)
+    channel = f"etv-hil-{uuid.uuid4().hex}"
+    plant = build_plant(scenario)
+    ecu = build_ecu(calibration, controller, arith)
+    bench = TestBench(scenario.reference, scenario.control_period_s, scenario.steps, folder / "can.blf")
+    buses = [can.Bus(interface="virtual", channel=channel) for _ in range(3)]
+    started = time.perf_counter()
+    try:
+        run_lockstep_in_process(
+            [(plant, buses[0]), (ecu, buses[1]), (bench, buses[2])],
+            until=lambda: bench.finished,
+            on_step=bench_progress(progress, bench),
+        )
+    finally:
+        for bus in buses:
+            bus.shutdown()
+        bench.recorder.close()
+    wall_time = time.perf_counter() - started
+    return finish(
+        scenario,
+        calibration,
+        bench,
+        "lockstep",
+        controller,
+        arith,
+        node_statistics(ecu, SchedulerStatistics(steps=ecu.step_index)),
+        node_statistics(plant, SchedulerStatistics(steps=plant.step_index)),
+        folder,
+        "virtual",
+        wall_time,
+        figures,
+    )

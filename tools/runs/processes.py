@@ -1,0 +1,253 @@
+"""A scenario across processes: the hub, the ECU and the plant as processes, the bench here.
+
+``run_processes`` is what ``etv-hil demo`` and ``etv-hil run`` do: start the loopback hub, the ECU
+process, the test bench (in this process) and the plant process, run the scenario in lockstep or
+real time, stop everything, and write the run folder (``tools.runs.folder``). The ECU and the plant
+talk only over CAN; the ECU process runs the calibration file it is given.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import queue
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import can
+
+from etv_hil.tools.design.store import scenario_calibration
+from etv_hil.tools.runs.folder import (
+    Progress,
+    RunError,
+    RunResult,
+    bench_progress,
+    default_run_folder,
+    finish,
+    prepare_folder,
+    write_partial,
+)
+from etv_hil.tools.runtime.bus import BusSettings, open_bus
+from etv_hil.tools.runtime.schedulers import DeadlockError, run_lockstep, run_realtime
+from etv_hil.tools.testbench.node import TestBench
+from etv_hil.tools.testbench.scenario import Scenario
+
+START_TIMEOUT_S = 30.0
+STOP_TIMEOUT_S = 10.0
+STALL_TIMEOUT_S = 10.0
+REACTION_GRACE_S = 0.2
+
+
+class NodeProcess:
+    """A node (or hub) process of ``etv-hil``, whose stdout carries JSON event lines."""
+
+    def __init__(self, name: str, arguments: list[str], log_path: Path) -> None:
+        self.name = name
+        self._log = log_path.open("w")
+        self.process = subprocess.Popen(
+            [sys.executable, "-m", "etv_hil.tools", *arguments],
+            stdout=subprocess.PIPE,
+            stderr=self._log,
+            stdin=subprocess.DEVNULL,
+            text=True,
+        )
+        self.events: queue.Queue[dict[str, object]] = queue.Queue()
+        self.stopped: dict[str, object] | None = None
+        self.died_on_its_own = False
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        assert self.process.stdout is not None
+        for line in self.process.stdout:
+            try:
+                event = json.loads(line)
+            except json.JSONDecodeError:
+                continue
+            if event.get("event") == "stopped":
+                self.stopped = event
+            self.events.put(event)
+
+    def wait_ready(self, timeout_s: float) -> dict[str, object]:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if self.process.poll() is not None:
+                raise RunError(
+                    f"{self.name} process exited with status {self.process.returncode} while starting"
+                )
+            try:
+                event = self.events.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            if event.get("event") == "ready":
+                return event
+        raise RunError(f"{self.name} process did not get ready within {timeout_s:g} s")
+
+    def stop(self) -> int:
+        self.died_on_its_own = self.process.poll() is not None
+        if not self.died_on_its_own:
+            self.process.terminate()
+        try:
+            self.process.wait(timeout=STOP_TIMEOUT_S)
+        except subprocess.TimeoutExpired:
+            self.process.kill()
+            self.process.wait()
+        self._reader.join(timeout=2)
+        self._log.close()
+        return self.process.returncode
+
+
+def _bus_arguments(interface: str, channel: str) -> list[str]:
+    return ["--interface", interface, "--channel", channel, "--announce"]
+
+
+def run_processes(
+    scenario: Scenario,
+    mode: str = "lockstep",
+    out_dir: Path | None = None,
+    controller: str | None = None,
+    progress: Progress | None = None,
+    arith: str | None = None,
+    on_started: Callable[[dict[str, int]], None] | None = None,
+    transport: str = "etvhub",
+    lock_to_sensor: bool = False,
+    calibration_path: Path | None = None,
+) -> RunResult:
+    """Hub, ECU and plant processes, the bench here; the ECU and plant talk only over CAN.
+
+    The ECU process runs ``calibration_path`` (default: the scenario's calibration, see
+    ``tools.design.store.scenario_calibration``), resolved here once so that a calibration designed on
+    first use is designed once.
+
+    If a process dies, the others are stopped, the log and the signals recorded so far are written
+    (``metrics.json`` then says what failed) and ``RunError`` names the process and its exit status.
+    ``on_started`` gets the process ids once all run (for fault-injection tests).
+    """
+    controller = controller or scenario.controller
+    arith = arith or scenario.arith
+    calibration_path, calibration = scenario_calibration(scenario, calibration_path)
+    folder = prepare_folder(out_dir or default_run_folder(scenario), scenario)
+    scenario_path = Path(scenario.source) if Path(scenario.source).is_file() else folder / "scenario.toml"
+    lockstep = mode == "lockstep"
+    bench = TestBench(
+        scenario.reference, scenario.control_period_s, scenario.steps, folder / "can.blf", lockstep=lockstep
+    )
+    children: list[NodeProcess] = []
+    stop = threading.Event()
+    failure: list[str] = []
+
+    def watch() -> None:
+        while not stop.is_set():
+            for child in children:
+                code = child.process.poll()
+                if code is not None:
+                    failure.append(f"{child.name} process died with exit status {code}")
+                    # Let the survivors show their reaction (limp-home, watchdog) in the log first.
+                    time.sleep(REACTION_GRACE_S)
+                    stop.set()
+                    return
+            time.sleep(0.05)
+
+    bench_bus: can.BusABC | None = None
+    started = time.perf_counter()
+    try:
+        # The hub gets a process of its own: it relays every frame to every node, and must not share
+        # an interpreter lock with the bench's recorder.
+        hub = NodeProcess(
+            "hub", ["hub", "--port", "0", "--transport", transport, "--announce"], folder / "hub.log"
+        )
+        children.append(hub)
+        ready = hub.wait_ready(START_TIMEOUT_S)
+        interface, channel = str(ready["interface"]), str(ready["channel"])
+        common = [
+            "--mode",
+            mode,
+            "--period",
+            repr(scenario.control_period_s),
+            *_bus_arguments(interface, channel),
+        ]
+        children.append(
+            NodeProcess(
+                "ECU",
+                ["ecu", "--controller", controller, "--arith", arith, "--calibration", str(calibration_path)]
+                + common
+                + (["--lock-to-sensor"] if lock_to_sensor else []),
+                folder / "ecu.log",
+            )
+        )
+        children[-1].wait_ready(START_TIMEOUT_S)
+        bench_bus = open_bus(BusSettings(interface=interface, channel=channel))
+        children.append(
+            NodeProcess("plant", ["plant", "--scenario", str(scenario_path), *common], folder / "plant.log")
+        )
+        children[-1].wait_ready(START_TIMEOUT_S)
+        watcher = threading.Thread(target=watch, daemon=True)
+        watcher.start()
+        if on_started is not None:
+            on_started({child.name: child.process.pid for child in children})
+        on_step = bench_progress(progress, bench)
+        try:
+            if lockstep:
+                run_lockstep(bench_bus, bench, stop, on_step, stall_timeout_s=STALL_TIMEOUT_S)
+            else:
+                run_realtime(bench_bus, bench, scenario.control_period_s, stop, on_step)
+        except DeadlockError as exc:
+            failure.append(str(exc))
+        except Exception as exc:  # the bus to a dead hub fails in backend-specific ways
+            failure.append(f"the bench lost the bus ({type(exc).__name__}: {exc})")
+    finally:
+        stop.set()
+        if bench_bus is not None:
+            _shutdown_quietly(bench_bus)
+        bench.recorder.close()
+        statuses = {child.name: child.stop() for child in reversed(children)}
+    wall_time = time.perf_counter() - started
+    if failure:
+        # A process that died is the cause, not the bus errors it left behind; the hub, started
+        # first, takes the others with it, so the first in start order is named.
+        dead = [child for child in children if child.died_on_its_own]
+        cause = (
+            f"{dead[0].name} process died with exit status {statuses[dead[0].name]}" if dead else failure[0]
+        )
+        write_partial(scenario, bench, mode, folder, cause, statuses)
+        raise RunError(f"{cause}; the log and the signals up to there are in {folder}")
+    bad = {name: code for name, code in statuses.items() if code != 0}
+    if bad:
+        raise RunError(f"processes exited abnormally: {bad}; logs in {folder}")
+    ecu_stats = (children[1].stopped or {}).get("statistics", {})
+    plant_stats = (children[2].stopped or {}).get("statistics", {})
+    result = finish(
+        scenario,
+        calibration,
+        bench,
+        mode,
+        controller,
+        arith,
+        ecu_stats,
+        plant_stats,
+        folder,
+        f"{transport} hub",
+        wall_time,
+        figures=True,
+    )
+    result.metrics["process_statistics"] = {
+        child.name: (child.stopped or {}).get("statistics") for child in children
+    }
+    (folder / "metrics.json").write_text(json.dumps(result.metrics, indent=2) + "\n")
+    return result
+
+
+def _shutdown_quietly(bus: can.BusABC) -> None:
+    """A bus whose peer is gone may fail to say goodbye; nothing is lost by that. The base class
+    then still marks it shut down, so that it does not try again when collected."""
+    try:
+        bus.shutdown()
+    except Exception:  # backend-specific: OSError, BrokenPipeError, the remote client's own errors
+        with contextlib.suppress(Exception):
+            can.BusABC.shutdown(bus)
+
+
