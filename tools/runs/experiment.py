@@ -16,7 +16,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-
 from etv_hil.ecu.application import EcuInputs, PositionSample, build_control_task
 from etv_hil.ecu.calibration import EcuCalibration
 from etv_hil.tools.analysis.paper_figures import write_paper_figures

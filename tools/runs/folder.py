@@ -14,7 +14,6 @@ from datetime import datetime
 from pathlib import Path
 
 import numpy as np
-
 from etv_hil.dbc import choice_names
 from etv_hil.ecu.calibration import EcuCalibration
 from etv_hil.tools.analysis.figures import write_figures

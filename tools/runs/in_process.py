@@ -11,7 +11,6 @@ import uuid
 from pathlib import Path
 
 import can
-
 from etv_hil.ecu.calibration import EcuCalibration
 from etv_hil.tools.design.store import scenario_calibration
 from etv_hil.tools.runs.folder import (

@@ -19,7 +19,6 @@ from collections.abc import Callable
 from pathlib import Path
 
 import can
-
 from etv_hil.tools.design.store import scenario_calibration
 from etv_hil.tools.runs.folder import (
     Progress,
@@ -249,5 +248,3 @@ def _shutdown_quietly(bus: can.BusABC) -> None:
     except Exception:  # backend-specific: OSError, BrokenPipeError, the remote client's own errors
         with contextlib.suppress(Exception):
             can.BusABC.shutdown(bus)
-
-
