@@ -58,6 +58,21 @@ def message_attribute(message: Message, name: str) -> int | float | str:
     raise KeyError(f"message {message.name} has no attribute {name}")
 
 
+def sends_on_change(message: Message) -> bool:
+    """Whether a node sends the message at once when its content changes, besides its cycle."""
+    return message.send_type in {"Spontaneous", "CyclicAndSpontan", "CyclicAndSpontanWithDelay"}
+
+
+def leading_message(database: Database, node: str, period_s: float) -> str | None:
+    """The message a node sends first in each of its control steps: its every-period message with
+    the lowest ID (each node sends a step's frames in ID order). A recorder counts a node's steps by
+    it, whatever else the node sends on change."""
+    candidates = [
+        m for m in database.messages if node in m.senders and steps_per_transmission(m, period_s) == 1
+    ]
+    return min(candidates, key=lambda m: m.frame_id).name if candidates else None
+
+
 def e2e_profile(message: Message) -> str:
     """``"P01"`` for AUTOSAR E2E Profile 1, ``"None"`` for unprotected frames."""
     attributes = message.dbc.attributes if message.dbc else {}

@@ -66,6 +66,8 @@ class EcuInputs:
     clear_faults: bool = False
     position_e2e_errors: int = 0
     """Consecutive E2E failures (CRC, repeated or jumping counter) on the position frame."""
+    setpoint_fresh: bool = False
+    """A new setpoint frame arrived this period (the bench's cadence, for the target's motion)."""
 
 
 @dataclass(frozen=True)
@@ -203,6 +205,7 @@ class ThrottleControlTask:
                 tps2_counts=position.tps2_counts,
                 motor_current_a=position.motor_current_a,
                 supply_voltage_v=position.supply_voltage_v,
+                target_fresh=inputs.setpoint_fresh,
             )
         )
         if estimates.actuator_fault_detected:

@@ -8,7 +8,7 @@ Receives ``TB_Sensors``, ``Bench_Setpoint`` and ``Bench_DiagRequest``; sends ``E
 from __future__ import annotations
 
 import can
-from etv_hil.dbc import choice_names
+from etv_hil.dbc import choice_names, sends_on_change
 from etv_hil.dbc.com import Com
 from etv_hil.ecu.application import DTCS, EcuInputs, EcuOutputs, PositionSample
 
@@ -27,6 +27,10 @@ class EcuCom:
         self._controller_type = controller_types[controller_type]
         status_signals = [signal.name for signal in database.get_message_by_name("ECU_Status").signals]
         self._dtc_signals = [name for name in status_signals if name.startswith("DTC_")]
+        self._fault_kinds = choice_names(database, "ECU_Status", "ActuatorFaultKind")
+        status = database.get_message_by_name("ECU_Status")
+        self._status_on_change = sends_on_change(status)
+        self._last_status: tuple[object, ...] | None = None
         missing = [dtc for dtc in DTCS if f"DTC_{dtc}" not in status_signals or dtc not in self._causes]
         if missing:
             raise ValueError(f"DTCs without a DTC_ flag or LimpHomeCause entry in the DBC: {missing}")
@@ -46,7 +50,7 @@ class EcuCom:
             self.com.rx["Bench_DiagRequest"].signals["DiagService"]  # type: ignore[index]
         )
         self.com.take_fresh("TB_Sensors")
-        self.com.take_fresh("Bench_Setpoint")
+        setpoint_fresh = self.com.take_fresh("Bench_Setpoint") and setpoint is not None
         position = None
         if sensors is not None:
             position = PositionSample(
@@ -62,6 +66,7 @@ class EcuCom:
             setpoint_timed_out=self.com.timed_out("Bench_Setpoint", step),
             clear_faults=clear,
             position_e2e_errors=self.com.rx["TB_Sensors"].consecutive_e2e_failures,
+            setpoint_fresh=setpoint_fresh,
         )
 
     def frames(self, outputs: EcuOutputs, step: int, deadline_misses: int) -> list[can.Message]:
@@ -85,7 +90,26 @@ class EcuCom:
                     },
                 )
             )
-        if self.com.scheduled("ECU_Status", step):
+        if self.com.scheduled("ECU_FaultEstimates", step):
+            estimates = outputs.estimates
+            frames.append(
+                self.com.encode(
+                    "ECU_FaultEstimates",
+                    {
+                        "EstAdditiveFault": estimates.estimated_additive_fault_v if estimates else 0.0,
+                        "EstEffectiveness": estimates.estimated_effectiveness if estimates else 1.0,
+                        "EstDisturbance": estimates.estimated_disturbance_v if estimates else 0.0,
+                        "FaultResidual": estimates.fault_residual_v if estimates else 0.0,
+                    },
+                )
+            )
+        # The status goes out on its cycle and, as the DBC declares it (CyclicAndSpontan), at once when
+        # the mode, a DTC or the fault's kind changes: a detection is not delayed by the 10 ms cycle.
+        kind = outputs.estimates.actuator_fault_kind if outputs.estimates else "None"
+        content = (outputs.mode, outputs.dtcs, outputs.limp_home_cause, kind)
+        changed = self._status_on_change and content != self._last_status
+        if self.com.scheduled("ECU_Status", step) or changed:
+            self._last_status = content
             status: dict[str, float] = {
                 name: int(name.removeprefix("DTC_") in outputs.dtcs) for name in self._dtc_signals
             }
@@ -94,6 +118,7 @@ class EcuCom:
                 "ControllerType": self._controller_type,
                 "LimpHomeCause": self._causes[outputs.limp_home_cause or "None"],
                 "DeadlineMisses": deadline_misses,
+                "ActuatorFaultKind": self._fault_kinds[kind],
             }
             frames.append(self.com.encode("ECU_Status", status))
         return frames

@@ -89,4 +89,16 @@ class PlantNode:
                 },
             ),
         ]
+        if self.com.scheduled("TB_FaultTruth", self.emulator.step_index):
+            faults = truth.faults
+            frames.append(
+                self.com.encode(
+                    "TB_FaultTruth",
+                    {
+                        "EffectivenessLoss": faults.actuator_effectiveness_loss,
+                        "Tps1OffsetVoltage": faults.tps1_offset_v,
+                        "Tps2OffsetVoltage": faults.tps2_offset_v,
+                    },
+                )
+            )
         return frames

@@ -24,7 +24,8 @@ def test_every_message_documents_sender_cycle_and_comment():
     for message in DATABASE.messages:
         assert message.senders and set(message.senders) <= nodes, message.name
         assert message.comment, message.name
-        assert message.send_type in ("Cyclic", "Event"), message.name
+        # Vector's GenMsgSendType names, as CANdb++ and CANoe know them
+        assert message.send_type in ("Cyclic", "Spontaneous", "CyclicAndSpontan"), message.name
         if message.send_type == "Cyclic":
             assert message.cycle_time and message.cycle_time > 0, message.name
         for signal in message.signals:

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 from etv_hil.tools.runs.in_process import run_in_process
+from etv_hil.tools.testbench.recorder import write_csv
 from etv_hil.tools.testbench.scenario import builtin_scenario, parse_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -74,12 +75,34 @@ def test_no_module_imports_a_folder_by_its_bare_name():
 
 # Digests of signals.csv of the paper scenario cut to 3 s, recorded with the code of main before the
 # layout change (commit 5e0b1cc, the flat layout) and compared after it: the move changed no number.
-# A deliberate change of a law changes its digest in the same commit, with the reason.
+# Only the columns the file had then are compared (columns added since do not count), and not the
+# mode; a deliberate change of a law changes its digest in the same commit, with the reason.
+COLUMNS_BEFORE = [
+    "time_s",
+    "reference_rad",
+    "target_rad",
+    "true_angle_rad",
+    "true_speed_rad_s",
+    "true_current_a",
+    "applied_fault_v",
+    "tps1_counts",
+    "tps2_counts",
+    "measured_current_a",
+    "supply_voltage_v",
+    "duty_pct",
+    "bridge_enabled",
+    "est_angle_rad",
+    "est_speed_rad_s",
+    "est_fault_v",
+    "mode",
+    "tps1_angle_rad",
+    "tps2_angle_rad",
+]
 SIGNALS_BEFORE_THE_LAYOUT_CHANGE = {
-    ("pid", "float"): "015dcc68f3e0c5d893c99db71bd4c221da184609467e2d0bd0a6fce8d6c101f8",
-    ("fftc", "fixed"): "a9208b6d8c67ab73de9ebf8db0d510dd3ebfdf85663eb7576eed42640f2977cd",
-    ("fftc", "float"): "926da0c50953af202916a3d606c6ab3df669fdd4b3900755d4eca8a301d795ab",
-    ("pdc", "fixed"): "53b6f8eb14b175475fcd90ac610b1a395e87a749d182ecee1dc6658483d57125",
+    ("pid", "float"): "c7ebe801eabf98691b9dacd38a433e20cec0c24718d4d56f648cc2b6b72f59bb",
+    ("fftc", "fixed"): "36e09fcfe4592196281b4d08baa1bed1722d413b95e28bf6e97cb616527f39c4",
+    ("fftc", "float"): "380dbc25362ad3c911446cd81aac6c2f160cb2a34eb027f87de9ce687c2101fa",
+    ("pdc", "fixed"): "6689e0d5cf28a128250c841f67fd48d2e1b89945f68aea676824abe3a81766af",
 }
 
 
@@ -87,6 +110,9 @@ SIGNALS_BEFORE_THE_LAYOUT_CHANGE = {
 def test_a_run_gives_the_same_signals_as_before_the_layout_change(tmp_path, controller, arith):
     paper = builtin_scenario("paper")
     scenario = parse_scenario(paper.text.replace("duration_s = 25.0", "duration_s = 3.0"), "paper-3s.toml")
-    run_in_process(scenario, tmp_path, controller=controller, arith=arith, figures=False)
-    digest = hashlib.sha256((tmp_path / "signals.csv").read_bytes()).hexdigest()
+    result = run_in_process(scenario, tmp_path, controller=controller, arith=arith, figures=False)
+    # The mode alone may differ: ECU_Status now goes out at once on a change, not at its next cycle.
+    kept = [column for column in COLUMNS_BEFORE if column != "mode"]
+    write_csv({column: result.table[column] for column in kept}, tmp_path / "before.csv")
+    digest = hashlib.sha256((tmp_path / "before.csv").read_bytes()).hexdigest()
     assert digest == SIGNALS_BEFORE_THE_LAYOUT_CHANGE[(controller, arith)]

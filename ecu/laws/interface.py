@@ -20,6 +20,8 @@ class ControlInputs:
     tps2_counts: int
     motor_current_a: float
     supply_voltage_v: float
+    target_fresh: bool = False
+    """A new setpoint frame arrived this period; between frames the target is held."""
 
 
 @dataclass(frozen=True)
@@ -29,8 +31,19 @@ class ControlOutputs:
     estimated_angle_rad: float
     estimated_speed_rad_s: float
     estimated_fault_v: float = 0.0
-    """Estimated additive actuator fault; 0 for laws without a fault estimate."""
+    """Estimated actuator fault as the terminal voltage error it makes now (its additive
+    equivalent); 0 for laws without a fault estimate."""
     actuator_fault_detected: bool = False
+    actuator_fault_kind: str = "None"
+    """The DBC's ``ActuatorFaultKind``: None, Additive, Effectiveness or Undetermined."""
+    estimated_additive_fault_v: float = 0.0
+    """The part of the fault that does not scale with the command."""
+    estimated_effectiveness: float = 1.0
+    """Terminal voltage per commanded voltage, 1 when healthy."""
+    estimated_disturbance_v: float = 0.0
+    """Mechanical disturbance (friction, spring and preload errors) as the voltage that cancels it."""
+    fault_residual_v: float = 0.0
+    """The detector's residual."""
 
 
 class ControlLaw(Protocol):

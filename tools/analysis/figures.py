@@ -20,14 +20,17 @@ def write_figures(table: dict[str, np.ndarray], folder: Path, title: str) -> lis
         2, 1, figsize=(10, 6.5), sharex=True, height_ratios=[2, 1]
     )
     angle_axis.plot(time_s, table["reference_rad"], color="0.6", linestyle=":", label="reference (bench)")
-    angle_axis.plot(time_s, table["target_rad"], color="k", linestyle="--", label="target (ECU, clamped)")
+    angle_axis.plot(
+        time_s, table["requested_rad"], color="k", linestyle="--", label="reference within the clamp"
+    )
+    angle_axis.plot(time_s, table["target_rad"], color="tab:green", linewidth=0.7, label="target (ECU)")
     angle_axis.plot(time_s, table["true_angle_rad"], color="tab:blue", label="plate angle (true)")
     angle_axis.plot(time_s, table["est_angle_rad"], color="tab:orange", linewidth=0.8, label="ECU estimate")
     angle_axis.set_ylabel("angle [rad]")
     angle_axis.set_title(f"{title}: throttle plate angle tracking")
     angle_axis.legend(loc="upper right", fontsize=8)
     angle_axis.grid(alpha=0.3)
-    error_axis.plot(time_s, np.degrees(table["target_rad"] - table["true_angle_rad"]), color="tab:red")
+    error_axis.plot(time_s, np.degrees(table["requested_rad"] - table["true_angle_rad"]), color="tab:red")
     error_axis.set_ylabel("tracking error [deg]")
     error_axis.set_xlabel("time [s]")
     error_axis.grid(alpha=0.3)
@@ -46,7 +49,7 @@ def write_figures(table: dict[str, np.ndarray], folder: Path, title: str) -> lis
     current_axis.set_ylabel("motor current [A]")
     current_axis.legend(loc="upper right", fontsize=8)
     current_axis.grid(alpha=0.3)
-    fault_axis.plot(time_s, table["applied_fault_v"], color="k", label="applied actuator fault")
+    fault_axis.plot(time_s, table["equivalent_fault_v"], color="k", label="applied actuator fault")
     fault_axis.plot(time_s, table["est_fault_v"], color="tab:orange", linewidth=0.8, label="ECU estimate")
     fault_axis.set_ylabel("fault [V]")
     fault_axis.set_xlabel("time [s]")

@@ -37,13 +37,13 @@ def write_paper_figures(table: dict[str, np.ndarray], model: TSModel, folder: Pa
 
     figure, axis = _figure(f"Fig. 2 - valve angle tracking ({label})", "angle [rad]")
     axis.plot(t, table["reference_rad"], ":", color="0.6", label="reference (paper)")
-    axis.plot(t, table["target_rad"], "--", color="k", label="target after the ECU's clamp")
+    axis.plot(t, table["requested_rad"], "--", color="k", label="reference within the ECU's clamp")
     axis.plot(t, table["true_angle_rad"], color="tab:blue", label="plate angle")
     axis.legend(loc="upper right", fontsize=8)
     paths.append(_save(figure, folder / "fig2_angle_tracking.png"))
 
     figure, axis = _figure(f"Fig. 3 - tracking error ({label})", "error [deg]")
-    axis.plot(t, np.degrees(table["target_rad"] - table["true_angle_rad"]), color="tab:red")
+    axis.plot(t, np.degrees(table["requested_rad"] - table["true_angle_rad"]), color="tab:red")
     axis.set_ylim(-3, 3)
     axis.text(
         0.01, 0.95, "clipped at +-3 deg; steps reach +-85 deg", transform=axis.transAxes, fontsize=8, va="top"
@@ -51,7 +51,7 @@ def write_paper_figures(table: dict[str, np.ndarray], model: TSModel, folder: Pa
     paths.append(_save(figure, folder / "fig3_tracking_error.png"))
 
     figure, axis = _figure(f"Fig. 4 - actuator fault and its estimate ({label})", "fault [V]")
-    axis.plot(t, table["applied_fault_v"], color="k", label="applied fault f")
+    axis.plot(t, table["equivalent_fault_v"], color="k", label="applied fault f")
     axis.plot(t, table["est_fault_v"], color="tab:orange", linewidth=0.8, label="estimate f_hat")
     axis.legend(loc="upper right", fontsize=8)
     paths.append(_save(figure, folder / "fig4_fault_estimate.png"))

@@ -75,11 +75,22 @@ def sides(scenario: Scenario, calibration: EcuCalibration) -> dict[str, object]:
     }
 
 
+def target_limits(calibration: EcuCalibration) -> tuple[float, float]:
+    """The ECU's target clamp: what the plate is asked to follow of the bench's reference."""
+    return calibration.safety.target_min_rad, calibration.safety.target_max_rad
+
+
 def write_partial(
-    scenario: Scenario, bench: TestBench, mode: str, folder: Path, failure: str, statuses: dict[str, int]
+    scenario: Scenario,
+    calibration: EcuCalibration,
+    bench: TestBench,
+    mode: str,
+    folder: Path,
+    failure: str,
+    statuses: dict[str, int],
 ) -> None:
     """What a failed run leaves: the signals up to the failure and a metrics.json naming it."""
-    table = bench.recorder.table(lockstep=mode == "lockstep", max_steps=scenario.steps)
+    table = bench.recorder.table(mode == "lockstep", scenario.steps, target_limits(calibration))
     write_csv(table, folder / "signals.csv")
     metrics = {
         "scenario": scenario.name,
@@ -106,7 +117,7 @@ def finish(
     figures: bool,
 ) -> RunResult:
     """Write the signals, the metrics and (optionally) the figures of a completed run."""
-    table = bench.recorder.table(lockstep=mode == "lockstep", max_steps=scenario.steps)
+    table = bench.recorder.table(mode == "lockstep", scenario.steps, target_limits(calibration))
     write_csv(table, folder / "signals.csv")
     accommodated = choice_names(bench.com.database, "ECU_Status", "OperatingMode")["FaultAccommodated"]
     rejected = ecu_stats.get("frames_rejected", {})
@@ -121,7 +132,7 @@ def finish(
         "control_period_s": scenario.control_period_s,
         "duration_s": scenario.duration_s,
         "steps_recorded": len(table["time_s"]),
-        **evaluate_run(table, scenario, accommodated),
+        **evaluate_run(table, scenario, accommodated, calibration.safety.duty_limit_pct),
         "deadline_misses": int(ecu_stats.get("deadline_misses", 0)),  # type: ignore[arg-type]
         "frames_rx": int(ecu_stats.get("frames_rx", 0)),  # type: ignore[arg-type]
         "frames_rejected": sum(rejected.values()) if isinstance(rejected, dict) else 0,

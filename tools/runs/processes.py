@@ -212,7 +212,7 @@ def run_processes(
         cause = (
             f"{dead[0].name} process died with exit status {statuses[dead[0].name]}" if dead else failure[0]
         )
-        write_partial(scenario, bench, mode, folder, cause, statuses)
+        write_partial(scenario, calibration, bench, mode, folder, cause, statuses)
         raise RunError(f"{cause}; the log and the signals up to there are in {folder}")
     bad = {name: code for name, code in statuses.items() if code != 0}
     if bad:

@@ -69,6 +69,7 @@ class TestBench:
 
     def step(self) -> list[can.Message]:
         self.com.take_fresh("TB_Truth")
+        self.recorder.add_reference(self.step_index, self.reference(self.step_index * self.period_s))
         frames = []
         if self.com.scheduled("Bench_Setpoint", self.step_index):
             low, high = self._target_limits
@@ -84,7 +85,7 @@ class TestBench:
         frame = self.com.encode(name, signals)
         frame.timestamp = time.time()
         self.recorder.log_frame(frame)
-        self.recorder.add(name, frame.timestamp, signals)
+        self.recorder.add(name, frame.timestamp, signals, self.step_index)
         return frame
 
     def fault_injection(self, kind: str, active: bool, value: float = 0.0) -> can.Message:

@@ -4,8 +4,11 @@ The BLF file (``can.blf``) holds the raw bus as seen by the bench plus the frame
 readable by python-can and decodable with the DBC by cantools. The table puts the signals of all
 messages on one time base, one row per control step:
 
-* lockstep: frame ``j`` of a message sent every ``n`` steps belongs to step ``j * n`` (each node
-  sends exactly one frame per cycle, so counting is exact);
+* lockstep: a node sends a step's frames in ID order, starting with its every-period message of the
+  lowest ID (``dbc.leading_message``: ``ECU_Command``, ``TB_Sensors``), so a frame belongs to the
+  step of the latest leading frame of its sender; the bench's own frames to the step that sent them.
+  This holds for frames sent on change as for cyclic ones, over any transport that keeps each
+  sender's order;
 * real time: a frame belongs to the last ground-truth step received before it.
 
 Slower messages are held until their next frame, as a measurement tool would show them.
@@ -19,7 +22,7 @@ from pathlib import Path
 
 import can
 import numpy as np
-from etv_hil.dbc import position_sensor_characteristics, steps_per_transmission
+from etv_hil.dbc import leading_message, position_sensor_characteristics
 from etv_hil.dbc.com import Com
 
 BASE_MESSAGE = "TB_Truth"
@@ -42,6 +45,16 @@ COLUMNS: dict[str, tuple[str, str]] = {
     "est_speed_rad_s": ("ECU_Estimates", "EstSpeed"),
     "est_fault_v": ("ECU_Estimates", "EstFault"),
     "mode": ("ECU_Status", "OperatingMode"),
+    "est_additive_fault_v": ("ECU_FaultEstimates", "EstAdditiveFault"),
+    "est_effectiveness": ("ECU_FaultEstimates", "EstEffectiveness"),
+    "est_disturbance_v": ("ECU_FaultEstimates", "EstDisturbance"),
+    "fault_residual_v": ("ECU_FaultEstimates", "FaultResidual"),
+    "fault_kind": ("ECU_Status", "ActuatorFaultKind"),
+    "effectiveness_loss": ("TB_FaultTruth", "EffectivenessLoss"),
+    "fault_voltage_active": ("TB_Truth", "FaultActuatorVoltage"),
+    "fault_effectiveness_active": ("TB_Truth", "FaultActuatorEffectiveness"),
+    "fault_stuck_active": ("TB_Truth", "FaultStuckPlate"),
+    "fault_sensor_active": ("TB_Truth", "FaultSensor"),
 }
 
 
@@ -51,6 +64,16 @@ class Recorder:
         self._writer = can.BLFWriter(str(blf_path)) if blf_path is not None else None
         self.timestamps: dict[str, list[float]] = defaultdict(list)
         self.values: dict[str, list[dict[str, float]]] = defaultdict(list)
+        self.steps: dict[str, list[int]] = defaultdict(list)
+        """The lockstep step of every recorded frame."""
+        database = com.database
+        self._sender = {m.name: (m.senders or [""])[0] for m in database.messages}
+        self._leading = {
+            node.name: leading_message(database, node.name, com.period_s) for node in database.nodes
+        }
+        self._leading_seen: dict[str, int] = defaultdict(int)
+        self.references: dict[int, float] = {}
+        """The bench's reference at each of its steps, exact (the setpoint frames hold it 10 ms)."""
 
     def log_frame(self, frame: can.Message) -> None:
         if self._writer is not None:
@@ -58,9 +81,20 @@ class Recorder:
             frame.channel = None
             self._writer.on_message_received(frame)
 
-    def add(self, name: str, timestamp: float, signals: dict[str, float]) -> None:
+    def add(self, name: str, timestamp: float, signals: dict[str, float], step: int | None = None) -> None:
+        """Record a message's signals; ``step`` for the bench's own frames, else counted from the
+        sender's leading message."""
+        if step is None:
+            sender = self._sender.get(name, "")
+            if self._leading.get(sender) == name:
+                self._leading_seen[sender] += 1
+            step = max(self._leading_seen[sender] - 1, 0)
         self.timestamps[name].append(timestamp)
         self.values[name].append(dict(signals))
+        self.steps[name].append(step)
+
+    def add_reference(self, step: int, reference_rad: float) -> None:
+        self.references[step] = reference_rad
 
     def count(self, name: str) -> int:
         return len(self.values[name])
@@ -72,12 +106,20 @@ class Recorder:
 
     def _frame_steps(self, name: str, lockstep: bool, base_times: np.ndarray) -> np.ndarray:
         if lockstep:
-            every = steps_per_transmission(self.com.database.get_message_by_name(name), self.com.period_s)
-            return np.arange(self.count(name)) * max(every, 1)
+            return np.asarray(self.steps[name], dtype=int)
         return np.searchsorted(base_times, np.asarray(self.timestamps[name]), side="right") - 1
 
-    def table(self, lockstep: bool, max_steps: int | None = None) -> dict[str, np.ndarray]:
-        """The recorded signals on the ground-truth time base; NaN before a message's first frame."""
+    def table(
+        self,
+        lockstep: bool,
+        max_steps: int | None = None,
+        target_limits_rad: tuple[float, float] | None = None,
+    ) -> dict[str, np.ndarray]:
+        """The recorded signals on the ground-truth time base; NaN before a message's first frame.
+
+        ``requested_rad`` is the bench's reference at each step, limited to ``target_limits_rad``
+        (the ECU's target clamp, where the run knows its calibration): what the plate should follow,
+        the metrics' target. Without limits it is the target the ECU reports."""
         steps = self.count(BASE_MESSAGE) if max_steps is None else min(max_steps, self.count(BASE_MESSAGE))
         base_times = np.asarray(self.timestamps[BASE_MESSAGE][:steps])
         step_numbers = np.arange(steps)
@@ -94,6 +136,18 @@ class Recorder:
         tps1, tps2 = position_sensor_characteristics(self.com.database)
         table["tps1_angle_rad"] = tps1.angle_from_counts(table["tps1_counts"])
         table["tps2_angle_rad"] = tps2.angle_from_counts(table["tps2_counts"])
+        # What the FFTC's EstFault estimates: the terminal voltage error now, additive plus the loss
+        # of effectiveness times the commanded voltage.
+        loss = np.nan_to_num(table["effectiveness_loss"])
+        commanded = np.where(
+            table["bridge_enabled"] == 1, table["duty_pct"] / 100 * table["supply_voltage_v"], 0.0
+        )
+        table["equivalent_fault_v"] = table["applied_fault_v"] - loss * commanded
+        reference = np.array([self.references.get(int(k), np.nan) for k in step_numbers])
+        if target_limits_rad is None or not np.isfinite(reference).any():
+            table["requested_rad"] = table["target_rad"].copy()
+        else:
+            table["requested_rad"] = np.clip(reference, *target_limits_rad)
         return table
 
 
