@@ -68,6 +68,8 @@ class EcuInputs:
     """Consecutive E2E failures (CRC, repeated or jumping counter) on the position frame."""
     setpoint_fresh: bool = False
     """A new setpoint frame arrived this period (the bench's cadence, for the target's motion)."""
+    applied_duty_pct: float | None = None
+    """Replay only (``ControlInputs.applied_duty_pct``); None in operation."""
 
 
 @dataclass(frozen=True)
@@ -206,6 +208,7 @@ class ThrottleControlTask:
                 motor_current_a=position.motor_current_a,
                 supply_voltage_v=position.supply_voltage_v,
                 target_fresh=inputs.setpoint_fresh,
+                applied_duty_pct=inputs.applied_duty_pct,
             )
         )
         if estimates.actuator_fault_detected:

@@ -33,10 +33,17 @@ from typing import Any, TypeVar
 import numpy as np
 from etv_hil.ecu.model import lmi
 from etv_hil.ecu.model.throttle import ThrottleModel
-from etv_hil.ecu.model.ts_model import DiscreteTSModel, TSModel
+from etv_hil.ecu.model.ts_model import (
+    C_ELECTRICAL,
+    C_MECHANICAL,
+    DiscreteTSModel,
+    TSModel,
+    electrical_model,
+    mechanical_rules,
+)
 
 FORMAT = "etv-hil/ecu-calibration"
-VERSION = 2
+VERSION = 3
 SHIPPED_DIR = Path(__file__).with_name("calibration_files")
 BOUND_TOLERANCE = 1e-6
 """Non-strict LMIs (ellipsoid, input bound) are active at the optimum; they may read -1e-9 or so."""
@@ -110,30 +117,71 @@ class PidCalibration:
 
 @dataclass(frozen=True)
 class FftcSettings:
-    """The FFTC's calibration values beyond its gains (``ecu.laws.fftc``)."""
+    """The FFTC's calibration values beyond its gains (``ecu.laws.fftc``; ecu/DESIGN.md)."""
 
-    reference_voltage_share: float
-    """Share of the clamped supply the reference model may use; the rest is headroom for the
-    fault compensation and the tracking term."""
-    braking_rad_s2: float
-    """Deceleration the reference model plans its braking with."""
-    braking_band_rad_s: float
-    """Speed margin beyond the braking curve over which the braking blends in. The blend is a steep
-    element (volts per rad/s): the narrower, the harder the stop at the target, and the more the
-    fixed-point and float laws, whose reference speeds differ by about 1e-3 rad/s, part ways on the
-    same inputs (measured on the paper run: 0.3 rad/s -> 94 % duty apart, 0.6 -> 20 %, 1.0 -> 0.25 %)."""
+    braking_share: float
+    """Share of the reduced model's deceleration at standstill (at the braking voltage the reference
+    model has left, spring and friction included) its braking curve counts on; above 1 it counts on
+    part of the back-EMF's help, which grows with the speed."""
+    braking_delay_periods: float
+    """Dead time the braking curve allows for beyond the current's lag ``L/R``, in control periods."""
+    reference_overdrive_v: float
+    """How much more than the clamp lets through the reference model may ask for in a slew."""
+    velocity_loop: float
+    """The reference model's slew follows its braking curve with a velocity loop of gain
+    ``velocity_loop / (b Ts)`` (the share of the speed error corrected in one period)."""
+    handover_level: float
+    """The PDC takes the reference model over inside ``x^T X^-1 x <= level^2``, a level set of its
+    certified invariant ellipsoid (invariant too, so the handover cannot chatter)."""
+    step_speed_rad_s: float
+    """A setpoint that moves faster than this from one frame to the next is a step (no speed
+    feed-forward); slower, the target's own motion is followed."""
+    prediction_frames: float
+    """How many setpoint cycles the target's motion is extrapolated at most without a new frame."""
+    hold_deadband_rad: float
+    """At rest within this of the target the stiction band is left centred (no friction
+    compensation); beyond it the ECU breaks the plate away."""
+    rest_speed_rad_s: float
+    """Below this estimated speed the plate is taken to be at rest."""
+    breakaway_debounce_s: float
+    """The plate must stay beyond the deadband this long before the ECU breaks it away."""
+    breakaway_ramp_v_s: float
+    """Beyond the Coulomb voltage, the break-away voltage grows at this rate while the plate sticks."""
+    breakaway_limit: float
+    """... up to this multiple of the Coulomb voltage."""
     detect_on_v: float
     detect_on_s: float
     detect_off_v: float
     detect_off_s: float
     residual_filter_s: float
-    """Low-pass of the current residual: 2 ms let the stop impacts through as false detections
-    on the paper's run, 5 ms do not (measured)."""
+    """Low-pass of the one-step current residual of the paper variant's detector: 2 ms let the stop
+    impacts through as false detections on the paper's run, 5 ms do not (measured)."""
+    effectiveness_settle_s: float
+    """After a detection, the fit waits this long for the loop to absorb the fault's onset."""
+    effectiveness_window_s: float
+    """Memory of the fit that tells a loss of effectiveness from an additive fault."""
+    effectiveness_excitation_v: float
+    """The command must have varied by this (its standard deviation over the window) before the
+    fit may say which kind of fault it is."""
+    effectiveness_threshold: float
+    """A fitted loss of effectiveness beyond this share is one ..."""
+    effectiveness_explained: float
+    """... if the fit explains at least this share of the residual's variance (``corr^2``)."""
     travel_low_rad: float
     travel_high_rad: float
     """The stops as the ECU's stop handling knows them."""
     stop_zone_rad: float
     """Within this of a mechanical stop the plate may be pressed against it."""
+
+
+@dataclass(frozen=True)
+class ObserverGains:
+    """One observer of the cascade: its rule matrices (checked against the throttle model), input
+    matrices and gains."""
+
+    a: list[np.ndarray]
+    b: list[np.ndarray]
+    gains: list[np.ndarray]
 
 
 @dataclass(frozen=True)
@@ -149,6 +197,10 @@ class FftcCalibration:
     fault_compensation: list[float]
     observer_state_gains: list[np.ndarray]
     observer_fault_gains: list[np.ndarray]
+    """The paper's angle-only PI observer (eq. 30): state and fault gains."""
+    mechanical: ObserverGains
+    electrical: ObserverGains
+    """The current-based cascade (ecu/DESIGN.md, "The fault observer")."""
     document: dict
     """The ``fftc`` section as stored, with its Lyapunov matrices (for re-certification)."""
 
@@ -272,8 +324,15 @@ def _fftc(section: object, throttle: ThrottleModel, period: float, source: str) 
             f"fftc.rules: rule {index + 1} is not the T-S model of this file's throttle at {period} s",
         )
 
-    checks = certificate_checks(a, b, f_gains, g_gains, k_gains, l_gains, section, throttle.supply_voltage_v)
-    for name in ("controller", "tracking", "observer"):
+    mechanical = _observer_section(
+        section, "mechanical_observer", mechanical_rules(model, throttle, period), source
+    )
+    electrical_a, electrical_b = electrical_model(throttle, period)
+    electrical = _observer_section(section, "electrical_observer", ([electrical_a], [electrical_b]), source)
+    checks = certificate_checks(
+        a, b, f_gains, g_gains, k_gains, l_gains, mechanical, electrical, section, throttle.supply_voltage_v
+    )
+    for name in ("controller", "tracking", "observer", "mechanical", "electrical"):
         smallest = checks[f"{name}_min_eigenvalue"]
         _require(smallest > 0, source, f"fftc.{name} certificate fails: min eigenvalue {smallest:.3g} <= 0")
         _require(
@@ -294,8 +353,37 @@ def _fftc(section: object, throttle: ThrottleModel, period: float, source: str) 
         fault_compensation=compensation,
         observer_state_gains=k_gains,
         observer_fault_gains=l_gains,
+        mechanical=mechanical,
+        electrical=electrical,
         document=section,
     )
+
+
+def _observer_section(
+    section: dict, name: str, expected: tuple[list[np.ndarray], list[np.ndarray]], source: str
+) -> ObserverGains:
+    """An observer of the cascade: its rules must be those of the file's throttle at its period."""
+    try:
+        part = section[name]
+        a, b, gains = _arrays(part["A"]), _arrays(part["B"]), _arrays(part["L"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise CalibrationError(f"{source}: fftc.{name}: missing or malformed entry {exc}") from None
+    expected_a, expected_b = expected
+    _require(
+        len(a) == len(expected_a) == len(b) == len(gains),
+        source,
+        f"fftc.{name}: expected one rule set per rule",
+    )
+    for index, (ai, bi, ea, eb) in enumerate(zip(a, b, expected_a, expected_b, strict=True)):
+        _require(
+            ai.shape == ea.shape
+            and bi.shape == eb.shape
+            and np.allclose(ai, ea, rtol=MODEL_TOLERANCE, atol=1e-12)
+            and np.allclose(bi, eb, rtol=MODEL_TOLERANCE, atol=1e-12),
+            source,
+            f"fftc.{name}: rule {index + 1} is not the model of this file's throttle",
+        )
+    return ObserverGains(a, b, gains)
 
 
 def certificate_checks(
@@ -305,6 +393,8 @@ def certificate_checks(
     tracking_gains: list[np.ndarray],
     observer_state_gains: list[np.ndarray],
     observer_fault_gains: list[np.ndarray],
+    mechanical: ObserverGains,
+    electrical: ObserverGains,
     section: dict,
     supply_voltage_v: float,
 ) -> dict[str, float]:
@@ -331,11 +421,23 @@ def certificate_checks(
     gains = [
         np.vstack([k, fault]) for k, fault in zip(observer_state_gains, observer_fault_gains, strict=True)
     ]
-    observed = lmi.observer_certificate(
-        a, b, gains, np.asarray(observer["P"]), float(observer["center"]), float(observer["radius"])
-    )
-    result["observer_min_eigenvalue"] = observed.min_eigenvalue
-    result["observer_max_spectral_radius"] = max(observed.vertex_spectral_radii)
+    rules = [lmi.augmented(ai, bi) for ai, bi in zip(a, b, strict=True)]
+    observers = [
+        ("observer", rules, lmi.C_AUGMENTED, gains, observer),
+        ("mechanical", mechanical.a, C_MECHANICAL, mechanical.gains, section["mechanical_observer"]),
+        ("electrical", electrical.a, C_ELECTRICAL, electrical.gains, section["electrical_observer"]),
+    ]
+    for name, rule_matrices, c, observer_gains, part in observers:
+        observed = lmi.observer_certificate(
+            rule_matrices,
+            c,
+            observer_gains,
+            np.asarray(part["P"]),
+            float(part["center"]),
+            float(part["radius"]),
+        )
+        result[f"{name}_min_eigenvalue"] = observed.min_eigenvalue
+        result[f"{name}_max_spectral_radius"] = max(observed.vertex_spectral_radii)
     return result
 
 

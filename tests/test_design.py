@@ -28,7 +28,9 @@ SHIPPED = [(profile, period) for profile in PHYSICAL for period in (0.001, 0.002
 
 
 def _design(profile: str, period_s: float):
-    return design_fftc(throttle_model(get_profile(profile)), DesignSettings(period_s=period_s), profile)
+    return design_fftc(
+        throttle_model(get_profile(profile), period_s), DesignSettings(period_s=period_s), profile
+    )
 
 
 @pytest.fixture(scope="module")

@@ -76,7 +76,9 @@ def test_no_module_imports_a_folder_by_its_bare_name():
 # Digests of signals.csv of the paper scenario cut to 3 s, recorded with the code of main before the
 # layout change (commit 5e0b1cc, the flat layout) and compared after it: the move changed no number.
 # Only the columns the file had then are compared (columns added since do not count), and not the
-# mode; a deliberate change of a law changes its digest in the same commit, with the reason.
+# mode; a deliberate change of a law changes its digest in the same commit, with the reason. The
+# FFTC and PDC digests were dropped when their law changed (the current-based fault observer,
+# issue 10): the layout commit's run of this test had them equal; the PID's law is unchanged.
 COLUMNS_BEFORE = [
     "time_s",
     "reference_rad",
@@ -100,9 +102,6 @@ COLUMNS_BEFORE = [
 ]
 SIGNALS_BEFORE_THE_LAYOUT_CHANGE = {
     ("pid", "float"): "c7ebe801eabf98691b9dacd38a433e20cec0c24718d4d56f648cc2b6b72f59bb",
-    ("fftc", "fixed"): "36e09fcfe4592196281b4d08baa1bed1722d413b95e28bf6e97cb616527f39c4",
-    ("fftc", "float"): "380dbc25362ad3c911446cd81aac6c2f160cb2a34eb027f87de9ce687c2101fa",
-    ("pdc", "fixed"): "6689e0d5cf28a128250c841f67fd48d2e1b89945f68aea676824abe3a81766af",
 }
 
 

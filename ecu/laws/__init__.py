@@ -6,7 +6,8 @@
   and in 32-bit fixed point (what the ECU runs), on the primitives of ``fixed_point``;
 * ``fault_detection``: the detector both FFTC arithmetics share.
 
-``pdc`` is the FFTC without its fault compensation: the paper's point of comparison.
+``pdc`` is the FFTC without its fault compensation: the paper's point of comparison; ``fftc-paper``
+the FFTC with the paper's angle-only observer instead of the current-based one.
 """
 
 from __future__ import annotations
@@ -24,15 +25,23 @@ ARITHMETIC = ("fixed", "float")
 """FFTC and PDC run in fixed point (the ECU default) or as the float reference; the PID is float."""
 
 
-def _fftc_law(calibration: EcuCalibration, arith: str, compensate: bool) -> ControlLaw:
+def _fftc_law(
+    calibration: EcuCalibration, arith: str, compensate: bool, observer: str = "cascade"
+) -> ControlLaw:
     if arith == "float":
-        return FftcController(calibration, compensate)
+        return FftcController(calibration, compensate, observer)
     tps1, tps2 = position_sensor_characteristics()
-    return FixedPointFftcController(calibration, tps1, tps2, compensate)
+    return FixedPointFftcController(calibration, tps1, tps2, compensate, observer)
 
 
 def _fftc(calibration: EcuCalibration, arith: str) -> ControlLaw:
     return _fftc_law(calibration, arith, compensate=True)
+
+
+def _fftc_paper(calibration: EcuCalibration, arith: str) -> ControlLaw:
+    """The FFTC with the paper's angle-only PI observer (eq. 30): its fault estimate carries the
+    friction; kept so that the comparison with the current-based observer stays reproducible."""
+    return _fftc_law(calibration, arith, compensate=True, observer="paper")
 
 
 def _pdc(calibration: EcuCalibration, arith: str) -> ControlLaw:
@@ -47,6 +56,7 @@ CONTROLLERS: dict[str, Callable[[EcuCalibration, str], ControlLaw]] = {
     "pid": _pid,
     "fftc": _fftc,
     "pdc": _pdc,
+    "fftc-paper": _fftc_paper,
 }
 
 

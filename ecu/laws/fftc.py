@@ -2,137 +2,479 @@
 
 One ``step`` per control period, in the shifted state ``x = [theta - theta0, theta_dot]`` of the
 T-S model (``ecu.model.ts_model``) and with the certified gains of the ECU's calibration
-(``ecu.calibration``, section ``fftc``):
+(``ecu.calibration``, section ``fftc``); ecu/DESIGN.md explains each part and why:
 
-1. Nominal reference model (eq. 25 with the PDC law): ``u_r = u_ss(target) - sum_j mu_j(x_r) F_j
-   (x_r - x_target)``, where ``u_ss`` is the voltage that holds the smoothed model (13) at the
-   target. ``u_r`` is clamped to a share of the supply (``reference_voltage_share``), so the
-   reference model only asks for what the motor can do with headroom left for the fault
-   compensation and the tracking term; its angle is kept inside the travel, like the plate.
-   A large step saturates that clamp, outside the ellipsoid where the PDC is certified; there the
-   reference model follows a time-optimal slew: full voltage, then full braking from the braking
-   curve ``v^2 = 2 a |e|`` on, until the linear law takes over near the target.
-2. FTC law (eq. 29): ``u_f = u_r - S f_hat + sum_j mu_j G_j (x_r - x_hat)``, clamped to the duty
-   limit. (The printed eq. 29 puts ``u`` inside the bracket of ``G_j``; eq. 32-33 derive with it
-   outside, which is what is implemented.)
-3. T-S PI observer (eq. 30) in discrete time: ``x_hat+ = sum_i mu_i (Ad_i x_hat + Bd_i (u + f_hat)
-   + K_i (y - C x_hat))``, ``f_hat+ = f_hat + sum_i mu_i L_i (y - C x_hat)``. It is driven by the
-   voltage actually applied after the clamp, which is its anti-windup: the estimate never
-   integrates a command the bridge did not deliver.
-4. Memberships (eq. 26) from the measured angle and the estimated speed for the observer and the
-   FTC law, from the reference model's own state for the reference model.
-5. Fault detector: the motor-current residual of ``ecu.laws.fault_detection`` (the terminal fault
-   voltage, blind to friction), low-passed, above ``detect_on_v`` for ``detect_on_s`` sets the
-   fault flag, below ``detect_off_v`` for ``detect_off_s`` clears it.
+1. **Target** ("The reference model"): the setpoint arrives every 10 ms; its motion between frames
+   is estimated (speed, acceleration) and extrapolated, unless it jumped faster than a pedal moves
+   (a step), so that ramps, sines and pedal traces are followed without lag.
+2. **Reference model** (eq. 25): the nominal T-S model driven towards the target. Near it, within
+   a level set of the invariant ellipsoid where it is certified, by the PDC law ``u_r = u_ff -
+   sum_j mu_j F_j (x_r - x_t)`` with the model-inverse feed-forward ``u_ff`` of the target's
+   position, speed and acceleration; beyond, by a proximate time-optimal slew (a velocity loop on
+   the braking curve of the model at the voltage it has left). Its input is limited to what the
+   actuator can deliver now: the clamp, less the compensation the faults take.
+3. **FTC law** (eq. 29): ``u_n = u_r + sum_j mu_j G_j (x_r - x_hat) - d_c`` is what the motor
+   terminals should get; the command undoes the estimated actuator fault, ``u = (u_n - f_a) / eta``
+   (``eta = 1``, ``f_a = f_hat``: the paper's ``-S f_hat`` with ``S = 1``, until a loss of
+   effectiveness is identified), clamped to the duty limit. (The printed eq. 29 puts ``u`` inside
+   the bracket of ``G_j``; eq. 32-33 need it outside.)
+4. **Fault observer** ("The fault observer"): a cascade of two certified observers. The mechanics,
+   driven by the measured current, estimate the state and the mechanical disturbance ``d``
+   (friction, spring and preload errors); the armature, driven by the applied voltage, estimates the
+   actuator fault ``f`` from the current. Friction cannot pass for a fault: it never enters the
+   current's equation. The paper's angle-only PI observer (eq. 30) is the ``paper`` variant.
+5. **Friction** ("Friction"): while the plate moves, ``d_c = d_hat`` cancels what the model does not
+   know; at rest within the hold deadband ``d_c = 0`` leaves the stiction band centred, so that a
+   fault's torque must exceed it to move the plate; at rest beyond the deadband the Coulomb voltage
+   breaks the plate away, ramping up while it sticks.
+6. **Faults** ("Faults"): the detector watches ``|f_hat|`` with hysteresis and debounce; a fit of
+   ``f_hat = f_a + (eta - 1) u`` over the last half second tells an additive fault from a loss of
+   effectiveness once the command has varied enough, and then the law compensates it as a gain.
 
-The 2x2 algebra is written out in scalars: this runs every millisecond.
+The algebra is written out in scalars: this runs every millisecond.
 """
 
 from __future__ import annotations
 
 import math
 
-from etv_hil.ecu.calibration import EcuCalibration, FftcCalibration
+from etv_hil.ecu.calibration import EcuCalibration, FftcCalibration, ObserverGains
 from etv_hil.ecu.laws.fault_detection import HysteresisDetector
 from etv_hil.ecu.laws.interface import ControlInputs, ControlOutputs
+
+OBSERVERS = ("cascade", "paper")
+MIN_EFFECTIVENESS = 0.2
+"""A fitted effectiveness below this is not compensated further: dividing by it would turn the
+command's noise into volts (and a bridge that weak is a case for limp-home, not for a gain)."""
+FAULT_KINDS = ("None", "Additive", "Effectiveness", "Undetermined")
+
+
+def _rows(matrices: list, shape: tuple[int, int]) -> list[tuple[float, ...]]:
+    return [tuple(float(v) for v in m.reshape(shape).ravel()) for m in matrices]
 
 
 class _Rules:
     """The calibration's numbers as flat Python floats for the per-step arithmetic."""
 
     def __init__(self, calibration: FftcCalibration) -> None:
-        self.a = [tuple(float(v) for v in a.ravel()) for a in calibration.a]
-        self.b = [(float(b[0, 0]), float(b[1, 0])) for b in calibration.b]
-        self.f = [(float(g[0, 0]), float(g[0, 1])) for g in calibration.controller_gains]
-        self.g = [(float(g[0, 0]), float(g[0, 1])) for g in calibration.tracking_gains]
-        self.k = [(float(k[0, 0]), float(k[1, 0])) for k in calibration.observer_state_gains]
+        self.a = _rows(calibration.a, (2, 2))
+        self.b = _rows(calibration.b, (2, 1))
+        self.f = _rows(calibration.controller_gains, (1, 2))
+        self.g = _rows(calibration.tracking_gains, (1, 2))
+        self.k = _rows(calibration.observer_state_gains, (2, 1))
         self.l = [float(fault[0, 0]) for fault in calibration.observer_fault_gains]
         self.s = list(calibration.fault_compensation)
         self.theta0 = calibration.model.theta0_rad
+        mechanical: ObserverGains = calibration.mechanical
+        self.ma = _rows(mechanical.a, (3, 3))
+        self.mb = _rows(mechanical.b, (3, 1))
+        self.ml = _rows(mechanical.gains, (3, 1))
+        electrical: ObserverGains = calibration.electrical
+        self.ea = _rows(electrical.a, (2, 2))[0]
+        self.eb = _rows(electrical.b, (2, 1))[0]
+        self.el = _rows(electrical.gains, (2, 1))[0]
+        x = calibration.document["controller"]["X"]
+        det = x[0][0] * x[1][1] - x[0][1] * x[1][0]
+        # X^-1 of the PDC's certified ellipsoid {x : x^T X^-1 x <= 1}
+        self.x_inverse = (x[1][1] / det, -x[0][1] / det, x[0][0] / det)
+
+
+class TargetPredictor:
+    """The target between setpoint frames: the last frame's value moved on at its estimated speed.
+
+    The speed is the setpoint's increment per frame, once two consecutive increments agree: a single
+    jump is a step (small or large), not the start of a ramp, and extrapolating it would overshoot
+    the new setpoint for a frame. An increment faster than ``step_speed`` is a step whatever follows
+    (the reference model slews to it). Without a new frame the target is extrapolated for at most
+    ``max_steps`` periods, then held."""
+
+    def __init__(self, period_s: float, step_speed_rad_s: float, max_steps: int) -> None:
+        self.period_s = period_s
+        self.step_speed = step_speed_rad_s
+        self.max_steps = max_steps
+        self.reset()
+
+    def reset(self) -> None:
+        self.setpoint: float | None = None
+        self.speed = 0.0
+        self.acceleration = 0.0
+        self.since = 0
+        self._last_rate = 0.0
+
+    def update(self, z_setpoint: float, fresh: bool) -> tuple[float, float, float]:
+        """``(position, speed, acceleration)`` of the target this period."""
+        if self.setpoint is None:
+            self.setpoint, self.since = z_setpoint, 0
+        elif fresh:
+            elapsed = self.since * self.period_s
+            rate = (z_setpoint - self.setpoint) / elapsed
+            agree = rate * self._last_rate > 0 and abs(rate - self._last_rate) <= 0.5 * max(
+                abs(rate), abs(self._last_rate)
+            )
+            if abs(rate) > self.step_speed or not agree:
+                speed, acceleration = 0.0, 0.0
+            else:
+                speed, acceleration = rate, (rate - self._last_rate) / elapsed
+            self._last_rate = 0.0 if abs(rate) > self.step_speed else rate
+            self.speed, self.acceleration = speed, acceleration
+            self.setpoint, self.since = z_setpoint, 0
+        ahead = min(self.since, self.max_steps)
+        self.since += 1
+        if ahead >= self.max_steps:  # the frames stopped: hold, do not run away
+            return self.setpoint + self.speed * ahead * self.period_s, 0.0, 0.0
+        return self.setpoint + self.speed * ahead * self.period_s, self.speed, self.acceleration
+
+
+class EffectivenessFit:
+    """``f = f_a + m u`` fitted to the fault residual over an exponential window (least squares in
+    closed form on running means): ``m = cov(f, u) / var(u)``, the loss of effectiveness as
+    ``-m``. It can only tell once the command has varied (``var(u)`` large enough), and only a fit
+    that explains the residual (``corr(f, u)^2`` high) says the fault scales with the command: an
+    additive fault's residual does not follow the command, whatever its transients do."""
+
+    def __init__(self, period_s: float, window_s: float) -> None:
+        self.weight = period_s / window_s
+        self.reset()
+
+    def reset(self) -> None:
+        self.mean_u = self.mean_f = self.mean_uu = self.mean_uf = self.mean_ff = 0.0
+        self.started = False
+
+    def update(self, u: float, f: float) -> None:
+        if not self.started:
+            # Start from the first sample, not from zero: a mean that grows from zero would show
+            # a variance the data do not have.
+            self.mean_u, self.mean_f, self.mean_uu, self.mean_uf, self.mean_ff = u, f, u * u, u * f, f * f
+            self.started = True
+            return
+        w = self.weight
+        self.mean_u += w * (u - self.mean_u)
+        self.mean_f += w * (f - self.mean_f)
+        self.mean_uu += w * (u * u - self.mean_uu)
+        self.mean_uf += w * (u * f - self.mean_uf)
+        self.mean_ff += w * (f * f - self.mean_ff)
+
+    def variance(self) -> float:
+        return max(self.mean_uu - self.mean_u * self.mean_u, 0.0)
+
+    def covariance(self) -> float:
+        return self.mean_uf - self.mean_u * self.mean_f
+
+    def slope(self) -> float:
+        return self.covariance() / self.variance()
+
+    def explained(self) -> float:
+        """``corr(f, u)^2``: the share of the residual's variance the slope explains."""
+        residual_variance = max(self.mean_ff - self.mean_f * self.mean_f, 1e-12)
+        return self.covariance() ** 2 / (self.variance() * residual_variance)
 
 
 class FftcController:
     """The FFTC control law behind the ECU's control-task interface (``ecu.laws.interface``)."""
 
-    def __init__(self, calibration: EcuCalibration, compensate_faults: bool = True) -> None:
-        """``compensate_faults=False`` gives the PDC baseline: the same reference model, observer and
-        tracking term, without the fault compensation ``-S f_hat`` of eq. (29)."""
+    def __init__(
+        self, calibration: EcuCalibration, compensate_faults: bool = True, observer: str = "cascade"
+    ) -> None:
+        """``compensate_faults=False`` gives the PDC baseline: the same law without the fault
+        compensation of eq. (29). ``observer="paper"`` runs the paper's angle-only PI observer
+        (eq. 30), whose fault estimate carries the friction, and no friction handling."""
+        if observer not in OBSERVERS:
+            raise ValueError(f"unknown observer {observer!r}; expected one of {', '.join(OBSERVERS)}")
         self.calibration = calibration
         self.settings = calibration.fftc.settings
         self.compensate_faults = compensate_faults
-        self.controller_type = "FFTCFloat" if compensate_faults else "PDC"
+        self.observer = observer
+        if observer == "paper":
+            self.controller_type = "FFTCPaperFloat" if compensate_faults else "PDC"
+        else:
+            self.controller_type = "FFTCFloat" if compensate_faults else "PDC"
         self.period_s = calibration.period_s
         self.model = calibration.fftc.model
         throttle = calibration.throttle
         self._resistance_ohm = throttle.resistance_ohm
+        self._inductance_h = throttle.inductance_h
         self._back_emf = throttle.back_emf_v_s_per_rad
+        self._coulomb_v = throttle.coulomb_friction_nm * throttle.volts_per_nm
         self._duty_limit_pct = calibration.safety.duty_limit_pct
         self._r = _Rules(calibration.fftc)
         s = self.settings
+        self._velocity_gain = s.velocity_loop / (self.model.input_gain * self.period_s)
+        self._delay_s = (
+            throttle.inductance_h / throttle.resistance_ohm + s.braking_delay_periods * self.period_s
+        )
+        self._current_average = (
+            (1 - math.exp(-throttle.resistance_ohm * self.period_s / throttle.inductance_h))
+            * throttle.inductance_h
+            / (throttle.resistance_ohm * self.period_s)
+        )
         self.detector = HysteresisDetector(
             s.detect_on_v,
             s.detect_off_v,
             max(1, round(s.detect_on_s / self.period_s)),
             max(1, round(s.detect_off_s / self.period_s)),
         )
+        self.target = TargetPredictor(
+            self.period_s, s.step_speed_rad_s, round(s.prediction_frames * 0.01 / self.period_s)
+        )
+        self.fit = EffectivenessFit(self.period_s, s.effectiveness_window_s)
         self._decay = math.exp(-throttle.resistance_ohm * self.period_s / throttle.inductance_h)
         self._residual_weight = self.period_s / (s.residual_filter_s + self.period_s)
+        self._breakaway_debounce = max(1, round(s.breakaway_debounce_s / self.period_s))
+        self._fit_settle = max(1, round(s.effectiveness_settle_s / self.period_s))
         self.reset(self._r.theta0)
 
     def reset(self, angle_rad: float) -> None:
         z = angle_rad - self._r.theta0
         self.reference = [z, 0.0]
         self.estimate = [z, 0.0]
+        """Angle and speed (the mechanical observer's, or the paper observer's)."""
+        self.disturbance_v = 0.0
+        self.current_a = 0.0
         self.fault_estimate_v = 0.0
+        self.disturbance_compensation_v = 0.0
+        self._stuck_periods = 0
+        self._breaking_away = False
+        self._since_detection = 0
+        self.effectiveness = 1.0
+        self.additive_fault_v = 0.0
+        self.fault_kind = "None"
         self.detector.reset()
+        self.fit.reset()
+        self.target.reset()
         self.residual_v = 0.0
         self._previous: tuple[float, float, float] | None = None
-        """Current, applied voltage and estimated speed of the previous period."""
-        self.last_reference_voltage_v = 0.0
+        """Current, applied voltage and estimated speed of the previous period (paper variant)."""
 
     def _blend(self, mu: tuple[float, ...], x: list[float], u: float) -> tuple[float, float]:
-        """``sum_i mu_i (Ad_i x + Bd_i u)``."""
+        """``sum_i mu_i (Ad_i x + Bd_i u)`` of the reduced model."""
         next1 = next2 = 0.0
         for weight, a, b in zip(mu, self._r.a, self._r.b, strict=True):
             next1 += weight * (a[0] * x[0] + a[1] * x[1] + b[0] * u)
             next2 += weight * (a[2] * x[0] + a[3] * x[1] + b[1] * u)
         return next1, next2
 
+    # --- the reference model ----------------------------------------------------------------------
+
+    def _reference_voltage(
+        self, z_t: float, v_t: float, a_t: float, low_v: float, high_v: float
+    ) -> tuple[float, tuple[float, ...]]:
+        """``u_r`` of this period within ``[low_v, high_v]``, and the reference model's memberships."""
+        model, r, s = self.model, self._r, self.settings
+        xr = self.reference
+        mu = model.memberships(xr[0], xr[1])
+        feed_forward = model.holding_voltage_v(z_t) + model.motion_voltage_v(v_t, a_t)
+        d1, d2 = xr[0] - z_t, xr[1] - v_t
+        xi = r.x_inverse
+        if xi[0] * d1 * d1 + 2 * xi[1] * d1 * d2 + xi[2] * d2 * d2 <= s.handover_level**2:
+            u_r = feed_forward
+            for weight, f in zip(mu, r.f, strict=True):
+                u_r -= weight * (f[0] * d1 + f[1] * d2)
+        else:
+            # Proximate time-optimal slew: follow the speed from which the model can still stop at
+            # the target with the braking voltage it has left (spring and friction included),
+            # allowing for the current's lag and the loop's own dead time.
+            error = z_t - xr[0]
+            sign = 1.0 if error > 0 else -1.0
+            braking_v = -low_v if sign > 0 else high_v
+            deceleration = s.braking_share * (
+                model.input_gain * (braking_v + sign * model.holding_voltage_v(z_t)) + model.friction
+            )
+            deceleration = max(deceleration, model.friction)
+            lead = deceleration * self._delay_s
+            root = math.sqrt(lead * lead + 2.0 * deceleration * abs(error))
+            curve = root - lead
+            acceleration = -sign * deceleration * curve / root
+            u_r = feed_forward + acceleration / model.input_gain
+            u_r += self._velocity_gain * (v_t + sign * curve - xr[1])
+        return min(max(u_r, low_v), high_v), mu
+
+    def _advance_reference(self, mu: tuple[float, ...], u_r: float, low: float, high: float) -> None:
+        ref1, ref2 = self._blend(mu, self.reference, u_r)
+        if ref1 <= low or ref1 >= high:
+            ref1, ref2 = min(max(ref1, low), high), 0.0
+        self.reference = [ref1, ref2]
+
+    # --- the control step ---------------------------------------------------------------------------
+
     def step(self, inputs: ControlInputs) -> ControlOutputs:
-        r = self._r
-        settings = self.settings
+        r, s, model = self._r, self.settings, self.model
         supply = max(inputs.supply_voltage_v, 1.0)
         limit_v = self._duty_limit_pct / 100.0 * supply
-        z_target = inputs.target_rad - r.theta0
+        z_t, v_t, a_t = self.target.update(inputs.target_rad - r.theta0, inputs.target_fresh)
+        safety = self.calibration.safety
+        z_t = min(max(z_t, safety.target_min_rad - r.theta0), safety.target_max_rad - r.theta0)
         y = inputs.angle_rad - r.theta0
+        low, high = s.travel_low_rad - r.theta0, s.travel_high_rad - r.theta0
+
+        # What the actuator delivers of a command u: eta u + f_a.
+        if self.compensate_faults:
+            eta, f_a = self.effectiveness, self.additive_fault_v
+        else:
+            eta, f_a = 1.0, 0.0
+        d_c = self.disturbance_compensation_v
+        # The nominal input the reference model may ask for: what the clamp lets through, and a little
+        # more (the overdrive), so that in a full slew it never falls behind the plate and makes the
+        # tracking term hold the plate below the clamp for the model's small errors.
+        over = s.reference_overdrive_v
+        low_v, high_v = f_a - eta * limit_v + d_c - over, f_a + eta * limit_v + d_c + over
+        u_r, mu_ref = self._reference_voltage(z_t, v_t, a_t, low_v, high_v)
+
         xr, xh = self.reference, self.estimate
+        mu = model.memberships(y, xh[1])
+        u_n = u_r - d_c
+        for weight, g in zip(mu, r.g, strict=True):
+            u_n += weight * (g[0] * (xr[0] - xh[0]) + g[1] * (xr[1] - xh[1]))
+        command = min(max((u_n - f_a) / eta, -limit_v), limit_v)
+        applied = command if inputs.applied_duty_pct is None else inputs.applied_duty_pct / 100.0 * supply
 
-        mu_ref = self.model.memberships(xr[0], xr[1])
-        u_r = self.model.holding_voltage_v(z_target)
-        for weight, f in zip(mu_ref, r.f, strict=True):
-            u_r -= weight * (f[0] * (xr[0] - z_target) + f[1] * xr[1])
-        reference_limit = settings.reference_voltage_share * limit_v
-        u_r = min(max(u_r, -reference_limit), reference_limit)
-        error = z_target - xr[0]
-        if xr[1] * error > 0:
-            # Past the braking curve v^2 = 2 a |e| of a time-optimal slew, brake (fully once a band
-            # beyond it), so that the reference model, and the plate that follows it, stop at the
-            # target and not in the stop 0.03 rad behind it. The band keeps the switch from chattering.
-            excess = (
-                abs(xr[1]) - math.sqrt(2.0 * settings.braking_rad_s2 * abs(error))
-            ) / settings.braking_band_rad_s
-            if excess > 0:
-                brake = -math.copysign(reference_limit, xr[1])
-                share = min(excess, 1.0)
-                u_r = share * brake + (1.0 - share) * u_r
+        if self.observer == "paper":
+            self._paper_observer(mu, y, applied, low, high, inputs.motor_current_a)
+            detected = self.detector.update(abs(self.residual_v))
+            self.fault_kind = "Additive" if detected else "None"
+        else:
+            self._cascade(mu, y, inputs.motor_current_a, applied, low, high)
+            self._friction(z_t, v_t)
+            detected = self.detector.update(abs(self.residual_v))
+            self._faults(detected, u_n)
+        self._advance_reference(mu_ref, u_r, low, high)
+        return ControlOutputs(
+            duty_pct=command / supply * 100.0,
+            estimated_angle_rad=xh[0] + r.theta0,
+            estimated_speed_rad_s=xh[1],
+            estimated_fault_v=self.fault_estimate_v,
+            actuator_fault_detected=detected,
+            actuator_fault_kind=self.fault_kind,
+            estimated_additive_fault_v=self.additive_fault_v,
+            estimated_effectiveness=self.effectiveness,
+            estimated_disturbance_v=self.disturbance_v,
+            fault_residual_v=self.residual_v,
+        )
 
-        mu = self.model.memberships(y, xh[1])
-        u_f = u_r
-        compensation = self.fault_estimate_v if self.compensate_faults else 0.0
-        for weight, g, s in zip(mu, r.g, r.s, strict=True):
-            u_f += weight * (g[0] * (xr[0] - xh[0]) + g[1] * (xr[1] - xh[1]) - s * compensation)
-        applied = min(max(u_f, -limit_v), limit_v)
+    def _pressed(self, y: float, predicted: float, low: float, high: float) -> int:
+        """-1 / +1 while the model drives the plate into the closed / open stop, else 0."""
+        if y <= low + self.settings.stop_zone_rad and predicted < low:
+            return -1
+        if y >= high - self.settings.stop_zone_rad and predicted > high:
+            return 1
+        return 0
 
+    def _cascade(
+        self, mu: tuple[float, ...], y: float, current_a: float, applied: float, low: float, high: float
+    ) -> None:
+        """Both observers of the cascade, one period on."""
+        r = self._r
+        z1, z2 = self.estimate
+        d, i_hat, f = self.disturbance_v, self.current_a, self.additive_fault_v
+        # The mechanics see the current's mean over the period: from the measured current towards
+        # its steady value under the applied voltage (the armature's exact solution).
+        steady = (self.effectiveness * applied + f - self._back_emf * z2) / self._resistance_ohm
+        mean_current = steady + (current_a - steady) * self._current_average
+        innovation = y - z1
+        n1 = n2 = n3 = 0.0
+        for weight, a, b, gain in zip(mu, r.ma, r.mb, r.ml, strict=True):
+            n1 += weight * (a[0] * z1 + a[1] * z2 + a[2] * d + b[0] * mean_current + gain[0] * innovation)
+            n2 += weight * (a[3] * z1 + a[4] * z2 + a[5] * d + b[1] * mean_current + gain[1] * innovation)
+            n3 += weight * (a[6] * z1 + a[7] * z2 + a[8] * d + b[2] * mean_current + gain[2] * innovation)
+        ea, eb, el = r.ea, r.eb, r.el
+        current_innovation = current_a - i_hat
+        # The armature's model of the actuator includes its identified effectiveness: f is then what
+        # is left, the additive part.
+        drive = self.effectiveness * applied - self._back_emf * z2
+        next_current = ea[0] * i_hat + ea[1] * f + eb[0] * drive + el[0] * current_innovation
+        next_fault = ea[2] * i_hat + ea[3] * f + eb[1] * drive + el[1] * current_innovation
+        pressed = self._pressed(y, n1, low, high)
+        if pressed:
+            # The model has no stops: pressed against one, the plate stands still whatever the
+            # voltage, and the observer would learn the stop's reaction as a disturbance or a fault
+            # (and the compensation would press harder still). Hold both estimates and keep the
+            # state on the stop with no speed into it.
+            n1, n2 = (low, max(n2, 0.0)) if pressed < 0 else (high, min(n2, 0.0))
+            n3, next_fault = d, f
+        self.estimate = [n1, n2]
+        self.disturbance_v = n3
+        self.current_a, self.additive_fault_v = next_current, next_fault
+        # The fault as the terminal voltage error it makes now: what the detector watches.
+        self.fault_estimate_v = next_fault + (self.effectiveness - 1.0) * applied
+        self.residual_v = self.fault_estimate_v
+
+    def _friction(self, z_t: float, v_t: float) -> None:
+        """The disturbance compensation ``d_c`` for the next period (ecu/DESIGN.md, "Friction")."""
+        s = self.settings
+        z1, z2 = self.estimate
+        xr = self.reference
+        at_rest = (
+            abs(z2) < s.rest_speed_rad_s
+            and v_t == 0.0
+            and abs(xr[1]) < s.rest_speed_rad_s
+            and abs(xr[0] - z_t) < s.hold_deadband_rad
+        )
+        if not at_rest:
+            self.disturbance_compensation_v = self.disturbance_v
+            self._stuck_periods = 0
+            self._breaking_away = False
+            return
+        error = z_t - z1
+        # Beyond the deadband for the debounce (the angle's noise alone must not start it), break
+        # away; back within half of it, hold again: a hysteresis, so that the push does not flicker.
+        self._stuck_periods = self._stuck_periods + 1 if abs(error) > s.hold_deadband_rad else 0
+        if self._stuck_periods >= self._breakaway_debounce:
+            self._breaking_away = True
+        elif abs(error) < 0.5 * s.hold_deadband_rad:
+            self._breaking_away = False
+        if not self._breaking_away:
+            # Held by stiction near the target: leave the band centred, so that a fault's torque has
+            # to overcome the whole break-away friction before it moves the plate.
+            self.disturbance_compensation_v = 0.0
+            return
+        # Stuck away from the target: the Coulomb voltage towards it, ramping up while it sticks.
+        sign = 1.0 if error > 0 else -1.0
+        push = max(-sign * self.disturbance_compensation_v, self._coulomb_v)
+        push = min(push + s.breakaway_ramp_v_s * self.period_s, s.breakaway_limit * self._coulomb_v)
+        self.disturbance_compensation_v = -sign * push
+
+    def _faults(self, detected: bool, demand_v: float) -> None:
+        """Additive fault or loss of effectiveness (ecu/DESIGN.md, "Faults").
+
+        The terminal error is fitted against the *demand* ``u_n`` (what the law wants the terminals
+        to get, before any fault compensation). An additive error does not follow the demand; a
+        loss of effectiveness does: whichever way it is compensated (as additive, or as a gain with
+        the armature observer taking the rest), at a steady demand the command settles at
+        ``u_n / eta`` and the error at ``f = (eta - 1) u = (1 - 1/eta) u_n``. Against the command
+        itself an additive fault would look like a gain: its compensation moves the command with the
+        fault. The fit starts once the loop has absorbed the fault's onset; once the demand has
+        varied enough and the fit explains the error, a loss is compensated as a gain (and the fit
+        goes on refining it); an additive verdict stays open to a loss later data show."""
+        s = self.settings
+        if not detected:
+            self.fault_kind, self.effectiveness = "None", 1.0
+            return
+        if self.fault_kind == "None":
+            self.fit.reset()
+            self.fault_kind = "Undetermined"
+            self._since_detection = 0
+        self._since_detection += 1
+        if self._since_detection <= self._fit_settle:
+            return
+        self.fit.update(demand_v, self.fault_estimate_v)
+        if self.fit.variance() < s.effectiveness_excitation_v**2:
+            return
+        slope = self.fit.slope()
+        effectiveness = 1.0 / (1.0 - slope) if slope < 0 else 1.0
+        if (
+            1.0 - effectiveness > s.effectiveness_threshold
+            and self.fit.explained() >= s.effectiveness_explained
+        ):
+            self.fault_kind = "Effectiveness"
+            self.effectiveness = max(effectiveness, MIN_EFFECTIVENESS)
+        elif self.fault_kind != "Effectiveness":
+            self.fault_kind, self.effectiveness = "Additive", 1.0
+
+    def _paper_observer(
+        self, mu: tuple[float, ...], y: float, applied: float, low: float, high: float, current_a: float
+    ) -> None:
+        """The paper's T-S PI observer (eq. 30): state and fault from the angle alone."""
+        r = self._r
+        xh = self.estimate
         innovation = y - xh[0]
         next1, next2 = self._blend(mu, xh, applied + self.fault_estimate_v)
         fault_rate = 0.0
@@ -140,35 +482,18 @@ class FftcController:
             next1 += weight * k[0] * innovation
             next2 += weight * k[1] * innovation
             fault_rate += weight * gain * innovation
-        low, high = settings.travel_low_rad - r.theta0, settings.travel_high_rad - r.theta0
-        pressed_low = y <= low + settings.stop_zone_rad and next1 < low
-        pressed_high = y >= high - settings.stop_zone_rad and next1 > high
-        if pressed_low or pressed_high:
-            # The model has no stops: pressed against one, the plate stands still whatever the
-            # voltage, and the observer would learn the stop's reaction as an actuator fault (and
-            # the compensation would press harder still). While the model drives into the stop,
-            # hold the fault estimate and keep the state on the stop with no speed into it.
-            next1, next2 = (low, max(next2, 0.0)) if pressed_low else (high, min(next2, 0.0))
+        pressed = self._pressed(y, next1, low, high)
+        if pressed:
+            next1, next2 = (low, max(next2, 0.0)) if pressed < 0 else (high, min(next2, 0.0))
         else:
             self.fault_estimate_v += fault_rate
         self.estimate = [next1, next2]
-
-        ref1, ref2 = self._blend(mu_ref, xr, u_r)
-        if ref1 <= low or ref1 >= high:
-            ref1, ref2 = min(max(ref1, low), high), 0.0
-        self.reference = [ref1, ref2]
-        self.last_reference_voltage_v = u_r
-        self._update_residual(inputs.motor_current_a, applied, xh[1])
-        return ControlOutputs(
-            duty_pct=applied / supply * 100.0,
-            estimated_angle_rad=xh[0] + r.theta0,
-            estimated_speed_rad_s=xh[1],
-            estimated_fault_v=self.fault_estimate_v,
-            actuator_fault_detected=self.detector.update(abs(self.residual_v)),
-        )
+        self.additive_fault_v = self.fault_estimate_v
+        self._update_residual(current_a, applied, xh[1])
 
     def _update_residual(self, current_a: float, applied_v: float, speed_rad_s: float) -> None:
-        """The terminal fault voltage over the last period (``ecu.laws.fault_detection``), low-passed."""
+        """The paper variant's detector: the terminal fault voltage over the last period from the
+        current (``ecu.laws.fault_detection``), low-passed."""
         if self._previous is not None:
             previous_current, previous_voltage, previous_speed = self._previous
             residual = (

@@ -10,16 +10,20 @@ quantity                       Q       range / resolution
 =============================  ======  ==============================================
 angles ``z1`` (rad)            Q24     +-128 rad / 6e-8 rad
 speeds ``z2`` (rad/s)          Q20     +-2048 rad/s / 1e-6 rad/s
-voltages, fault (V)            Q24     +-128 V / 6e-8 V
-memberships                    Q30     [0, 1] / 1e-9
+accelerations (rad/s^2)        Q16     +-32768 rad/s^2 / 1.5e-5 rad/s^2
+voltages, faults (V)           Q24     +-128 V / 6e-8 V
+currents (A)                   Q24     +-128 A / 6e-8 A
+memberships, effectiveness     Q30     [0, 2) / 1e-9
+fit moments (V^2)              Q20     +-2048 V^2 / 1e-6 V^2
 ADC counts                     Q0      raw 12-bit TPS readings, the inputs
 duty                           Q0      0.01 % steps, the DBC's raw DutyCycle, the output
 =============================  ======  ==============================================
 
-The nonlinear functions (the two membership partitions of eq. 17-18 and the holding voltage) are
-lookup tables with linear interpolation on non-uniform axes, dense where the functions bend, as
-an ECU's calibration curves are. The rule matrices are blended entry by entry with the weights
-(``sum_i mu_i M_i``), each entry in the format its largest vertex value needs.
+The nonlinear functions (the two membership partitions of eq. 17-18, the holding voltage and the
+voltage to move at a speed) are lookup tables with linear interpolation on non-uniform axes, dense
+where the functions bend, as an ECU's calibration curves are. The rule matrices are blended entry
+by entry with the weights (``sum_i mu_i M_i``), each entry in the format its largest vertex value
+needs. Square roots are integer (``math.isqrt``), divisions round to nearest.
 
 ``quantized_calibration`` gives the gains as the integers represent them; ``recertify`` rebuilds
 the design's LMIs with them and the design's Lyapunov matrices.
@@ -34,8 +38,9 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 from etv_hil.dbc import PositionSensorCharacteristic
-from etv_hil.ecu.calibration import EcuCalibration, FftcCalibration, certificate_checks
+from etv_hil.ecu.calibration import EcuCalibration, FftcCalibration, ObserverGains, certificate_checks
 from etv_hil.ecu.laws.fault_detection import HysteresisDetector
+from etv_hil.ecu.laws.fftc import MIN_EFFECTIVENESS, OBSERVERS
 from etv_hil.ecu.laws.fixed_point import (
     Coefficient,
     coefficient,
@@ -51,8 +56,11 @@ from etv_hil.ecu.model.ts_model import rule_weights
 
 Z = 24
 W = 20
+ACC = 16
 V = 24
+I = 24  # noqa: E741 - the current's format, named like the others
 MU = 30
+M2 = 20
 CURVE_POINTS = 513
 """Axis points of each calibration curve: 129 left 0.9 % duty between fixed and float on the paper
 run (interpolation error of the sharp membership peaks), 513 leave 0.3 % (measured, 25 s run)."""
@@ -131,12 +139,109 @@ def _q30_product(a: int, b: int) -> int:
     return product(a, MU, b, MU, MU)
 
 
-def _round_divide(numerator: int, denominator: int) -> int:
+def _divide(numerator: int, denominator: int) -> int:
     """Integer division rounded to nearest, halves away from zero."""
     quotient, remainder = divmod(abs(numerator), abs(denominator))
     if 2 * remainder >= abs(denominator):
         quotient += 1
     return quotient if (numerator >= 0) == (denominator > 0) else -quotient
+
+
+def _sign(value: int) -> int:
+    return 1 if value > 0 else -1 if value < 0 else 0
+
+
+def _matrix(entries: list[_RuleEntry], mu: tuple[int, ...]) -> list[Coefficient]:
+    return [entry.blend(mu) for entry in entries]
+
+
+class _Predictor:
+    """``ecu.laws.fftc.TargetPredictor`` in integers: the target in Q24, its rate in Q20 (rad/s),
+    its acceleration in Q16."""
+
+    def __init__(self, period_s: float, step_speed_rad_s: float, max_steps: int) -> None:
+        self.per_period = coefficient(1.0 / period_s)
+        self.period = coefficient(period_s)
+        self.step_speed = to_fixed(step_speed_rad_s, W)
+        self.max_steps = max_steps
+        self.reset()
+
+    def reset(self) -> None:
+        self.setpoint: int | None = None
+        self.speed = self.acceleration = 0
+        self.since = 0
+        self._last_rate = 0
+
+    def update(self, z_setpoint: int, fresh: bool) -> tuple[int, int, int]:
+        if self.setpoint is None:
+            self.setpoint, self.since = z_setpoint, 0
+        elif fresh:
+            per = self.per_period
+            # rate = delta / (since Ts), then acceleration = (rate - last) / (since Ts)
+            rate = _divide(product(z_setpoint - self.setpoint, Z, per.raw, per.frac, W), self.since)
+            last = self._last_rate
+            agree = _sign(rate) * _sign(last) > 0 and 2 * abs(rate - last) <= max(abs(rate), abs(last))
+            if abs(rate) > self.step_speed or not agree:
+                speed = acceleration = 0
+            else:
+                speed = rate
+                acceleration = _divide(product(rate - last, W, per.raw, per.frac, ACC), self.since)
+            self._last_rate = 0 if abs(rate) > self.step_speed else rate
+            self.speed, self.acceleration = speed, saturate32(acceleration)
+            self.setpoint, self.since = z_setpoint, 0
+        ahead = min(self.since, self.max_steps)
+        self.since += 1
+        period = self.period
+        position = saturate32(self.setpoint + ahead * product(self.speed, W, period.raw, period.frac, Z))
+        if ahead >= self.max_steps:
+            return position, 0, 0
+        return position, self.speed, self.acceleration
+
+
+class _Fit:
+    """``ecu.laws.fftc.EffectivenessFit`` in integers: running means in Q24 (V) and Q20 (V^2)."""
+
+    def __init__(self, period_s: float, window_s: float) -> None:
+        self.weight = coefficient(period_s / window_s)
+        self.reset()
+
+    def reset(self) -> None:
+        self.mean_u = self.mean_f = self.mean_uu = self.mean_uf = self.mean_ff = 0
+        self.started = False
+
+    def update(self, u: int, f: int) -> None:
+        uu, uf, ff = product(u, V, u, V, M2), product(u, V, f, V, M2), product(f, V, f, V, M2)
+        if not self.started:
+            self.mean_u, self.mean_f, self.mean_uu, self.mean_uf, self.mean_ff = u, f, uu, uf, ff
+            self.started = True
+            return
+        w = self.weight
+
+        def towards(mean: int, sample: int, frac: int) -> int:
+            return saturate32(mean + product(sample - mean, frac, w.raw, w.frac, frac))
+
+        self.mean_u = towards(self.mean_u, u, V)
+        self.mean_f = towards(self.mean_f, f, V)
+        self.mean_uu = towards(self.mean_uu, uu, M2)
+        self.mean_uf = towards(self.mean_uf, uf, M2)
+        self.mean_ff = towards(self.mean_ff, ff, M2)
+
+    def variance(self) -> int:
+        return max(self.mean_uu - product(self.mean_u, V, self.mean_u, V, M2), 0)
+
+    def covariance(self) -> int:
+        return self.mean_uf - product(self.mean_u, V, self.mean_f, V, M2)
+
+    def slope(self) -> int:
+        """cov / var in Q30 (the variance is checked non-zero by the caller)."""
+        return saturate32(_divide(self.covariance() << MU, self.variance()))
+
+    def explains(self, share: Coefficient) -> bool:
+        """``corr(f, u)^2 >= share``, without dividing: ``cov^2 >= share var var_f``."""
+        residual = max(self.mean_ff - product(self.mean_f, V, self.mean_f, V, M2), 1)
+        covariance = self.covariance()
+        bound = shift_round(self.variance() * residual * share.raw, share.frac)
+        return covariance * covariance >= bound
 
 
 class FixedPointFftcController:
@@ -148,13 +253,21 @@ class FixedPointFftcController:
         tps1: PositionSensorCharacteristic,
         tps2: PositionSensorCharacteristic,
         compensate_faults: bool = True,
+        observer: str = "cascade",
     ) -> None:
-        """``compensate_faults=False`` gives the PDC baseline (see ``ecu.laws.fftc``)."""
+        """``compensate_faults=False`` gives the PDC baseline, ``observer="paper"`` the paper's
+        angle-only observer (see ``ecu.laws.fftc``)."""
+        if observer not in OBSERVERS:
+            raise ValueError(f"unknown observer {observer!r}; expected one of {', '.join(OBSERVERS)}")
         self.calibration = calibration
         fftc = calibration.fftc
         self.settings = fftc.settings
         self.compensate_faults = compensate_faults
-        self.controller_type = "FFTCFixed" if compensate_faults else "PDC"
+        self.observer = observer
+        if observer == "paper":
+            self.controller_type = "FFTCPaperFixed" if compensate_faults else "PDC"
+        else:
+            self.controller_type = "FFTCFixed" if compensate_faults else "PDC"
         self.period_s = calibration.period_s
         model = fftc.model
         throttle = calibration.throttle
@@ -165,9 +278,8 @@ class FixedPointFftcController:
         self._target_lsb = coefficient(TARGET_LSB_RAD)
         self._supply_lsb = coefficient(SUPPLY_LSB_V)
         self._duty_limit = coefficient(calibration.safety.duty_limit_pct / 100.0)
-        self._reference_share = coefficient(s.reference_voltage_share)
-        self._braking = coefficient(2.0 * s.braking_rad_s2)
-        self._braking_band = coefficient(1.0 / s.braking_band_rad_s)
+        self.target_min = to_fixed(calibration.safety.target_min_rad - model.theta0_rad, Z)
+        self.target_max = to_fixed(calibration.safety.target_max_rad - model.theta0_rad, Z)
         self.low = to_fixed(s.travel_low_rad - model.theta0_rad, Z)
         self.high = to_fixed(s.travel_high_rad - model.theta0_rad, Z)
         self.stop_zone = to_fixed(s.stop_zone_rad, Z)
@@ -179,20 +291,65 @@ class FixedPointFftcController:
         )
         resistance = throttle.resistance_ohm
         decay = math.exp(-resistance * self.period_s / throttle.inductance_h)
-        # r = R (i+ - a i) / (1 - a) - u + Kv w, with the currents as raw DBC counts.
+        # r = R (i+ - a i) / (1 - a) - u + Kv w, with the currents as raw DBC counts (paper variant).
         self._current_now = coefficient(resistance / (1 - decay) * CURRENT_LSB_A)
         self._current_before = coefficient(-resistance * decay / (1 - decay) * CURRENT_LSB_A)
+        self._current_lsb = coefficient(CURRENT_LSB_A)
         self._back_emf = coefficient(throttle.back_emf_v_s_per_rad)
         self._residual_weight = coefficient(self.period_s / (s.residual_filter_s + self.period_s))
+        self._conductance = coefficient(1.0 / resistance)
+        self._current_average = coefficient(
+            (1 - decay) * throttle.inductance_h / (resistance * self.period_s)
+        )
+        self._coulomb = to_fixed(throttle.coulomb_friction_nm * throttle.volts_per_nm, V)
+
+        # The reference model's slew (see FftcController._reference_voltage)
+        self._input_gain = coefficient(model.input_gain)
+        self._inverse_gain = coefficient(1.0 / model.input_gain)
+        self._friction = to_fixed(model.friction, ACC)
+        self._braking_share = coefficient(s.braking_share)
+        self._delay = coefficient(
+            throttle.inductance_h / resistance + s.braking_delay_periods * self.period_s
+        )
+        self._velocity_gain = coefficient(s.velocity_loop / (model.input_gain * self.period_s))
+        self._overdrive = to_fixed(s.reference_overdrive_v, V)
+        x = fftc.document["controller"]["X"]
+        det = x[0][0] * x[1][1] - x[0][1] * x[1][0]
+        self._x_inverse = [
+            coefficient(x[1][1] / det),
+            coefficient(-x[0][1] / det),
+            coefficient(x[0][0] / det),
+        ]
+        self._handover = to_fixed(s.handover_level**2, MU)
+
+        # Friction handling and the fit
+        self._deadband = to_fixed(s.hold_deadband_rad, Z)
+        self._rest_speed = to_fixed(s.rest_speed_rad_s, W)
+        self._ramp = to_fixed(s.breakaway_ramp_v_s * self.period_s, V)
+        self._push_limit = to_fixed(
+            s.breakaway_limit * throttle.coulomb_friction_nm * throttle.volts_per_nm, V
+        )
+        self._breakaway_debounce = max(1, round(s.breakaway_debounce_s / self.period_s))
+        self._fit_settle = max(1, round(s.effectiveness_settle_s / self.period_s))
+        self._excitation = to_fixed(s.effectiveness_excitation_v**2, M2)
+        self._threshold = to_fixed(s.effectiveness_threshold, MU)
+        self._explained = coefficient(s.effectiveness_explained)
+        self._min_effectiveness = to_fixed(MIN_EFFECTIVENESS, MU)
+        self.target = _Predictor(
+            self.period_s, s.step_speed_rad_s, round(s.prediction_frames * 0.01 / self.period_s)
+        )
+        self.fit = _Fit(self.period_s, s.effectiveness_window_s)
 
         span = max(abs(s.travel_low_rad - model.theta0_rad), abs(s.travel_high_rad - model.theta0_rad))
         # The T-S model's own functions (ecu.model.ts_model), tabulated as calibration curves.
         axis1 = _dense_near_zero(span, CURVE_POINTS, symmetric=False)
         axis2 = _dense_near_zero(model.speed_limit_rad_s, CURVE_POINTS, symmetric=False)
         axis_target = _dense_near_zero(span, CURVE_POINTS, symmetric=True)
+        axis_speed = _dense_near_zero(model.speed_limit_rad_s, CURVE_POINTS, symmetric=True)
         self.upper_weight_angle = _tabulate(model.angle_partition, axis1, Z, MU)
         self.upper_weight_speed = _tabulate(model.speed_partition, axis2, W, MU)
         self.holding_voltage = _tabulate(model.holding_voltage_v, axis_target, Z, V)
+        self.motion_voltage = _tabulate(lambda v: model.motion_voltage_v(v, 0.0), axis_speed, W, V)
 
         self.a = _entries(fftc.a)
         self.b = _entries(fftc.b)
@@ -201,6 +358,14 @@ class FixedPointFftcController:
         self.k = _entries(fftc.observer_state_gains)
         self.l = _entries(fftc.observer_fault_gains)
         self.s = _entries([np.array([value]) for value in fftc.fault_compensation])
+        mechanical: ObserverGains = fftc.mechanical
+        self.ma = _entries(mechanical.a)
+        self.mb = _entries(mechanical.b)
+        self.ml = _entries(mechanical.gains)
+        electrical: ObserverGains = fftc.electrical
+        self.ea = [coefficient(float(v)) for v in electrical.a[0].ravel()]
+        self.eb = [coefficient(float(v)) for v in electrical.b[0].ravel()]
+        self.el = [coefficient(float(v)) for v in electrical.gains[0].ravel()]
         self.reset(model.theta0_rad)
 
     # --- state -----------------------------------------------------------------------------------
@@ -210,8 +375,21 @@ class FixedPointFftcController:
         self.reference = [z, 0]
         self.estimate = [z, 0]
         self.fault = 0
+        """The fault estimate as the terminal error it makes now (V, Q24)."""
+        self.additive = 0
+        self.disturbance = 0
+        self.current = 0
+        self.compensation = 0
+        """The disturbance compensation d_c (V, Q24)."""
+        self.effectiveness = 1 << MU
+        self.fault_kind = "None"
         self.detector.reset()
+        self.fit.reset()
+        self.target.reset()
         self.residual = 0
+        self._stuck_periods = 0
+        self._breaking_away = False
+        self._since_detection = 0
         self._previous: tuple[int, int, int] | None = None
 
     def memberships(self, z1: int, z2: int) -> tuple[int, int, int, int]:
@@ -221,9 +399,9 @@ class FixedPointFftcController:
         return rule_weights(e1, e2, 1 << MU, _q30_product)
 
     def _advance(self, mu: tuple[int, ...], x: list[int], u: int) -> tuple[int, int]:
-        """``sum_i mu_i (Ad_i x + Bd_i u)`` with the blended rule matrices."""
-        a = [entry.blend(mu) for entry in self.a]
-        b = [entry.blend(mu) for entry in self.b]
+        """``sum_i mu_i (Ad_i x + Bd_i u)`` with the blended rule matrices of the reduced model."""
+        a = _matrix(self.a, mu)
+        b = _matrix(self.b, mu)
         next1 = mac(
             [(x[0], Z, a[0].raw, a[0].frac), (x[1], W, a[1].raw, a[1].frac), (u, V, b[0].raw, b[0].frac)], Z
         )
@@ -241,78 +419,251 @@ class FixedPointFftcController:
             [(tps1_counts - closed1, 0, k1.raw, k1.frac), (tps2_counts - closed2, 0, k2.raw, k2.frac)], Z
         )
 
-    def step_raw(
-        self, tps1_counts: int, tps2_counts: int, current_raw: int, target_raw: int, supply_raw: int
-    ) -> int:
-        """One control period on raw inputs: TPS counts, and the DBC's raw current, target and supply.
+    def _reference_voltage(
+        self, z_t: int, v_t: int, a_t: int, low_v: int, high_v: int
+    ) -> tuple[int, tuple[int, ...]]:
+        xr = self.reference
+        mu = self.memberships(xr[0], xr[1])
+        inverse_gain = self._inverse_gain
+        feed_forward = saturate32(
+            self.holding_voltage(z_t)
+            + self.motion_voltage(v_t)
+            + product(a_t, ACC, inverse_gain.raw, inverse_gain.frac, V)
+        )
+        d1, d2 = xr[0] - z_t, xr[1] - v_t
+        x0, x1, x2 = self._x_inverse
+        # x^T X^-1 x in Q30: (x0 d1 + 2 x1 d2) d1 + x2 d2 d2
+        first = mac([(d1, Z, x0.raw, x0.frac), (d2, W, 2 * x1.raw, x1.frac)], Z)
+        second = product(d2, W, x2.raw, x2.frac, W)
+        level = mac([(first, Z, d1, Z), (second, W, d2, W)], MU, accumulator_frac=MU)
+        if level <= self._handover:
+            f = _matrix(self.f, mu)
+            u_r = feed_forward - mac([(d1, Z, f[0].raw, f[0].frac), (d2, W, f[1].raw, f[1].frac)], V)
+        else:
+            error = z_t - xr[0]
+            sign = 1 if error > 0 else -1
+            braking_v = -low_v if sign > 0 else high_v
+            share, gain = self._braking_share, self._input_gain
+            held = saturate32(braking_v + sign * self.holding_voltage(z_t))
+            deceleration = product(
+                saturate32(product(held, V, gain.raw, gain.frac, ACC) + self._friction),
+                ACC,
+                share.raw,
+                share.frac,
+                ACC,
+            )
+            deceleration = max(deceleration, self._friction)
+            delay = self._delay
+            lead = product(deceleration, ACC, delay.raw, delay.frac, W)
+            # root = sqrt(lead^2 + 2 a |e|) in Q20: the radicand in Q40
+            radicand = lead * lead + shift_round(2 * deceleration * abs(error), ACC + Z - 2 * W)
+            root = max(math.isqrt(max(radicand, 0)), 1)
+            curve = root - lead
+            acceleration = -sign * _divide(deceleration * curve, root)
+            velocity = self._velocity_gain
+            u_r = saturate32(
+                feed_forward
+                + product(acceleration, ACC, inverse_gain.raw, inverse_gain.frac, V)
+                + product(saturate32(v_t + sign * curve - xr[1]), W, velocity.raw, velocity.frac, V)
+            )
+        return min(max(u_r, low_v), high_v), mu
 
-        Returns the raw duty (0.01 % steps)."""
+    def step_raw(
+        self,
+        tps1_counts: int,
+        tps2_counts: int,
+        current_raw: int,
+        target_raw: int,
+        supply_raw: int,
+        target_fresh: bool = False,
+        applied_duty_raw: int | None = None,
+    ) -> int:
+        """One control period on raw inputs: TPS counts, and the DBC's raw current, target and
+        supply, and whether the setpoint frame is new (``applied_duty_raw``: replay only, see
+        ``ControlInputs``). Returns the raw duty (0.01 % steps)."""
         supply = max(product(supply_raw, 0, self._supply_lsb.raw, self._supply_lsb.frac, V), 1 << V)
         limit = product(supply, V, self._duty_limit.raw, self._duty_limit.frac, V)
-        z_target = product(target_raw, 0, self._target_lsb.raw, self._target_lsb.frac, Z) - self.theta0
+        setpoint = product(target_raw, 0, self._target_lsb.raw, self._target_lsb.frac, Z) - self.theta0
+        z_t, v_t, a_t = self.target.update(setpoint, target_fresh)
+        z_t = min(max(z_t, self.target_min), self.target_max)
         y = self.measured_angle(tps1_counts, tps2_counts) - self.theta0
-        xr, xh = self.reference, self.estimate
 
-        mu_ref = self.memberships(xr[0], xr[1])
-        f = [entry.blend(mu_ref) for entry in self.f]
-        u_r = self.holding_voltage(z_target) - mac(
-            [(xr[0] - z_target, Z, f[0].raw, f[0].frac), (xr[1], W, f[1].raw, f[1].frac)], V
-        )
-        reference_limit = product(limit, V, self._reference_share.raw, self._reference_share.frac, V)
-        u_r = min(max(u_r, -reference_limit), reference_limit)
-        error = z_target - xr[0]
-        if xr[1] * error > 0:
-            # The braking curve |v| = sqrt(2 a |e|) of ecu.fftc: 2 a |e| in Q40, its integer root in Q20.
-            braking = self._braking
-            curve = math.isqrt(max(shift_round(braking.raw * abs(error), braking.frac + Z - 2 * W), 0))
-            excess = abs(xr[1]) - curve
-            if excess > 0:
-                band = self._braking_band
-                share = min(product(excess, W, band.raw, band.frac, MU), 1 << MU)
-                brake = -reference_limit if xr[1] > 0 else reference_limit
-                u_r = saturate32(u_r + product(brake - u_r, V, share, MU, V))
-
-        mu = self.memberships(y, xh[1])
-        g = [entry.blend(mu) for entry in self.g]
-        s = self.s[0].blend(mu)
-        compensation = self.fault if self.compensate_faults else 0
-        u_f = saturate32(
-            u_r
-            + mac(
-                [
-                    (xr[0] - xh[0], Z, g[0].raw, g[0].frac),
-                    (xr[1] - xh[1], W, g[1].raw, g[1].frac),
-                    (-compensation, V, s.raw, s.frac),
-                ],
-                V,
-            )
-        )
-        applied = min(max(u_f, -limit), limit)
-
-        innovation = y - xh[0]
-        k = [entry.blend(mu) for entry in self.k]
-        gain = self.l[0].blend(mu)
-        next1, next2 = self._advance(mu, xh, saturate32(applied + self.fault))
-        next1 = saturate32(next1 + product(innovation, Z, k[0].raw, k[0].frac, Z))
-        next2 = saturate32(next2 + product(innovation, Z, k[1].raw, k[1].frac, W))
-        pressed_low = y <= self.low + self.stop_zone and next1 < self.low
-        pressed_high = y >= self.high - self.stop_zone and next1 > self.high
-        if pressed_low or pressed_high:
-            next1, next2 = (self.low, max(next2, 0)) if pressed_low else (self.high, min(next2, 0))
+        if self.compensate_faults:
+            eta, f_a = self.effectiveness, self.additive
         else:
-            self.fault = saturate32(self.fault + product(innovation, Z, gain.raw, gain.frac, V))
-        self.estimate = [next1, next2]
+            eta, f_a = 1 << MU, 0
+        d_c = self.compensation
+        reach = product(eta, MU, limit, V, V)
+        low_v = saturate32(f_a - reach + d_c - self._overdrive)
+        high_v = saturate32(f_a + reach + d_c + self._overdrive)
+        u_r, mu_ref = self._reference_voltage(z_t, v_t, a_t, low_v, high_v)
+
+        xr, xh = self.reference, self.estimate
+        mu = self.memberships(y, xh[1])
+        g = _matrix(self.g, mu)
+        u_n = saturate32(
+            u_r
+            - d_c
+            + mac([(xr[0] - xh[0], Z, g[0].raw, g[0].frac), (xr[1] - xh[1], W, g[1].raw, g[1].frac)], V)
+        )
+        command = min(max(saturate32(_divide((u_n - f_a) << MU, eta)), -limit), limit)
+        duty = _divide(command * round(100 / DUTY_LSB_PCT), supply)
+        applied = command
+        if applied_duty_raw is not None:
+            applied = _divide(applied_duty_raw * supply, round(100 / DUTY_LSB_PCT))
+
+        if self.observer == "paper":
+            self._paper_observer(mu, y, applied, current_raw)
+            detected = self.detector.update(abs(self.residual))
+            self.fault_kind = "Additive" if detected else "None"
+        else:
+            self._cascade(mu, y, current_raw, applied)
+            self._friction_compensation(z_t, v_t)
+            detected = self.detector.update(abs(self.residual))
+            self._faults(detected, u_n)
 
         ref1, ref2 = self._advance(mu_ref, xr, u_r)
         if ref1 <= self.low or ref1 >= self.high:
             ref1, ref2 = min(max(ref1, self.low), self.high), 0
         self.reference = [ref1, ref2]
+        return duty
+
+    def _pressed(self, y: int, predicted: int) -> int:
+        if y <= self.low + self.stop_zone and predicted < self.low:
+            return -1
+        if y >= self.high - self.stop_zone and predicted > self.high:
+            return 1
+        return 0
+
+    def _cascade(self, mu: tuple[int, ...], y: int, current_raw: int, applied: int) -> None:
+        z1, z2 = self.estimate
+        d, i_hat, f = self.disturbance, self.current, self.additive
+        lsb, emf = self._current_lsb, self._back_emf
+        current = product(current_raw, 0, lsb.raw, lsb.frac, I)
+        driven = saturate32(
+            product(self.effectiveness, MU, applied, V, V) - product(z2, W, emf.raw, emf.frac, V)
+        )
+        conductance, average = self._conductance, self._current_average
+        steady = product(saturate32(driven + f), V, conductance.raw, conductance.frac, I)
+        mean_current = saturate32(steady + product(current - steady, I, average.raw, average.frac, I))
+        innovation = y - z1
+        a, b, gain = _matrix(self.ma, mu), _matrix(self.mb, mu), _matrix(self.ml, mu)
+        rows = []
+        for row, out in ((0, Z), (1, W), (2, V)):
+            rows.append(
+                mac(
+                    [
+                        (z1, Z, a[3 * row].raw, a[3 * row].frac),
+                        (z2, W, a[3 * row + 1].raw, a[3 * row + 1].frac),
+                        (d, V, a[3 * row + 2].raw, a[3 * row + 2].frac),
+                        (mean_current, I, b[row].raw, b[row].frac),
+                        (innovation, Z, gain[row].raw, gain[row].frac),
+                    ],
+                    out,
+                )
+            )
+        n1, n2, n3 = rows
+        ea, eb, el = self.ea, self.eb, self.el
+        current_innovation = current - i_hat
+        next_current = mac(
+            [
+                (i_hat, I, ea[0].raw, ea[0].frac),
+                (f, V, ea[1].raw, ea[1].frac),
+                (driven, V, eb[0].raw, eb[0].frac),
+                (current_innovation, I, el[0].raw, el[0].frac),
+            ],
+            I,
+        )
+        next_fault = mac(
+            [
+                (i_hat, I, ea[2].raw, ea[2].frac),
+                (f, V, ea[3].raw, ea[3].frac),
+                (driven, V, eb[1].raw, eb[1].frac),
+                (current_innovation, I, el[1].raw, el[1].frac),
+            ],
+            V,
+        )
+        pressed = self._pressed(y, n1)
+        if pressed:
+            n1, n2 = (self.low, max(n2, 0)) if pressed < 0 else (self.high, min(n2, 0))
+            n3, next_fault = d, f
+        self.estimate = [n1, n2]
+        self.disturbance = n3
+        self.current, self.additive = next_current, next_fault
+        loss = product(self.effectiveness - (1 << MU), MU, applied, V, V)
+        self.fault = saturate32(next_fault + loss)
+        self.residual = self.fault
+
+    def _friction_compensation(self, z_t: int, v_t: int) -> None:
+        z1, z2 = self.estimate
+        xr = self.reference
+        at_rest = (
+            abs(z2) < self._rest_speed
+            and v_t == 0
+            and abs(xr[1]) < self._rest_speed
+            and abs(xr[0] - z_t) < self._deadband
+        )
+        if not at_rest:
+            self.compensation = self.disturbance
+            self._stuck_periods = 0
+            self._breaking_away = False
+            return
+        error = z_t - z1
+        self._stuck_periods = self._stuck_periods + 1 if abs(error) > self._deadband else 0
+        if self._stuck_periods >= self._breakaway_debounce:
+            self._breaking_away = True
+        elif 2 * abs(error) < self._deadband:
+            self._breaking_away = False
+        if not self._breaking_away:
+            self.compensation = 0
+            return
+        sign = 1 if error > 0 else -1
+        push = max(-sign * self.compensation, self._coulomb)
+        push = min(push + self._ramp, self._push_limit)
+        self.compensation = -sign * push
+
+    def _faults(self, detected: bool, demand: int) -> None:
+        if not detected:
+            self.fault_kind, self.effectiveness = "None", 1 << MU
+            return
+        if self.fault_kind == "None":
+            self.fit.reset()
+            self.fault_kind = "Undetermined"
+            self._since_detection = 0
+        self._since_detection += 1
+        if self._since_detection <= self._fit_settle:
+            return
+        self.fit.update(demand, self.fault)
+        if self.fit.variance() < self._excitation:
+            return
+        slope = self.fit.slope()
+        one = 1 << MU
+        effectiveness = _divide(one << MU, one - slope) if slope < 0 else one
+        if one - effectiveness > self._threshold and self.fit.explains(self._explained):
+            self.fault_kind = "Effectiveness"
+            self.effectiveness = max(effectiveness, self._min_effectiveness)
+        elif self.fault_kind != "Effectiveness":
+            self.fault_kind, self.effectiveness = "Additive", one
+
+    def _paper_observer(self, mu: tuple[int, ...], y: int, applied: int, current_raw: int) -> None:
+        xh = self.estimate
+        innovation = y - xh[0]
+        k = _matrix(self.k, mu)
+        gain = self.l[0].blend(mu)
+        next1, next2 = self._advance(mu, xh, saturate32(applied + self.fault))
+        next1 = saturate32(next1 + product(innovation, Z, k[0].raw, k[0].frac, Z))
+        next2 = saturate32(next2 + product(innovation, Z, k[1].raw, k[1].frac, W))
+        pressed = self._pressed(y, next1)
+        if pressed:
+            next1, next2 = (self.low, max(next2, 0)) if pressed < 0 else (self.high, min(next2, 0))
+        else:
+            self.fault = saturate32(self.fault + product(innovation, Z, gain.raw, gain.frac, V))
+        self.estimate = [next1, next2]
+        self.additive = self.fault
         self._update_residual(current_raw, applied, xh[1])
-        self.detector.update(abs(self.residual))
-        return _round_divide(applied * round(100 / DUTY_LSB_PCT), supply)
 
     def _update_residual(self, current_raw: int, applied: int, speed: int) -> None:
-        """The terminal fault voltage over the last period (``ecu.laws.fault_detection``), low-passed."""
+        """The paper variant's detector (``ecu.laws.fftc``), low-passed."""
         if self._previous is not None:
             previous_current, previous_voltage, previous_speed = self._previous
             now, before, emf = self._current_now, self._current_before, self._back_emf
@@ -345,6 +696,8 @@ class FixedPointFftcController:
             round(inputs.motor_current_a / CURRENT_LSB_A),
             round(inputs.target_rad / TARGET_LSB_RAD),
             round(inputs.supply_voltage_v / SUPPLY_LSB_V),
+            inputs.target_fresh,
+            None if inputs.applied_duty_pct is None else round(inputs.applied_duty_pct / DUTY_LSB_PCT),
         )
         return ControlOutputs(
             duty_pct=duty_raw * DUTY_LSB_PCT,
@@ -352,6 +705,11 @@ class FixedPointFftcController:
             estimated_speed_rad_s=to_float(xh[1], W),
             estimated_fault_v=to_float(self.fault, V),
             actuator_fault_detected=self.fault_detected,
+            actuator_fault_kind=self.fault_kind,
+            estimated_additive_fault_v=to_float(self.additive, V),
+            estimated_effectiveness=to_float(self.effectiveness, MU),
+            estimated_disturbance_v=to_float(self.disturbance, V),
+            fault_residual_v=to_float(self.residual, V),
         )
 
     # --- the gains as the integers hold them -----------------------------------------------------
@@ -364,6 +722,11 @@ class FixedPointFftcController:
             ]
 
         c = self.calibration.fftc
+        electrical = ObserverGains(
+            [np.array([e.value for e in self.ea]).reshape(2, 2)],
+            [np.array([e.value for e in self.eb]).reshape(2, 1)],
+            [np.array([e.value for e in self.el]).reshape(2, 1)],
+        )
         return replace(
             c,
             a=matrices(self.a, (2, 2)),
@@ -372,6 +735,10 @@ class FixedPointFftcController:
             tracking_gains=matrices(self.g, (1, 2)),
             observer_state_gains=matrices(self.k, (2, 1)),
             observer_fault_gains=matrices(self.l, (1, 1)),
+            mechanical=ObserverGains(
+                matrices(self.ma, (3, 3)), matrices(self.mb, (3, 1)), matrices(self.ml, (3, 1))
+            ),
+            electrical=electrical,
         )
 
     def recertify(self) -> dict[str, float]:
@@ -385,6 +752,8 @@ class FixedPointFftcController:
             q.tracking_gains,
             q.observer_state_gains,
             q.observer_fault_gains,
+            q.mechanical,
+            q.electrical,
             q.document,
             self.calibration.supply_voltage_v,
         )

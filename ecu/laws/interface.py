@@ -22,6 +22,10 @@ class ControlInputs:
     supply_voltage_v: float
     target_fresh: bool = False
     """A new setpoint frame arrived this period; between frames the target is held."""
+    applied_duty_pct: float | None = None
+    """Replay only: the duty the bridge received this period in a recording. The observers then
+    model that command instead of the law's own, so that two laws replayed on one recording see
+    the same actuator (the measured current came from that command); None in operation."""
 
 
 @dataclass(frozen=True)

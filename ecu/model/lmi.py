@@ -12,7 +12,8 @@ certificate"): ``X = P^-1``, ``M_j = F_j X``, ``F_j = M_j X^-1``.
   ``Phi_ii > 0`` and ``(2 / (r - 1)) Phi_ii + Phi_ij + Phi_ji > 0`` for ``i != j``.
 * ``ellipsoid_contains`` / ``input_bound``: ``|u| <= u_max`` on the invariant ellipsoid
   ``{x : x^T X^-1 x <= 1}`` that contains the region's vertices ``x0``.
-* ``observer_disk``: the disk LMI in ``P`` form for ``P (A_a - L C_a)``, with ``W = P L``.
+* ``observer_disk``: the disk LMI in ``P`` form for ``P (A_a - L C_a)``, with ``W = P L``: the paper's
+  PI observer (augmented with the fault) and both observers of the current-based cascade.
 * ``continuous_decay``: ``A X + X A^T - B M - M^T B^T + 2 alpha X < 0``, the continuous counterpart.
 """
 
@@ -159,20 +160,18 @@ class ObserverCertificate:
 
 
 def observer_certificate(
-    a: Sequence[np.ndarray],
-    b: Sequence[np.ndarray],
+    rules: Sequence[np.ndarray],
+    c: np.ndarray,
     gains: Sequence[np.ndarray],
     p: np.ndarray,
     center: float,
     radius: float,
 ) -> ObserverCertificate:
-    """The observer's disk LMIs rebuilt with ``W_i = P L_i``, and its vertex loops."""
+    """An observer's disk LMIs on ``P (A_i - L_i C)`` rebuilt with ``W_i = P L_i``, and its vertex
+    loops; ``rules`` are the observer's (augmented) state matrices, one per rule."""
     eigenvalues = [min_eigenvalue(p)]
     radii = []
-    for ai, bi, gain in zip(a, b, gains, strict=True):
-        a_aug = augmented(ai, bi)
-        eigenvalues.append(
-            min_eigenvalue(observer_disk(p, a_aug, p @ gain, C_AUGMENTED, center, radius, np.block))
-        )
-        radii.append(spectral_radius(a_aug - gain @ C_AUGMENTED))
+    for a_rule, gain in zip(rules, gains, strict=True):
+        eigenvalues.append(min_eigenvalue(observer_disk(p, a_rule, p @ gain, c, center, radius, np.block)))
+        radii.append(spectral_radius(a_rule - gain @ c))
     return ObserverCertificate(min(eigenvalues), radii)

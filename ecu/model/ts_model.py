@@ -144,6 +144,14 @@ class TSModel:
     def partitions(self, z1: float, z2: float) -> tuple[float, float]:
         return self.angle_partition(z1), self.speed_partition(z2)
 
+    def motion_voltage_v(self, speed_rad_s: float, acceleration_rad_s2: float) -> float:
+        """What the smoothed model (13) needs beyond ``u_ss`` to move at ``speed`` with
+        ``acceleration``: ``(a - a22e v + (2 mu / pi) arctan(w2 v)) / b`` (its damping, back-EMF and
+        friction at that speed, and the inertia)."""
+        k = 2.0 / math.pi
+        friction = k * self.friction * math.atan(self.varpi_speed * speed_rad_s)
+        return (acceleration_rad_s2 - self.a22_effective * speed_rad_s + friction) / self.input_gain
+
     def holding_voltage_v(self, z1: float) -> float:
         """``u_ss``: the voltage that holds the smoothed model (13) at rest at ``z1 = theta - theta0``."""
         k = 2.0 / math.pi
@@ -243,3 +251,53 @@ def paper_table2_seed() -> dict[str, float]:
         "mu": 4.7438e2,
         "lambda": 2.1073e3,
     }
+
+
+# --- the observers' models ------------------------------------------------------------------------
+#
+# The current-based observer is a cascade of two observers (ecu/DESIGN.md, "The fault observer"):
+# the mechanics driven by the *measured* motor current, with an unknown disturbance torque d
+# (friction, spring and preload errors, in the volts that would cancel it), and the armature driven
+# by the applied voltage, with the unknown actuator fault f at its terminals. The fault then enters
+# only the electrical part and the friction only the mechanical part: f is estimated from the
+# current, never from the angle, so friction cannot pass for a fault.
+
+
+def mechanical_rules(
+    model: TSModel, throttle: ThrottleModel, period_s: float
+) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Per rule, ``x+ = A_i x + B_i i`` for ``x = [z1, z2, d]``: eq. (8)'s mechanics with the current
+    ``i`` as input (torque ``Kt i``), the sector premises of the reduced model (eq. 16-22, with the
+    mechanical damping ``B/J`` only: the back-EMF acts through the measured current), the
+    disturbance ``d`` entering as ``Kt/(R J) d`` (a voltage's worth of torque) and held constant
+    (ZOH of ``[A, [B, E]]`` over the period)."""
+    k = 2.0 / math.pi
+    inertia = throttle.inertia_kg_m2
+    damping = -throttle.viscous_damping_nm_s_per_rad / inertia
+    current_gain = throttle.torque_constant_nm_per_a / inertia
+    (xi1_min, xi1_max), (xi2_min, xi2_max) = model.xi1_bounds, model.xi2_bounds
+    corners = [(xi1_max, xi2_max), (xi1_max, xi2_min), (xi1_min, xi2_max), (xi1_min, xi2_min)]
+    a_rules, b_rules = [], []
+    for xi1, xi2 in corners:
+        a = np.array(
+            [[0.0, 1.0], [model.a21 - k * model.spring_preload * xi1, damping - k * model.friction * xi2]]
+        )
+        inputs = np.array([[0.0, 0.0], [current_gain, model.input_gain]])
+        ad, bd = discretize(a, inputs, period_s)
+        a_rules.append(np.block([[ad, bd[:, 1:2]], [np.zeros((1, 2)), np.ones((1, 1))]]))
+        b_rules.append(np.vstack([bd[:, 0:1], np.zeros((1, 1))]))
+    return a_rules, b_rules
+
+
+def electrical_model(throttle: ThrottleModel, period_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """``x+ = A x + B v`` for ``x = [i, f]``: eq. (8)'s armature ``L i' = -R i + v + f`` exact over a
+    period of constant ``v = u - Kv w`` (the applied voltage less the back-EMF), ``f`` held constant."""
+    decay = math.exp(-throttle.resistance_ohm * period_s / throttle.inductance_h)
+    gain = (1.0 - decay) / throttle.resistance_ohm
+    return np.array([[decay, gain], [0.0, 1.0]]), np.array([[gain], [0.0]])
+
+
+C_MECHANICAL = np.array([[1.0, 0.0, 0.0]])
+"""The mechanical observer measures the angle."""
+C_ELECTRICAL = np.array([[1.0, 0.0]])
+"""The electrical observer measures the current."""

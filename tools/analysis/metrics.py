@@ -167,7 +167,7 @@ def fault_metrics(
       fault-accommodated mode (None if it does not before the fault ends);
     * ``false_detections``: entries into that mode while no actuator fault is applied;
     * ``wrong_kind_reports``: samples where the ECU reports a fault's kind (``ActuatorFaultKind``)
-      that is not the applied one, as a share of the samples with a reported kind;
+      that is not the applied one, as a share of the samples with a fault applied and reported;
     * ``fault_edge_peak_error_rad``: per fault edge, the peak tracking error just after it;
     * ``rms_error_during_faults_rad`` (``..._hold_rad``: over the holds only).
     """
@@ -193,7 +193,9 @@ def fault_metrics(
         values = values[np.isfinite(values)]
         peaks.append(float(values.max()) if values.size else None)
     kinds = _column(table, "fault_kind")
-    reported = detected & (kinds > 0)
+    # Judged while a fault is applied: after it ends the detection holds for its off-debounce,
+    # which is not a wrong kind.
+    reported = detected & faulty & (kinds > 0)
     wrong = reported & (((kinds == 1) & ~additive) | ((kinds == 2) & ~effectiveness))
     during = tracking[faulty]
     during = during[np.isfinite(during)]

@@ -40,7 +40,7 @@ def run(args: argparse.Namespace) -> int:
     from etv_hil.tools.design.tuning import throttle_model
 
     try:
-        throttle = throttle_model(get_profile(args.profile))
+        throttle = throttle_model(get_profile(args.profile), args.period)
         design = design_fftc(throttle, DesignSettings(period_s=args.period), args.profile)
     except DesignError as exc:
         log(f"etv-hil: error: design for {args.profile} at {args.period:g} s: {exc}")

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 from etv_hil.ecu.calibration import FORMAT, VERSION, content_hash, section_document
-from etv_hil.tools.design.synthesis import Design, StateFeedbackDesign
+from etv_hil.tools.design.synthesis import Design, ObserverDesign, StateFeedbackDesign
 from etv_hil.tools.design.tuning import fftc_settings, pid_calibration, safety_calibration
 
 GENERATOR = "etv-hil design"
@@ -68,6 +68,37 @@ def fftc_section(design: Design) -> dict[str, object]:
             "certificate_min_eigenvalue": observer.certificate.min_eigenvalue,
             "vertex_spectral_radii": observer.certificate.vertex_spectral_radii,
         },
+        "mechanical_observer": _observer(
+            design.mechanical,
+            *design.mechanical_rules,
+            ["theta - theta0 [rad]", "theta_dot [rad/s]", "disturbance d [V]"],
+            "input: the measured motor current [A]; output: the angle",
+        ),
+        "electrical_observer": _observer(
+            design.electrical,
+            [design.electrical_model[0]],
+            [design.electrical_model[1]],
+            ["current [A]", "actuator fault f [V]"],
+            "input: the applied voltage less the back-EMF [V]; output: the current",
+        ),
+    }
+
+
+def _observer(
+    design: ObserverDesign, a: list[np.ndarray], b: list[np.ndarray], state: list[str], note: str
+) -> dict[str, object]:
+    return {
+        "state": state,
+        "note": note,
+        "A": [_list(matrix) for matrix in a],
+        "B": [_list(matrix) for matrix in b],
+        "L": [_list(gain) for gain in design.gains],
+        "P": _list(design.lyapunov_p),
+        "center": design.center,
+        "radius": design.radius,
+        "margin": design.margin,
+        "certificate_min_eigenvalue": design.certificate.min_eigenvalue,
+        "vertex_spectral_radii": design.certificate.vertex_spectral_radii,
     }
 
 
@@ -162,6 +193,10 @@ def design_report(design: Design) -> dict[str, object]:
         and max(design.controller.certificate.vertex_spectral_radii) < 1
         and max(design.tracking.certificate.vertex_spectral_radii) < 1
         and max(design.observer.certificate.vertex_spectral_radii) < 1
+        and all(
+            o.certificate.min_eigenvalue > 0 and max(o.certificate.vertex_spectral_radii) < 1
+            for o in (design.mechanical, design.electrical)
+        )
     )
     return {
         "profile": design.designed_for,
@@ -174,6 +209,8 @@ def design_report(design: Design) -> dict[str, object]:
             design.controller.certificate.min_eigenvalue,
             design.tracking.certificate.min_eigenvalue,
             design.observer.certificate.min_eigenvalue,
+            design.mechanical.certificate.min_eigenvalue,
+            design.electrical.certificate.min_eigenvalue,
         ),
         "controller_decay_rate_per_s": design.controller.decay_rate_per_s,
         "tracking_decay_rate_per_s": design.tracking.decay_rate_per_s,
@@ -184,6 +221,8 @@ def design_report(design: Design) -> dict[str, object]:
         "max_spectral_radius_controller": max(design.controller.certificate.vertex_spectral_radii),
         "max_spectral_radius_tracking": max(design.tracking.certificate.vertex_spectral_radii),
         "max_spectral_radius_observer": max(design.observer.certificate.vertex_spectral_radii),
+        "max_spectral_radius_mechanical_observer": max(design.mechanical.certificate.vertex_spectral_radii),
+        "max_spectral_radius_electrical_observer": max(design.electrical.certificate.vertex_spectral_radii),
         "max_pair_spectral_radius_controller": max(design.controller.certificate.pair_spectral_radii),
         "blend_error_bound": design.discrete.blend_error_bound,
         "solve_time_s": design.solve_time_s,
@@ -204,7 +243,10 @@ def format_report(report: dict[str, object], calibration: Path | None) -> str:
         f"vertex spectral radius <= {r['max_spectral_radius_controller']:.4f}",
         f"  FTC tracking G_j:  decay >= {r['tracking_decay_rate_per_s']:.2f} 1/s, "
         f"vertex spectral radius <= {r['max_spectral_radius_tracking']:.4f}",
-        f"  observer K_i, L_i: poles in |z - {r['observer_center']:g}| < {r['observer_radius']:g}, "
+        f"  fault observer, mechanical: vertex spectral radius <= "
+        f"{r['max_spectral_radius_mechanical_observer']:.4f}; electrical: "
+        f"<= {r['max_spectral_radius_electrical_observer']:.4f}",
+        f"  paper observer K_i, L_i: poles in |z - {r['observer_center']:g}| < {r['observer_radius']:g}, "
         f"vertex spectral radius <= {r['max_spectral_radius_observer']:.4f}",
         f"  continuous-time counterpart: decay >= {r['continuous_decay_rate_per_s']:.2f} 1/s",
         f"  full travel without saturation at 12 V: decay >= {r['full_travel_decay_rate_per_s']:.2f} 1/s",

@@ -29,9 +29,6 @@ from etv_hil.plant_emulator.profiles import ProfileError, get_profile
 if TYPE_CHECKING:
     from etv_hil.tools.testbench.scenario import Scenario
 
-if TYPE_CHECKING:
-    from etv_hil.tools.testbench.scenario import Scenario
-
 CACHE_ENVIRONMENT = "ETV_HIL_CACHE_DIR"
 
 
@@ -78,7 +75,7 @@ def calibration_for(profile: str, period_s: float, log: Callable[[str], None] | 
     from etv_hil.tools.design.tuning import throttle_model
 
     try:
-        design = design_fftc(throttle_model(parameters), DesignSettings(period_s=period_s), profile)
+        design = design_fftc(throttle_model(parameters, period_s), DesignSettings(period_s=period_s), profile)
     except DesignError as exc:
         raise CalibrationDesignError(
             f"cannot design a calibration for {profile} at {period_s:g} s: {exc}"

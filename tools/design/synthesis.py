@@ -42,7 +42,17 @@ import numpy as np
 from etv_hil.ecu.model import lmi
 from etv_hil.ecu.model.lmi import C_AUGMENTED, ObserverCertificate, StateFeedbackCertificate, augmented
 from etv_hil.ecu.model.throttle import ThrottleModel
-from etv_hil.ecu.model.ts_model import RULES, DiscreteTSModel, TSModel, paper_table2_seed, paper_vertices
+from etv_hil.ecu.model.ts_model import (
+    C_ELECTRICAL,
+    C_MECHANICAL,
+    RULES,
+    DiscreteTSModel,
+    TSModel,
+    electrical_model,
+    mechanical_rules,
+    paper_table2_seed,
+    paper_vertices,
+)
 
 SOLVER = cp.CLARABEL
 MIN_MARGIN = 1e-7
@@ -62,17 +72,23 @@ class DesignSettings:
     period_s: float = 0.001
     observer_center: float = 0.5
     observer_radius: float = 0.48
-    """Observer poles in ``|z - 0.5| < 0.48``: decay >= 20 1/s (faster than the loops it serves), and
-    kept away from 0 so that the gains do not turn the 1-count TPS noise into volts of fault
-    estimate (a disk at 0 of radius 0.95 gives 5x the fault gain and 5x the noise, measured)."""
+    """The paper's PI observer: poles in ``|z - 0.5| < 0.48``: decay >= 20 1/s (faster than the loops
+    it serves), and kept away from 0 so that the gains do not turn the 1-count TPS noise into volts
+    of fault estimate (a disk at 0 of radius 0.95 gives 5x the fault gain and 5x the noise, measured)."""
+    mechanical_center: float = 0.5
+    mechanical_radius: float = 0.48
+    """The mechanical observer of the cascade: the same disk, for the same reasons."""
+    electrical_center: float = 0.5
+    electrical_radius: float = 0.48
+    """The electrical observer: its poles are where the fault estimate settles (a few ms)."""
     speed_limit_rad_s: float = 80.0
     """Speed bound of the T-S region (the paper's 80 rad/s)."""
-    reference_angle_rad: float = 0.25
-    reference_speed_rad_s: float = 40.0
-    """Largest error of the nominal reference model, eq. (25) + PDC, held without saturation.
-
-    Over the full travel the 12 V bound certifies only about 2 1/s of decay (``full_travel`` in the
-    report): large target steps are to be shaped into this region by the ECU instead."""
+    reference_angle_rad: float = 0.05
+    reference_speed_rad_s: float = 10.0
+    """The region around the target where the reference model's PDC, eq. (25), takes over, certified
+    with the input bound. Beyond it the reference model slews near time-optimally (ecu/DESIGN.md,
+    "The reference model"): over the full travel the 12 V bound certifies only about 2 1/s of decay
+    (``full_travel`` in the report), over 0.25 rad / 40 rad/s 5.7 1/s, over this region 55 1/s."""
     tracking_angle_rad: float = 0.2
     tracking_speed_rad_s: float = 20.0
     """Largest tracking error ``x - x_f`` the FTC loop, eq. (33), must handle without saturating."""
@@ -211,28 +227,35 @@ def synthesize_state_feedback(
 
 
 def synthesize_observer(
-    a: list[np.ndarray], b: list[np.ndarray], center: float, radius: float, scale: np.ndarray
+    name: str,
+    rules: list[np.ndarray],
+    c: np.ndarray,
+    center: float,
+    radius: float,
+    scale: np.ndarray,
 ) -> ObserverDesign:
-    """PI observer gains from the augmented rules with a full ``P``, maximising the disk margin."""
+    """Observer gains ``L_i`` for the (augmented) rule matrices ``rules`` and the measurement ``c``,
+    with a full common ``P``, maximising the margin of the disk LMIs ``|z - center| < radius``."""
+    n, outputs = rules[0].shape[0], c.shape[0]
     t = np.diag(scale)
     t_inv = np.diag(1.0 / scale)
-    a_aug = [t_inv @ augmented(ai, bi) @ t for ai, bi in zip(a, b, strict=True)]
-    c_aug = C_AUGMENTED @ t
-    p = cp.Variable((3, 3), symmetric=True)
-    w = [cp.Variable((3, 1)) for _ in range(RULES)]
+    scaled = [t_inv @ rule @ t for rule in rules]
+    c_scaled = c @ t
+    p = cp.Variable((n, n), symmetric=True)
+    w = [cp.Variable((n, outputs)) for _ in rules]
     eps = cp.Variable()
-    constraints = [p >> np.eye(3), p << OBSERVER_CONDITION_BOUND * np.eye(3)]
-    for ai, wi in zip(a_aug, w, strict=True):
-        condition = lmi.observer_disk(p, ai, wi, c_aug, center, radius, cp.bmat)
-        constraints.append(lmi.symmetric(condition) >> eps * np.eye(6))
+    constraints = [p >> np.eye(n), p << OBSERVER_CONDITION_BOUND * np.eye(n)]
+    for ai, wi in zip(scaled, w, strict=True):
+        condition = lmi.observer_disk(p, ai, wi, c_scaled, center, radius, cp.bmat)
+        constraints.append(lmi.symmetric(condition) >> eps * np.eye(2 * n))
     problem = cp.Problem(cp.Maximize(eps), constraints)
     started = time.perf_counter()
     try:
         problem.solve(solver=SOLVER)
     except cp.error.SolverError as exc:
-        raise DesignError(f"observer: solver failed: {exc}") from None
+        raise DesignError(f"{name}: solver failed: {exc}") from None
     if problem.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or eps.value <= MIN_MARGIN:
-        raise DesignError(f"observer: solver status {problem.status}, margin {eps.value}")
+        raise DesignError(f"{name}: solver status {problem.status}, margin {eps.value}")
     # Scaled gains L_s = P_s^-1 W_s act on the scaled output error; in physical units L = T L_s.
     gains = [t @ np.linalg.solve(p.value, wi.value) for wi in w]
     lyapunov_p = t_inv @ p.value @ t_inv
@@ -243,7 +266,7 @@ def synthesize_observer(
         radius=radius,
         margin=float(eps.value),
         solve_time_s=time.perf_counter() - started,
-        certificate=lmi.observer_certificate(a, b, gains, lyapunov_p, center, radius),
+        certificate=lmi.observer_certificate(rules, c, gains, lyapunov_p, center, radius),
     )
 
 
@@ -302,6 +325,11 @@ class Design:
     controller: StateFeedbackDesign
     tracking: StateFeedbackDesign
     observer: ObserverDesign
+    """The paper's angle-only PI observer (the ``fftc-paper`` variant)."""
+    mechanical: ObserverDesign
+    mechanical_rules: tuple[list[np.ndarray], list[np.ndarray]]
+    electrical: ObserverDesign
+    electrical_model: tuple[np.ndarray, np.ndarray]
     continuous: StateFeedbackDesign
     full_travel: StateFeedbackDesign
     paper_lmi: dict[str, object]
@@ -322,7 +350,15 @@ def design_fftc(
     period = settings.period_s
     scale = np.array([np.pi / 2, settings.speed_limit_rad_s])
     reference = _region_points(settings.reference_angle_rad, settings.reference_speed_rad_s)
-    controller = synthesize_state_feedback("nominal PDC F_i", a, b, u_max, reference, scale, period)
+    controller = synthesize_state_feedback(
+        "nominal PDC F_i",
+        a,
+        b,
+        u_max,
+        reference,
+        np.array([settings.reference_angle_rad, settings.reference_speed_rad_s]),
+        period,
+    )
     tracking = synthesize_state_feedback(
         "FTC tracking G_j",
         a,
@@ -333,11 +369,30 @@ def design_fftc(
         period,
     )
     observer = synthesize_observer(
-        a,
-        b,
+        "paper observer K_i, L_i",
+        [augmented(ai, bi) for ai, bi in zip(a, b, strict=True)],
+        C_AUGMENTED,
         settings.observer_center,
         settings.observer_radius,
         np.array([np.pi / 2, settings.speed_limit_rad_s, u_max]),
+    )
+    mechanical_a, mechanical_b = mechanical_rules(model, throttle, period)
+    mechanical = synthesize_observer(
+        "mechanical observer",
+        mechanical_a,
+        C_MECHANICAL,
+        settings.mechanical_center,
+        settings.mechanical_radius,
+        np.array([np.pi / 2, settings.speed_limit_rad_s, u_max]),
+    )
+    electrical_a, electrical_b = electrical_model(throttle, period)
+    electrical = synthesize_observer(
+        "electrical observer",
+        [electrical_a],
+        C_ELECTRICAL,
+        settings.electrical_center,
+        settings.electrical_radius,
+        np.array([u_max / throttle.resistance_ohm, u_max]),
     )
     continuous = synthesize_state_feedback(
         "continuous PDC F_i",
@@ -363,6 +418,10 @@ def design_fftc(
         controller=controller,
         tracking=tracking,
         observer=observer,
+        mechanical=mechanical,
+        mechanical_rules=(mechanical_a, mechanical_b),
+        electrical=electrical,
+        electrical_model=(electrical_a, electrical_b),
         continuous=continuous,
         full_travel=full_travel,
         paper_lmi=paper_lmi_37(paper_a, paper_b),

@@ -8,6 +8,8 @@ pole placement, the FFTC's settings) are design choices, each with its reason.
 
 from __future__ import annotations
 
+import math
+
 from etv_hil.dbc import travel_rad
 from etv_hil.ecu.calibration import FftcSettings, PidCalibration, SafetyCalibration
 from etv_hil.ecu.model.throttle import ThrottleModel
@@ -19,8 +21,30 @@ DUTY_LIMIT_PCT = 90.0
 """rusEFI's +-90 % duty clamp."""
 
 
-def throttle_model(parameters: ThrottleParameters) -> ThrottleModel:
-    """The ECU's model of a throttle from its published data (the nominal part)."""
+SPEED_SMOOTHING_S_PER_RAD = 5.0
+ANGLE_SMOOTHING_PER_RAD = 50.0
+"""varpi of eq. (12) for the T-S model (the paper gives none): 50 1/rad for the preload's sign, and
+5 s/rad for the friction's at most, less where the period is longer (``speed_smoothing``)."""
+SMOOTHED_FRICTION_SLOPE_PER_PERIOD = 0.5
+
+
+def speed_smoothing(parameters: ThrottleParameters, period_s: float) -> float:
+    """varpi of sgn(th') in the T-S model: the smoothed friction's slope at zero speed,
+    ``(2 mu / pi) varpi``, is a damping (1/s) the discrete rules blend accurately only below about
+    ``0.5 / Ts``; 5 s/rad meets that at 1 ms for both physical throttles, 2 ms needs less
+    (ecu/DESIGN.md, "The T-S model")."""
+    mu = parameters.coulomb_friction_nm / parameters.inertia_kg_m2
+    slope_limit = SMOOTHED_FRICTION_SLOPE_PER_PERIOD / period_s
+    return (
+        min(SPEED_SMOOTHING_S_PER_RAD, slope_limit / (2.0 / math.pi * mu))
+        if mu > 0
+        else SPEED_SMOOTHING_S_PER_RAD
+    )
+
+
+def throttle_model(parameters: ThrottleParameters, period_s: float = 0.001) -> ThrottleModel:
+    """The ECU's model of a throttle from its published data (the nominal part), with the T-S
+    model's smoothing constants chosen for the control period."""
     p = parameters
     return ThrottleModel(
         inertia_kg_m2=p.inertia_kg_m2,
@@ -36,8 +60,8 @@ def throttle_model(parameters: ThrottleParameters) -> ThrottleModel:
         min_angle_rad=p.min_angle_rad,
         max_angle_rad=p.max_angle_rad,
         supply_voltage_v=p.supply_voltage_v,
-        friction_smoothing_s_per_rad=p.friction_smoothing_s_per_rad,
-        spring_smoothing_per_rad=p.spring_smoothing_per_rad,
+        friction_smoothing_s_per_rad=speed_smoothing(p, period_s),
+        spring_smoothing_per_rad=ANGLE_SMOOTHING_PER_RAD,
     )
 
 
@@ -96,18 +120,39 @@ def pid_calibration(
 
 
 def fftc_settings(safety: SafetyCalibration) -> FftcSettings:
-    """The FFTC's settings beyond its gains; the reasons are in ``FftcSettings``' field notes."""
+    """The FFTC's settings beyond its gains; the reasons are in ``FftcSettings``' field notes and
+    ecu/DESIGN.md ("The reference model", "Friction", "Faults")."""
     return FftcSettings(
-        reference_voltage_share=0.9,
-        # Half of what the limited reference voltage gives the DV-E5 (121.6 rad/s^2 per volt); the
-        # other half is left to the spring, the preload and the model's errors.
-        braking_rad_s2=600.0,
-        braking_band_rad_s=1.0,
+        # The constant part of the braking deceleration underestimates it at speed (the back-EMF
+        # brakes too); 10 % of that help is counted on. Measured on the paper run: 0.8 overshoots
+        # less but brakes early (RMS error above the PID's), 1.2 no faster and overshoots more.
+        braking_share=1.1,
+        braking_delay_periods=1.5,
+        # 3 % of the clamp: without it the 2 ms paper run lost 0.17 % of RMS error to the PID, the
+        # plate held below the clamp by the tracking term (measured); 0.6 V overshoots more.
+        reference_overdrive_v=0.3,
+        velocity_loop=0.5,
+        handover_level=0.2,
+        # 0.1 rad in one 10 ms setpoint cycle: faster than a pedal is pressed, slower than a step.
+        step_speed_rad_s=10.0,
+        prediction_frames=2.0,
+        # 3 counts of the averaged TPS pair: beyond the sensors' noise, well inside 0.25 deg.
+        hold_deadband_rad=0.0015,
+        rest_speed_rad_s=0.5,
+        # 10 ms: the averaged TPS noise (0.7 count) crosses the deadband's edge in single periods.
+        breakaway_debounce_s=0.01,
+        breakaway_ramp_v_s=10.0,
+        breakaway_limit=2.0,
         detect_on_v=0.6,
         detect_on_s=0.002,
         detect_off_v=0.3,
         detect_off_s=0.05,
         residual_filter_s=0.005,
+        effectiveness_settle_s=0.05,
+        effectiveness_window_s=0.5,
+        effectiveness_excitation_v=1.0,
+        effectiveness_threshold=0.1,
+        effectiveness_explained=0.8,
         # The stops lie the target margin beyond the clamp.
         travel_low_rad=safety.target_min_rad - TARGET_MARGIN_RAD,
         travel_high_rad=safety.target_max_rad + TARGET_MARGIN_RAD,

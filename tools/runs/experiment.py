@@ -40,19 +40,33 @@ class ExperimentResult:
 def replay_duty_difference_pct(
     table: dict[str, np.ndarray], calibration: EcuCalibration, controller: str
 ) -> float:
-    """Largest duty difference between the fixed-point and float laws fed the same recorded inputs
-    (the TPS counts, current and supply of every step, and the target the ECU tracked)."""
+    """Largest duty difference between the fixed-point and float laws fed the same recorded inputs:
+    the TPS counts, current and supply of every step, the setpoint frames as they came, and the
+    command the bridge got (the observers model it: the recorded current came from it)."""
     tasks = [build_control_task(calibration, controller, arith) for arith in ("fixed", "float")]
     worst = 0.0
     columns = [
         table[name]
-        for name in ("tps1_counts", "tps2_counts", "measured_current_a", "supply_voltage_v", "target_rad")
+        for name in (
+            "tps1_counts",
+            "tps2_counts",
+            "measured_current_a",
+            "supply_voltage_v",
+            "reference_rad",
+            "setpoint_fresh",
+            "duty_pct",
+        )
     ]
-    for tps1, tps2, current, supply, target in zip(*columns, strict=True):
-        if not np.isfinite(tps1) or not np.isfinite(target):
+    for tps1, tps2, current, supply, setpoint, fresh, duty in zip(*columns, strict=True):
+        if not np.isfinite(tps1) or not np.isfinite(setpoint) or not np.isfinite(duty):
             continue
         inputs = EcuInputs(
-            PositionSample(int(tps1), int(tps2), float(current), float(supply)), False, float(target), False
+            PositionSample(int(tps1), int(tps2), float(current), float(supply)),
+            False,
+            float(setpoint),
+            False,
+            setpoint_fresh=bool(fresh),
+            applied_duty_pct=float(duty),
         )
         fixed, reference = (task.step(inputs).duty_pct for task in tasks)
         worst = max(worst, abs(fixed - reference))

@@ -143,6 +143,10 @@ class Recorder:
             table["bridge_enabled"] == 1, table["duty_pct"] / 100 * table["supply_voltage_v"], 0.0
         )
         table["equivalent_fault_v"] = table["applied_fault_v"] - loss * commanded
+        fresh = np.zeros(steps)
+        setpoint_steps = self._frame_steps("Bench_Setpoint", lockstep, base_times)
+        fresh[setpoint_steps[(setpoint_steps >= 0) & (setpoint_steps < steps)]] = 1.0
+        table["setpoint_fresh"] = fresh
         reference = np.array([self.references.get(int(k), np.nan) for k in step_numbers])
         if target_limits_rad is None or not np.isfinite(reference).any():
             table["requested_rad"] = table["target_rad"].copy()
