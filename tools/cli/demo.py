@@ -5,9 +5,10 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from etv_hil.tools.analysis.comparison import comparison_markdown
 from etv_hil.tools.cli.common import Progress, UsageError, add_run_options, log, print_summary
 from etv_hil.tools.cli.run import run_scenario
-from etv_hil.tools.runs.experiment import comparison_markdown, run_experiment
+from etv_hil.tools.runs.experiment import DEMO_COLUMNS, run_experiment
 from etv_hil.tools.runs.folder import default_run_folder
 from etv_hil.tools.testbench.scenario import builtin_scenario
 
@@ -30,7 +31,7 @@ def run(args: argparse.Namespace) -> int:
     calibration = Path(args.calibration) if args.calibration else None
     result = run_experiment(scenario, out, args.mode, args.in_process, Progress(), log, calibration)
     print_summary(result.main)
-    print("\n" + comparison_markdown(result.comparison), end="")
+    print("\n" + comparison_markdown(result.comparison, DEMO_COLUMNS), end="")
     print(f"fixed vs float duty on the same inputs: {result.fixed_vs_float_max_duty_diff_pct:.3f} % at most")
     print(f"figures 2-7 and comparison.md in {result.folder}")
     return 0

@@ -10,7 +10,6 @@ Figures 2-7, ``comparison.md`` and the extra keys of ``metrics.json``.
 from __future__ import annotations
 
 import json
-import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,6 +17,14 @@ from pathlib import Path
 import numpy as np
 from etv_hil.ecu.application import EcuInputs, PositionSample, build_control_task
 from etv_hil.ecu.calibration import EcuCalibration
+from etv_hil.tools.analysis.comparison import (
+    LABEL_COLUMN,
+    PAPER_COLUMNS,
+    SUITE_COLUMNS,
+    comparison_markdown,
+    comparison_row,
+    controller_label,
+)
 from etv_hil.tools.analysis.paper_figures import write_paper_figures
 from etv_hil.tools.design.store import scenario_calibration
 from etv_hil.tools.runs.folder import Progress, RunResult
@@ -59,62 +66,8 @@ def replay_duty_difference_pct(
     return worst
 
 
-def _label(controller: str, arith: str) -> str:
-    return "PID" if controller == "pid" else f"{controller.upper()} ({arith})"
-
-
-def comparison_row(label: str, metrics: dict[str, object]) -> dict[str, object]:
-    steps = metrics["steps"]
-    full = [s for s in steps if abs(s["to_rad"] - s["from_rad"]) > 1.0]  # type: ignore[index, operator]
-    ratios = [s["t90_vs_bang_bang"] for s in full if s.get("t90_vs_bang_bang")]  # type: ignore[union-attr]
-    steady = [s["steady_state_error_rad"] for s in steps if s["steady_state_error_rad"] is not None]  # type: ignore[index]
-    return {
-        "controller": label,
-        "t90_mean_s": float(np.mean([s["t90_s"] for s in full if s["t90_s"]])) if full else None,  # type: ignore[index]
-        "t90_vs_bang_bang_max": max(ratios) if ratios else None,
-        "overshoot_max_deg": math.degrees(max(s["overshoot_rad"] for s in steps)) if steps else None,  # type: ignore[index]
-        "steady_state_error_max_deg": math.degrees(max(steady)) if steady else None,
-        "rms_error_during_faults_hold_deg": _degrees(metrics.get("rms_error_during_faults_hold_rad")),
-        "rms_error_during_faults_deg": _degrees(metrics.get("rms_error_during_faults_rad")),
-        "fault_estimate_error_v_max": metrics.get("fault_estimate_error_v_max"),
-        "detection_delay_s": metrics.get("detection_delay_s"),
-        "false_detections": metrics.get("false_detections"),
-    }
-
-
-def _degrees(value: object) -> float | None:
-    return None if value is None else math.degrees(float(value))  # type: ignore[arg-type]
-
-
-def _cell(value: object) -> str:
-    if value is None:
-        return "-"
-    if isinstance(value, list):
-        return ", ".join(_cell(v) for v in value) or "-"
-    if isinstance(value, float):
-        return f"{value:.3g}"
-    return str(value)
-
-
-COMPARISON_HEADERS = {
-    "controller": "controller",
-    "t90_mean_s": "t90 [s]",
-    "t90_vs_bang_bang_max": "t90 / bang-bang (worst)",
-    "overshoot_max_deg": "overshoot [deg]",
-    "steady_state_error_max_deg": "steady-state error [deg]",
-    "rms_error_during_faults_hold_deg": "RMS error, faults, holds [deg]",
-    "rms_error_during_faults_deg": "RMS error, fault windows [deg]",
-    "fault_estimate_error_v_max": "fault estimate error [V]",
-    "detection_delay_s": "detection delay [s]",
-    "false_detections": "false detections",
-}
-
-
-def comparison_markdown(rows: list[dict[str, object]]) -> str:
-    lines = ["| " + " | ".join(COMPARISON_HEADERS.values()) + " |", "|" + "---|" * len(COMPARISON_HEADERS)]
-    for row in rows:
-        lines.append("| " + " | ".join(_cell(row[key]) for key in COMPARISON_HEADERS) + " |")
-    return "\n".join(lines) + "\n"
+DEMO_COLUMNS = (LABEL_COLUMN, *SUITE_COLUMNS, *PAPER_COLUMNS)
+"""The suite's columns and the paper's: its targets are on full-travel steps and fault windows."""
 
 
 def run_experiment(
@@ -135,8 +88,8 @@ def run_experiment(
         )
     baselines: dict[str, RunResult] = {}
     for controller, arith in BASELINES:
-        log(f"baseline {_label(controller, arith)} (in one process, lockstep) ...")
-        baselines[_label(controller, arith)] = run_in_process(
+        log(f"baseline {controller_label(controller, arith)} (in one process, lockstep) ...")
+        baselines[controller_label(controller, arith)] = run_in_process(
             scenario,
             out / "baselines" / f"{controller}-{arith}",
             controller,
@@ -147,12 +100,11 @@ def run_experiment(
         )
     log("replaying the recorded inputs through the fixed-point and float laws ...")
     difference = replay_duty_difference_pct(main.table, calibration, "fftc")
-    rows = [comparison_row(_label("fftc", "fixed"), main.metrics)]
-    rows += [comparison_row(label, run.metrics) for label, run in baselines.items()]
+    rows = [comparison_row(run.metrics) for run in (main, *baselines.values())]
     (out / "comparison.md").write_text(
         f"# {scenario.name}: FFTC against its baselines\n\nSame scenario, same plant, same seed; "
         f"fixed vs float duty on the same recorded inputs: {difference:.3f} % at most.\n\n"
-        + comparison_markdown(rows)
+        + comparison_markdown(rows, DEMO_COLUMNS)
     )
     write_paper_figures(
         main.table,
