@@ -1,2 +1,3 @@
-"""What a run's recorded signals say: metrics (``metrics``), run figures (``figures``) and the
-paper's Figures 2-7 (``paper_figures``)."""
+"""What a run's recorded signals say: metrics (``metrics``), run and comparison figures
+(``figures``), the paper's Figures 2-7 (``paper_figures``), and controllers side by side with the
+suite's verdict (``comparison``)."""

@@ -60,3 +60,64 @@ def write_figures(table: dict[str, np.ndarray], folder: Path, title: str) -> lis
     figure.savefig(paths[-1], dpi=110)
     plt.close(figure)
     return paths
+
+
+COMPARISON_TRACE_COLUMNS = ("time_s", "requested_rad", "true_angle_rad", "est_fault_v", "equivalent_fault_v")
+"""What ``write_comparison_figure`` reads of each run's table."""
+
+
+def write_comparison_figure(traces: dict[str, dict[str, np.ndarray]], path: Path, title: str) -> Path:
+    """One scenario, every controller: the requested angle and each plate angle, each tracking
+    error, and each fault estimate against the equivalent fault its own run made.
+
+    ``traces`` maps a controller's label to its table (at least ``COMPARISON_TRACE_COLUMNS``). A
+    run whose fault estimate is zero throughout (the PID estimates none) has no line in the fault
+    panel. The equivalent fault is drawn per run: with a loss of effectiveness it depends on the
+    voltage each controller commands."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    figure, (angle_axis, error_axis, fault_axis) = plt.subplots(
+        3, 1, figsize=(11, 9), sharex=True, height_ratios=[2, 1.2, 1.2]
+    )
+    first = next(iter(traces.values()))
+    angle_axis.plot(
+        first["time_s"], first["requested_rad"], color="k", linestyle="--", linewidth=1.0, label="requested"
+    )
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    estimates = 0
+    for index, (label, table) in enumerate(traces.items()):
+        colour = colours[index % len(colours)]
+        time_s = table["time_s"]
+        angle_axis.plot(time_s, table["true_angle_rad"], color=colour, linewidth=0.9, label=label)
+        error_deg = np.degrees(table["requested_rad"] - table["true_angle_rad"])
+        error_axis.plot(time_s, error_deg, color=colour, linewidth=0.7, label=label)
+        if not np.any(np.nan_to_num(table["est_fault_v"])):
+            continue
+        estimates += 1
+        fault_axis.plot(
+            time_s,
+            table["equivalent_fault_v"],
+            color=colour,
+            linestyle="--",
+            linewidth=0.9,
+            label=f"{label}: equivalent fault",
+        )
+        fault_axis.plot(time_s, table["est_fault_v"], color=colour, linewidth=0.7, label=f"{label}: estimate")
+    angle_axis.set_ylabel("angle [rad]")
+    angle_axis.set_title(f"{title}: requested and plate angle")
+    # A step's transient (tens of degrees) would flatten the hold errors (tenths) to a line.
+    error_axis.set_yscale("symlog", linthresh=1.0)
+    error_axis.set_ylabel("tracking error [deg]\n(log beyond +-1 deg)")
+    fault_axis.set_ylabel("fault [V]")
+    fault_axis.set_xlabel("time [s]")
+    if not estimates:
+        fault_axis.text(
+            0.5, 0.5, "no controller estimates a fault", ha="center", transform=fault_axis.transAxes
+        )
+    for axis in (angle_axis, error_axis, fault_axis):
+        axis.grid(alpha=0.3)
+        if axis.get_legend_handles_labels()[0]:
+            axis.legend(loc="upper right", fontsize=7)
+    figure.tight_layout()
+    figure.savefig(path, dpi=110)
+    plt.close(figure)
+    return path
