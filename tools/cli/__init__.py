@@ -14,14 +14,14 @@ from collections.abc import Sequence
 from etv_hil.dbc import ContractError
 from etv_hil.ecu.calibration import CalibrationError
 from etv_hil.plant_emulator.profiles import ProfileError
-from etv_hil.tools.cli import bench, demo, design, ecu, hub, plant, run, soak
+from etv_hil.tools.cli import bench, compare, demo, design, ecu, hub, plant, run, soak
 from etv_hil.tools.cli.common import EXIT_FAILURE, EXIT_USAGE, UsageError
 from etv_hil.tools.design.store import CalibrationDesignError
 from etv_hil.tools.runs.folder import RunError
 from etv_hil.tools.runtime.bus import BusOpenError
 from etv_hil.tools.testbench.scenario import ScenarioError
 
-SUBCOMMANDS = (demo, run, ecu, plant, hub, design, soak, bench)
+SUBCOMMANDS = (demo, run, compare, ecu, plant, hub, design, soak, bench)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -3,5 +3,6 @@
 * ``processes``: the hub, ECU and plant as processes, the bench here (``etv-hil run``, ``demo``);
 * ``in_process``: the same three nodes in one thread on python-can's virtual bus;
 * ``folder``: the run folder (signals, metrics, figures) both write;
-* ``experiment``: the paper's experiment, its baselines and comparison (``etv-hil demo``).
+* ``experiment``: the paper's experiment, its baselines and comparison (``etv-hil demo``);
+* ``suite``: every controller on every scenario, in a process pool (``etv-hil compare``).
 """
