@@ -116,8 +116,9 @@ def test_every_missed_target_says_not_met_with_its_numbers():
     checks = {check.target: check for check in suite_verdict(fftc, pid)}
     assert all(check.met is False for check in checks.values())
     assert checks["rms"].detail == "NOT met: 0.6 > PID 0.5 deg"
-    assert checks["fault_edges"].detail.startswith(
-        "NOT met at 1 of 1 edges: worst 0.3 deg at 1 s (limit 0.2 deg"
+    assert (
+        checks["fault_edges"].detail
+        == "NOT met at 1 of 1 edges; worst 0.3 deg at 1 s, 1.5x its limit 0.2 deg"
     )
     assert checks["fault_estimate"].detail == "NOT met: 0.45 > 0.3 V (nominal plant)"
     assert checks["false_detections"].detail == "NOT met: 2"
@@ -146,7 +147,7 @@ def test_a_fault_edge_passes_under_half_the_pids_peak_or_under_0_1_deg(fftc_deg,
 def test_one_bad_fault_edge_fails_the_target_even_when_the_others_pass():
     fftc, pid = _metrics(**_edges(0.01, 0.9, 0.01)), _metrics("pid", **_edges(0.5, 0.5, 0.5))
     (check,) = [c for c in suite_verdict(fftc, pid) if c.target == "fault_edges"]
-    assert check.met is False and "1 of 3 edges" in check.detail and "at 2 s" in check.detail
+    assert check.met is False and "NOT met at 1 of 3 edges" in check.detail and "at 2 s" in check.detail
 
 
 @pytest.mark.parametrize(
@@ -170,6 +171,9 @@ def test_a_target_with_nothing_to_judge_is_not_judged_rather_than_met():
     fftc = _metrics(fault_estimate_error_v_max=None, **_edges(None))
     checks = {check.target: check for check in suite_verdict(fftc, _metrics("pid", **_edges(None)))}
     assert checks["fault_edges"].met is None and checks["fault_estimate"].met is None
-    assert "not judged" in checks["fault_edges"].detail and "not judged" in checks["fault_estimate"].detail
+    assert checks["fault_edges"].detail == "not judged: all 1 fault edge(s) in a moving request"
+    assert checks["fault_estimate"].detail == "not judged: no hold in this scenario (nominal plant)"
     assert overall(list(checks.values())) is True  # the two judged targets are met
     assert overall([checks["fault_edges"], checks["fault_estimate"]]) is None
+    (no_edges,) = [c for c in suite_verdict(_metrics(), _metrics("pid")) if c.target == "fault_edges"]
+    assert no_edges.met is None and no_edges.detail == "not judged: no fault edge"

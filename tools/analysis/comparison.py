@@ -226,16 +226,19 @@ def _fault_edge_check(fftc: Mapping[str, Any], pid: Mapping[str, Any]) -> Check:
         pid_peak = theirs.get(round(time_s, 6))
         share = 0.0 if pid_peak is None else FAULT_EDGE_SHARE_OF_PID * math.degrees(pid_peak)
         judged.append((time_s, math.degrees(peak), max(share, FAULT_EDGE_FLOOR_DEG)))
-    note = f"; {skipped} edge(s) not judged: the request was moving" if skipped else ""
+    moving = f"{skipped} edge(s) in a moving request not judged" if skipped else ""
     if not judged:
-        return Check("fault_edges", None, None, None, f"not judged: no fault edge in a settled request{note}")
+        reason = f"all {skipped} fault edge(s) in a moving request" if skipped else "no fault edge"
+        return Check("fault_edges", None, None, None, f"not judged: {reason}")
     over = [edge for edge in judged if edge[1] > edge[2]]
+    # The edge nearest to (or furthest past) its own limit: limits differ from edge to edge.
     time_s, peak, limit = max(judged, key=lambda edge: edge[1] / edge[2])
     if over:
-        detail = f"NOT met at {len(over)} of {len(judged)} edges: worst {peak:.3g} deg at {time_s:g} s"
+        detail = f"NOT met at {len(over)} of {len(judged)} edges; worst"
     else:
-        detail = f"met at {len(judged)} of {len(judged)} edges: closest {peak:.3g} deg at {time_s:g} s"
-    return Check("fault_edges", not over, peak, limit, f"{detail} (limit {limit:.3g} deg){note}")
+        detail = f"met at {len(judged)} of {len(judged)} edges; closest"
+    detail += f" {peak:.3g} deg at {time_s:g} s, {peak / limit:.2g}x its limit {limit:.3g} deg"
+    return Check("fault_edges", not over, peak, limit, f"{detail}; {moving}" if moving else detail)
 
 
 def _fault_estimate_check(fftc: Mapping[str, Any]) -> Check:
