@@ -43,7 +43,7 @@ from etv_hil.ecu.model.ts_model import (
 )
 
 FORMAT = "etv-hil/ecu-calibration"
-VERSION = 3
+VERSION = 4
 SHIPPED_DIR = Path(__file__).with_name("calibration_files")
 BOUND_TOLERANCE = 1e-6
 """Non-strict LMIs (ellipsoid, input bound) are active at the optimum; they may read -1e-9 or so."""
@@ -311,8 +311,14 @@ def _fftc(section: object, throttle: ThrottleModel, period: float, source: str) 
         f_gains, g_gains = _arrays(section["controller"]["F"]), _arrays(section["tracking"]["G"])
         k_gains, l_gains = _arrays(section["observer"]["K"]), _arrays(section["observer"]["L"])
         compensation = [float(s) for s in section["fault_compensation"]["S"]]
+        schedules = {name: section[name]["schedule"] for name in ("controller", "tracking")}
     except (KeyError, TypeError, ValueError) as exc:
         raise CalibrationError(f"{source}: fftc: missing or malformed entry {exc}") from None
+    for name, schedule in schedules.items():
+        allowed = f"expected one of {lmi.SCHEDULES}"
+        _require(schedule in lmi.SCHEDULES, source, f"fftc.{name}.schedule: {schedule!r}, {allowed}")
+    # The reference model's PDC runs on the model itself: its memberships match by construction.
+    _require(schedules["controller"] == "rules", source, "fftc.controller.schedule: expected 'rules'")
 
     expected = DiscreteTSModel.from_model(model, period, samples=0)
     _require(len(a) == len(expected.A) == len(b), source, "fftc.rules: expected one A and B per T-S rule")
@@ -413,6 +419,7 @@ def certificate_checks(
             False,
             supply_voltage_v,
             _arrays(part["region_points"]),
+            part["schedule"],
         )
         result[f"{name}_min_eigenvalue"] = certificate.min_eigenvalue
         result[f"{name}_min_bound_eigenvalue"] = certificate.min_bound_eigenvalue

@@ -129,6 +129,29 @@ def test_the_ecu_refuses_a_rehashed_calibration_whose_certificate_fails(tmp_path
         load_calibration(path)
 
 
+def test_the_tracking_gains_are_scheduled_on_the_angle_and_certified_for_any_friction(design):
+    """One gain per angle zone, designed on the sliding plate's rules and certified, with a common X
+    of its own, for any mix of the speed vertices (the smoothed friction as damping, or none)."""
+    tracking = design.tracking
+    assert tracking.schedule == "angle"
+    gains = tracking.gains
+    assert np.array_equal(gains[0], gains[1]) and np.array_equal(gains[2], gains[3])
+    assert tracking.certificate.min_eigenvalue > 0
+    # Faster on the plate as it is (sliding, Coulomb friction a torque) than the certificate that
+    # also covers the T-S model's friction damping.
+    assert tracking.design_region < tracking.region < 1.0
+
+
+def test_the_ecu_refuses_tracking_gains_that_schedule_on_the_speed_after_all(tmp_path):
+    document = json.loads(DEFAULT_CALIBRATION.read_text())
+    document["fftc"]["tracking"]["G"][1][0][1] *= 1.5  # the two rules of an angle zone now differ
+    document["sha256"] = content_hash(document)
+    path = tmp_path / "speed.json"
+    path.write_text(json.dumps(document))
+    with pytest.raises(CalibrationError, match=r"speed\.json: fftc\.tracking certificate fails"):
+        load_calibration(path)
+
+
 def test_the_ecu_refuses_a_calibration_for_another_model(tmp_path):
     document = json.loads(DEFAULT_CALIBRATION.read_text())
     document["period_s"] = 0.002

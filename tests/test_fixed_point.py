@@ -48,7 +48,7 @@ def test_quantised_gains_are_recertified_with_the_design_lyapunov_matrices():
     tps1, tps2 = position_sensor_characteristics()
     controller = FixedPointFftcController(default_calibration(), tps1, tps2)
     check = controller.recertify()
-    for loop in ("controller", "tracking", "observer"):
+    for loop in ("controller", "tracking", "observer", "mechanical", "electrical"):
         assert check[f"{loop}_min_eigenvalue"] > 0
         assert check[f"{loop}_max_spectral_radius"] < 1
     assert check["controller_min_bound_eigenvalue"] > -1e-6

@@ -41,6 +41,7 @@ import math
 from etv_hil.ecu.calibration import EcuCalibration, FftcCalibration, ObserverGains
 from etv_hil.ecu.laws.fault_detection import HysteresisDetector
 from etv_hil.ecu.laws.interface import ControlInputs, ControlOutputs
+from etv_hil.ecu.model.ts_model import back_emf_speed_share
 
 OBSERVERS = ("cascade", "paper")
 MIN_EFFECTIVENESS = 0.2
@@ -207,6 +208,11 @@ class FftcController:
             * throttle.inductance_h
             / (throttle.resistance_ohm * self.period_s)
         )
+        # The speed rises through the period (by up to 2.4 rad/s in a slew at 2 ms), and the armature
+        # weighs the late part of its back-EMF more: for a speed linear in time the exact solution
+        # of L di/dt = -R i - K w + u is the ZOH one at the speed taken this share of the way from
+        # the period's start to its end (a first-order hold of the back-EMF; 0.58 at 1 ms).
+        self._speed_share = back_emf_speed_share(throttle, self.period_s)
         self.detector = HysteresisDetector(
             s.detect_on_v,
             s.detect_off_v,
@@ -321,7 +327,11 @@ class FftcController:
 
         xr, xh = self.reference, self.estimate
         mu = model.memberships(y, xh[1])
-        u_n = u_r - d_c
+        # The preload's real contact, beyond what the T-S model has of it, over the plate's path
+        # from the measured angle in this period (the paper's variant keeps the paper's model).
+        travel = xh[1] * self.period_s
+        correction = 0.0 if self.observer == "paper" else model.preload_correction_v(y, travel)
+        u_n = u_r - d_c + correction
         for weight, g in zip(mu, r.g, strict=True):
             u_n += weight * (g[0] * (xr[0] - xh[0]) + g[1] * (xr[1] - xh[1]))
         command = min(max((u_n - f_a) / eta, -limit_v), limit_v)
@@ -332,7 +342,7 @@ class FftcController:
             detected = self.detector.update(abs(self.residual_v))
             self.fault_kind = "Additive" if detected else "None"
         else:
-            self._cascade(mu, y, inputs.motor_current_a, applied, low, high)
+            self._cascade(mu, y, inputs.motor_current_a, applied, low, high, correction)
             self._friction(z_t, v_t)
             detected = self.detector.update(abs(self.residual_v))
             self._faults(detected, u_n)
@@ -359,9 +369,17 @@ class FftcController:
         return 0
 
     def _cascade(
-        self, mu: tuple[float, ...], y: float, current_a: float, applied: float, low: float, high: float
+        self,
+        mu: tuple[float, ...],
+        y: float,
+        current_a: float,
+        applied: float,
+        low: float,
+        high: float,
+        correction_v: float,
     ) -> None:
-        """Both observers of the cascade, one period on."""
+        """Both observers of the cascade, one period on; ``correction_v`` is the preload's contact
+        beyond the model (``TSModel.preload_correction_v``), a known input of the mechanics."""
         r = self._r
         z1, z2 = self.estimate
         d, i_hat, f = self.disturbance_v, self.current_a, self.additive_fault_v
@@ -369,17 +387,20 @@ class FftcController:
         # its steady value under the applied voltage (the armature's exact solution).
         steady = (self.effectiveness * applied + f - self._back_emf * z2) / self._resistance_ohm
         mean_current = steady + (current_a - steady) * self._current_average
+        # The contact's extra torque, in the current that would make it (volts / R).
+        driving_current = mean_current - correction_v / self._resistance_ohm
         innovation = y - z1
         n1 = n2 = n3 = 0.0
         for weight, a, b, gain in zip(mu, r.ma, r.mb, r.ml, strict=True):
-            n1 += weight * (a[0] * z1 + a[1] * z2 + a[2] * d + b[0] * mean_current + gain[0] * innovation)
-            n2 += weight * (a[3] * z1 + a[4] * z2 + a[5] * d + b[1] * mean_current + gain[1] * innovation)
-            n3 += weight * (a[6] * z1 + a[7] * z2 + a[8] * d + b[2] * mean_current + gain[2] * innovation)
+            n1 += weight * (a[0] * z1 + a[1] * z2 + a[2] * d + b[0] * driving_current + gain[0] * innovation)
+            n2 += weight * (a[3] * z1 + a[4] * z2 + a[5] * d + b[1] * driving_current + gain[1] * innovation)
+            n3 += weight * (a[6] * z1 + a[7] * z2 + a[8] * d + b[2] * driving_current + gain[2] * innovation)
         ea, eb, el = r.ea, r.eb, r.el
         current_innovation = current_a - i_hat
         # The armature's model of the actuator includes its identified effectiveness: f is then what
         # is left, the additive part.
-        drive = self.effectiveness * applied - self._back_emf * z2
+        speed = z2 + self._speed_share * (n2 - z2)
+        drive = self.effectiveness * applied - self._back_emf * speed
         next_current = ea[0] * i_hat + ea[1] * f + eb[0] * drive + el[0] * current_innovation
         next_fault = ea[2] * i_hat + ea[3] * f + eb[1] * drive + el[1] * current_innovation
         pressed = self._pressed(y, n1, low, high)
@@ -460,13 +481,16 @@ class FftcController:
             return
         slope = self.fit.slope()
         effectiveness = 1.0 / (1.0 - slope) if slope < 0 else 1.0
-        if (
-            1.0 - effectiveness > s.effectiveness_threshold
-            and self.fit.explained() >= s.effectiveness_explained
-        ):
+        loss = 1.0 - effectiveness
+        explained = self.fit.explained()
+        if loss > s.effectiveness_threshold and explained >= s.effectiveness_explained:
             self.fault_kind = "Effectiveness"
             self.effectiveness = max(effectiveness, MIN_EFFECTIVENESS)
-        elif self.fault_kind != "Effectiveness":
+        elif self.fault_kind != "Effectiveness" and (
+            # Additive only when the data say so: a clearly small slope, or an error the demand
+            # does not explain; in between the verdict stays Undetermined (no guess on CAN).
+            2.0 * loss < s.effectiveness_threshold or explained < 1.0 - s.effectiveness_explained
+        ):
             self.fault_kind, self.effectiveness = "Additive", 1.0
 
     def _paper_observer(

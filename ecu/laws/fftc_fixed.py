@@ -52,7 +52,7 @@ from etv_hil.ecu.laws.fixed_point import (
     to_float,
 )
 from etv_hil.ecu.laws.interface import ControlInputs, ControlOutputs
-from etv_hil.ecu.model.ts_model import rule_weights
+from etv_hil.ecu.model.ts_model import back_emf_speed_share, rule_weights
 
 Z = 24
 W = 20
@@ -296,6 +296,7 @@ class FixedPointFftcController:
         self._current_before = coefficient(-resistance * decay / (1 - decay) * CURRENT_LSB_A)
         self._current_lsb = coefficient(CURRENT_LSB_A)
         self._back_emf = coefficient(throttle.back_emf_v_s_per_rad)
+        self._speed_share = coefficient(back_emf_speed_share(throttle, self.period_s))
         self._residual_weight = coefficient(self.period_s / (s.residual_filter_s + self.period_s))
         self._conductance = coefficient(1.0 / resistance)
         self._current_average = coefficient(
@@ -334,6 +335,7 @@ class FixedPointFftcController:
         self._excitation = to_fixed(s.effectiveness_excitation_v**2, M2)
         self._threshold = to_fixed(s.effectiveness_threshold, MU)
         self._explained = coefficient(s.effectiveness_explained)
+        self._unexplained = coefficient(1.0 - s.effectiveness_explained)
         self._min_effectiveness = to_fixed(MIN_EFFECTIVENESS, MU)
         self.target = _Predictor(
             self.period_s, s.step_speed_rad_s, round(s.prediction_frames * 0.01 / self.period_s)
@@ -349,6 +351,17 @@ class FixedPointFftcController:
         self.upper_weight_angle = _tabulate(model.angle_partition, axis1, Z, MU)
         self.upper_weight_speed = _tabulate(model.speed_partition, axis2, W, MU)
         self.holding_voltage = _tabulate(model.holding_voltage_v, axis_target, Z, V)
+        # The preload's real contact (TSModel.preload_contact_share / preload_correction_v).
+        w = model.preload_contact_rad
+        self.smoothed_preload = _tabulate(
+            lambda z: 2.0 / math.pi * math.atan(model.varpi_angle * z), axis_target, Z, MU
+        )
+        self._contact_width = to_fixed(w, Z)
+        self._contact_half_width = to_fixed(w / 2.0, Z)
+        self._contact_curvature = coefficient(1.0 / (2.0 * w))
+        self._small_travel = to_fixed(1e-3 * w, Z)
+        self._preload_v = coefficient(model.preload_voltage_v)
+        self._period = coefficient(self.period_s)
         self.motion_voltage = _tabulate(lambda v: model.motion_voltage_v(v, 0.0), axis_speed, W, V)
 
         self.a = _entries(fftc.a)
@@ -501,9 +514,16 @@ class FixedPointFftcController:
         xr, xh = self.reference, self.estimate
         mu = self.memberships(y, xh[1])
         g = _matrix(self.g, mu)
+        if self.observer == "paper":
+            correction = 0
+        else:
+            travel = product(xh[1], W, self._period.raw, self._period.frac, Z)
+            share = self._contact_share(y, travel) - self.smoothed_preload(y)
+            correction = product(share, MU, self._preload_v.raw, self._preload_v.frac, V)
         u_n = saturate32(
             u_r
             - d_c
+            + correction
             + mac([(xr[0] - xh[0], Z, g[0].raw, g[0].frac), (xr[1] - xh[1], W, g[1].raw, g[1].frac)], V)
         )
         command = min(max(saturate32(_divide((u_n - f_a) << MU, eta)), -limit), limit)
@@ -517,7 +537,7 @@ class FixedPointFftcController:
             detected = self.detector.update(abs(self.residual))
             self.fault_kind = "Additive" if detected else "None"
         else:
-            self._cascade(mu, y, current_raw, applied)
+            self._cascade(mu, y, current_raw, applied, correction)
             self._friction_compensation(z_t, v_t)
             detected = self.detector.update(abs(self.residual))
             self._faults(detected, u_n)
@@ -528,6 +548,19 @@ class FixedPointFftcController:
         self.reference = [ref1, ref2]
         return duty
 
+    def _contact_area(self, z: int) -> int:
+        """``integral_0^z clip(s / w) ds`` in Q(Z)."""
+        if abs(z) <= self._contact_width:
+            c = self._contact_curvature
+            return product(product(z, Z, z, Z, Z), Z, c.raw, c.frac, Z)
+        return abs(z) - self._contact_half_width
+
+    def _contact_share(self, z: int, travel: int) -> int:
+        """``clip(z / w)``, or its mean over ``[z, z + travel]``, in Q(MU)."""
+        if abs(travel) < self._small_travel:
+            return min(max(_divide(z << MU, self._contact_width), -(1 << MU)), 1 << MU)
+        return _divide((self._contact_area(z + travel) - self._contact_area(z)) << MU, travel)
+
     def _pressed(self, y: int, predicted: int) -> int:
         if y <= self.low + self.stop_zone and predicted < self.low:
             return -1
@@ -535,7 +568,7 @@ class FixedPointFftcController:
             return 1
         return 0
 
-    def _cascade(self, mu: tuple[int, ...], y: int, current_raw: int, applied: int) -> None:
+    def _cascade(self, mu: tuple[int, ...], y: int, current_raw: int, applied: int, correction: int) -> None:
         z1, z2 = self.estimate
         d, i_hat, f = self.disturbance, self.current, self.additive
         lsb, emf = self._current_lsb, self._back_emf
@@ -546,6 +579,8 @@ class FixedPointFftcController:
         conductance, average = self._conductance, self._current_average
         steady = product(saturate32(driven + f), V, conductance.raw, conductance.frac, I)
         mean_current = saturate32(steady + product(current - steady, I, average.raw, average.frac, I))
+        contact = product(correction, V, conductance.raw, conductance.frac, I)
+        driving_current = saturate32(mean_current - contact)
         innovation = y - z1
         a, b, gain = _matrix(self.ma, mu), _matrix(self.mb, mu), _matrix(self.ml, mu)
         rows = []
@@ -556,7 +591,7 @@ class FixedPointFftcController:
                         (z1, Z, a[3 * row].raw, a[3 * row].frac),
                         (z2, W, a[3 * row + 1].raw, a[3 * row + 1].frac),
                         (d, V, a[3 * row + 2].raw, a[3 * row + 2].frac),
-                        (mean_current, I, b[row].raw, b[row].frac),
+                        (driving_current, I, b[row].raw, b[row].frac),
                         (innovation, Z, gain[row].raw, gain[row].frac),
                     ],
                     out,
@@ -565,6 +600,12 @@ class FixedPointFftcController:
         n1, n2, n3 = rows
         ea, eb, el = self.ea, self.eb, self.el
         current_innovation = current - i_hat
+        # The back-EMF at the speed a share of the way through the period (FftcController._cascade).
+        share = self._speed_share
+        speed = saturate32(z2 + product(n2 - z2, W, share.raw, share.frac, W))
+        driven = saturate32(
+            product(self.effectiveness, MU, applied, V, V) - product(speed, W, emf.raw, emf.frac, V)
+        )
         next_current = mac(
             [
                 (i_hat, I, ea[0].raw, ea[0].frac),
@@ -639,10 +680,13 @@ class FixedPointFftcController:
         slope = self.fit.slope()
         one = 1 << MU
         effectiveness = _divide(one << MU, one - slope) if slope < 0 else one
-        if one - effectiveness > self._threshold and self.fit.explains(self._explained):
+        loss = one - effectiveness
+        if loss > self._threshold and self.fit.explains(self._explained):
             self.fault_kind = "Effectiveness"
             self.effectiveness = max(effectiveness, self._min_effectiveness)
-        elif self.fault_kind != "Effectiveness":
+        elif self.fault_kind != "Effectiveness" and (
+            2 * loss < self._threshold or not self.fit.explains(self._unexplained)
+        ):
             self.fault_kind, self.effectiveness = "Additive", one
 
     def _paper_observer(self, mu: tuple[int, ...], y: int, applied: int, current_raw: int) -> None:

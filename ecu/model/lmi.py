@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from etv_hil.ecu.model.ts_model import SPEED_VERTEX_RULES
 
 Bmat = Callable[[list[list[Any]]], Any]
 
@@ -94,6 +95,34 @@ def pdc_conditions(
     return tuan(lambda i, j: pdc_pair(a[i], b[i], x, m[j], center, radius, bmat), len(a))
 
 
+SCHEDULES = ("rules", "angle")
+"""How a state feedback is scheduled: on all four rules' memberships (the PDC of eq. 25), or on the
+angle's partition only, certified for any mix of the speed vertices (ecu/DESIGN.md, "Tracking gains
+scheduled on the angle")."""
+
+
+def angle_scheduled_conditions(
+    a: Sequence[np.ndarray],
+    b: Sequence[np.ndarray],
+    x: Any,
+    m: Sequence[Any],
+    center: float,
+    radius: float,
+    bmat: Bmat,
+) -> list[tuple[str, Any]]:
+    """Disk conditions of ``u = -sum_a w_a F_a x`` for the plant ``sum_s v_s sum_a w_a (A_as, B_as)``
+    with *unmatched* speed weights ``v_s``: at each speed vertex the Tuan relaxation over the angle
+    rules. The closed loop is affine in ``v``, so its vertices suffice. ``m`` holds one ``M_j`` per
+    rule, equal for the rules of one angle zone."""
+    conditions = []
+    for vertex, rules in enumerate(SPEED_VERTEX_RULES):
+        pairs = pdc_conditions(
+            [a[i] for i in rules], [b[i] for i in rules], x, [m[i] for i in rules], center, radius, bmat
+        )
+        conditions += [(f"speed{vertex}_{name}", condition) for name, condition in pairs]
+    return conditions
+
+
 def augmented(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """``[[A, B], [0, 1]]``: the discrete state plus a constant additive actuator fault (eq. 28)."""
     return np.block([[a, b], [np.zeros((1, a.shape[0])), np.ones((1, 1))]])
@@ -103,9 +132,11 @@ C_AUGMENTED = np.array([[1.0, 0.0, 0.0]])
 """The angle is measured; the speed and the fault are not."""
 
 
-def discrete_pdc_conditions(a, b, x, m, radius: float, bmat: Bmat = np.block):
+def discrete_pdc_conditions(a, b, x, m, radius: float, bmat: Bmat = np.block, schedule: str = "rules"):
     """Disk conditions centred at 0 of a discrete PDC design: numbers, or ``cvxpy`` variables with
     ``bmat=cvxpy.bmat`` (the ECU never imports cvxpy)."""
+    if schedule == "angle":
+        return angle_scheduled_conditions(a, b, x, m, 0.0, radius, bmat)
     return pdc_conditions(a, b, x, m, 0.0, radius, bmat)
 
 
@@ -135,11 +166,22 @@ def state_feedback_certificate(
     continuous: bool,
     u_max_v: float,
     region_points: Sequence[np.ndarray],
+    schedule: str = "rules",
 ) -> StateFeedbackCertificate:
-    """Every LMI of a PDC design rebuilt from its returned numbers, checked with ``eigvalsh``."""
+    """Every LMI of a PDC design rebuilt from its returned numbers, checked with ``eigvalsh``.
+
+    With ``schedule="angle"`` the rules of one angle zone must carry the same gain (else the law
+    would schedule on the speed after all, and the certificate fails)."""
     m = [f @ x for f in gains]
-    build = continuous_pdc_conditions if continuous else discrete_pdc_conditions
-    strict = min(min_eigenvalue(condition) for _, condition in build(a, b, x, m, region))
+    if continuous:
+        conditions = continuous_pdc_conditions(a, b, x, m, region)
+    else:
+        conditions = discrete_pdc_conditions(a, b, x, m, region, schedule=schedule)
+    strict = min(min_eigenvalue(condition) for _, condition in conditions)
+    if schedule == "angle" and any(
+        not np.array_equal(gains[i], gains[j]) for i, j in zip(*SPEED_VERTEX_RULES, strict=True)
+    ):
+        strict = -np.inf
     bounds = [min_eigenvalue(ellipsoid_contains(x, p, np.block)) for p in region_points]
     bounds += [min_eigenvalue(input_bound(x, mi, u_max_v, np.block)) for mi in m]
     rules = len(a)

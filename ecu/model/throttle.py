@@ -45,6 +45,10 @@ class ThrottleModel:
     accurately (ecu/DESIGN.md, "The T-S model")."""
     spring_smoothing_per_rad: float
     """varpi of eq. (12) for sgn(th - th0) in the T-S model (same reason)."""
+    limp_home_contact_rad: float
+    """Half-width over which the law's model of the preload ``D sgn(th - th0)`` goes from -D to +D
+    (linearly): the real part is a preloaded spring pair whose contact is a step, much steeper
+    than the T-S model's arctan (ecu/DESIGN.md, "The limp-home preload")."""
 
     @property
     def input_gain_rad_s2_per_v(self) -> float:

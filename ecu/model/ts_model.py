@@ -40,9 +40,20 @@ C_OUTPUT = np.array([[1.0, 0.0]])
 """The measured output: the plate angle (from the TPS)."""
 
 
+def _contact_area(z: float, w: float) -> float:
+    """``integral_0^z clip(s / w, -1, 1) ds``."""
+    return z * z / (2.0 * w) if abs(z) <= w else abs(z) - w / 2.0
+
+
 def sector_function(x: float, varpi: float) -> float:
     """``arctan(varpi x) / x`` with its limit ``varpi`` at 0: the premise of eq. (17)-(18)."""
     return varpi if abs(x) < 1e-12 else math.atan(varpi * x) / x
+
+
+ANGLE_PARTITION_OF_RULE = (0, 0, 1, 1)
+"""Which angle zone (upper, lower) each rule of ``rule_weights`` belongs to."""
+SPEED_VERTEX_RULES = ((0, 2), (1, 3))
+"""The rules at each speed vertex (upper, lower), in angle order: one angle-only T-S model each."""
 
 
 def rule_weights(e1, e2, one=1.0, multiply=operator.mul):
@@ -69,6 +80,8 @@ class TSModel:
     """mu of eq. (10): Fs / J."""
     varpi_angle: float
     varpi_speed: float
+    preload_contact_rad: float
+    """The ECU's model of the preload's real contact (``ThrottleModel.limp_home_contact_rad``)."""
     theta0_rad: float
     angle_range_rad: tuple[float, float]
     speed_limit_rad_s: float
@@ -99,6 +112,7 @@ class TSModel:
             friction=seed["mu"],
             varpi_angle=w1,
             varpi_speed=w2,
+            preload_contact_rad=parameters.limp_home_contact_rad,
             theta0_rad=theta0,
             angle_range_rad=(low, high),
             speed_limit_rad_s=speed_limit_rad_s,
@@ -156,6 +170,31 @@ class TSModel:
         """``u_ss``: the voltage that holds the smoothed model (13) at rest at ``z1 = theta - theta0``."""
         k = 2.0 / math.pi
         return (-self.a21 * z1 + k * self.spring_preload * math.atan(self.varpi_angle * z1)) / self.input_gain
+
+    def preload_contact_share(self, z1: float, travel_rad: float = 0.0) -> float:
+        """The ECU's model of the real preload's sign term: ``clip(z1 / w, -1, 1)``, or its mean over
+        the plate's path ``[z1, z1 + travel]`` in a period. The mean is what acts over the period:
+        at 2 ms a closing slew crosses the 6 mrad contact in well under a period, and the value at
+        the sample alone would read as a period-long torque step."""
+        w = self.preload_contact_rad
+        if abs(travel_rad) < 1e-3 * w:
+            return min(max(z1 / w, -1.0), 1.0)
+        return (_contact_area(z1 + travel_rad, w) - _contact_area(z1, w)) / travel_rad
+
+    def preload_correction_v(self, z1: float, travel_rad: float = 0.0) -> float:
+        """The voltage the preload's real contact needs beyond the smoothed model's, at ``z1``:
+        ``lambda (clip(z1 / w) - (2 / pi) arctan(varpi z1)) / b``, the clip averaged over the
+        period's ``travel`` (``preload_contact_share``). The T-S arctan reaches 38 % of
+        the preload 13 mrad from th0, where the contact already pushes with all of it. The law
+        adds it at the measured angle, and the mechanical observer takes it as a known input, so
+        that its disturbance estimate is left with what the ECU does not know."""
+        smoothed = 2.0 / math.pi * math.atan(self.varpi_angle * z1)
+        return self.preload_voltage_v * (self.preload_contact_share(z1, travel_rad) - smoothed)
+
+    @property
+    def preload_voltage_v(self) -> float:
+        """The voltage that balances the whole preload ``D``: ``lambda / b``."""
+        return self.spring_preload / self.input_gain
 
     def memberships(self, z1: float, z2: float) -> tuple[float, float, float, float]:
         """``mu_1 .. mu_4`` of eq. (26): products of the partitions of eq. (17)-(18)."""
@@ -295,6 +334,19 @@ def electrical_model(throttle: ThrottleModel, period_s: float) -> tuple[np.ndarr
     decay = math.exp(-throttle.resistance_ohm * period_s / throttle.inductance_h)
     gain = (1.0 - decay) / throttle.resistance_ohm
     return np.array([[decay, gain], [0.0, 1.0]]), np.array([[gain], [0.0]])
+
+
+def back_emf_speed_share(throttle: ThrottleModel, period_s: float) -> float:
+    """Where in the period the speed of the back-EMF ``Kv w`` is taken for ``electrical_model``.
+
+    Over a period in which the speed moves linearly from ``w0`` to ``w1``, the armature's exact
+    solution equals the constant-input (ZOH) one at ``w0 + s (w1 - w0)`` with, for ``a = R Ts / L``,
+    ``s = 1 - (1 - a e^-a / (1 - e^-a)) / a``: the convolution's weight on the late part of the
+    period (s = 0.58 at 1 ms, 0.66 at 2 ms for loh2013). Taking the speed at the period's start
+    instead reads ``Kv s dw`` as a fault: 0.46 V at the start of a slew at 2 ms."""
+    ratio = throttle.resistance_ohm * period_s / throttle.inductance_h
+    decay = math.exp(-ratio)
+    return 1.0 - (1.0 - ratio * decay / (1.0 - decay)) / ratio
 
 
 C_MECHANICAL = np.array([[1.0, 0.0, 0.0]])

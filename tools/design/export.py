@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 from pathlib import Path
 
@@ -24,6 +25,8 @@ def _state_feedback(section: StateFeedbackDesign, key: str) -> dict[str, object]
         key: [_list(g) for g in section.gains],
         "X": _list(section.lyapunov_x),
         "radius": section.region,
+        "schedule": section.schedule,
+        **({"design_radius": section.design_region} if section.schedule == "angle" else {}),
         "decay_rate_per_s": section.decay_rate_per_s,
         "margin": section.margin,
         "region_points": [_list(p) for p in section.region_points],
@@ -184,6 +187,10 @@ def c_header(document: dict) -> str:
     return "\n".join(lines)
 
 
+def _decay(radius: float | None, period_s: float) -> float | None:
+    return None if radius is None else -math.log(radius) / period_s
+
+
 def design_report(design: Design) -> dict[str, object]:
     """The numbers ``etv-hil design`` prints (``--json``: this dictionary)."""
     certified = (
@@ -214,6 +221,8 @@ def design_report(design: Design) -> dict[str, object]:
         ),
         "controller_decay_rate_per_s": design.controller.decay_rate_per_s,
         "tracking_decay_rate_per_s": design.tracking.decay_rate_per_s,
+        "tracking_schedule": design.tracking.schedule,
+        "tracking_sliding_decay_rate_per_s": _decay(design.tracking.design_region, design.settings.period_s),
         "continuous_decay_rate_per_s": design.continuous.decay_rate_per_s,
         "full_travel_decay_rate_per_s": design.full_travel.decay_rate_per_s,
         "observer_center": design.observer.center,
@@ -241,8 +250,9 @@ def format_report(report: dict[str, object], calibration: Path | None) -> str:
         f"corrected design: {r['corrected_status']} (smallest LMI eigenvalue {r['min_lmi_eigenvalue']:.3g})",
         f"  nominal PDC F_i:   decay >= {r['controller_decay_rate_per_s']:.2f} 1/s, "
         f"vertex spectral radius <= {r['max_spectral_radius_controller']:.4f}",
-        f"  FTC tracking G_j:  decay >= {r['tracking_decay_rate_per_s']:.2f} 1/s, "
-        f"vertex spectral radius <= {r['max_spectral_radius_tracking']:.4f}",
+        f"  FTC tracking G_j:  decay >= {r['tracking_decay_rate_per_s']:.2f} 1/s for any friction damping"
+        f" (on the sliding plate >= {r['tracking_sliding_decay_rate_per_s']:.2f} 1/s), scheduled on the "
+        f"{r['tracking_schedule']}, vertex spectral radius <= {r['max_spectral_radius_tracking']:.4f}",
         f"  fault observer, mechanical: vertex spectral radius <= "
         f"{r['max_spectral_radius_mechanical_observer']:.4f}; electrical: "
         f"<= {r['max_spectral_radius_electrical_observer']:.4f}",

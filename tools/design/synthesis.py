@@ -43,9 +43,11 @@ from etv_hil.ecu.model import lmi
 from etv_hil.ecu.model.lmi import C_AUGMENTED, ObserverCertificate, StateFeedbackCertificate, augmented
 from etv_hil.ecu.model.throttle import ThrottleModel
 from etv_hil.ecu.model.ts_model import (
+    ANGLE_PARTITION_OF_RULE,
     C_ELECTRICAL,
     C_MECHANICAL,
     RULES,
+    SPEED_VERTEX_RULES,
     DiscreteTSModel,
     TSModel,
     electrical_model,
@@ -76,11 +78,19 @@ class DesignSettings:
     it serves), and kept away from 0 so that the gains do not turn the 1-count TPS noise into volts
     of fault estimate (a disk at 0 of radius 0.95 gives 5x the fault gain and 5x the noise, measured)."""
     mechanical_center: float = 0.5
-    mechanical_radius: float = 0.48
-    """The mechanical observer of the cascade: the same disk, for the same reasons."""
-    electrical_center: float = 0.5
-    electrical_radius: float = 0.48
-    """The electrical observer: its poles are where the fault estimate settles (a few ms)."""
+    mechanical_radius: float = 0.45
+    """The mechanical observer of the cascade: poles in ``|z - 0.5| < 0.45`` (decay >= 51 1/s). It
+    must see the plate stick within a few ms: at 0.48 (decay >= 20 1/s) its speed estimate stayed
+    at 0.2 rad/s through 50 ms of stiction on a 0.18 rad/s ramp, the law did not push, and the plate
+    stick-slipped (ramp RMS 0.102 deg vs 0.066 at 0.45, PID 0.091; measured). Its noise no longer
+    reaches the fault estimate, which the electrical observer makes."""
+    electrical_center: float = 0.3
+    electrical_radius: float = 0.28
+    """The electrical observer: its poles are where the fault estimate settles. It reads the current,
+    whose noise is small, so it can be faster than the mechanical one: with the disk at 0.5/0.48 the
+    error after a -3 V fault edge peaks at 0.244 deg (suite limit 0.238), at 0.3/0.28 at 0.10 deg with
+    detection in 2-3 ms, while the fault estimate under 4x sensor noise rises from 0.13 to 0.25 V
+    (limit 0.3); 0.2/0.18 buys little more (0.077 deg) for more noise (0.27 V)."""
     speed_limit_rad_s: float = 80.0
     """Speed bound of the T-S region (the paper's 80 rad/s)."""
     reference_angle_rad: float = 0.05
@@ -112,6 +122,11 @@ class StateFeedbackDesign:
     margin: float
     solve_time_s: float
     certificate: StateFeedbackCertificate
+    schedule: str = "rules"
+    """``lmi.SCHEDULES``: on all four memberships, or on the angle only."""
+    design_region: float | None = None
+    """Angle schedule: the disk radius the gains were designed for on the sliding plate's rules
+    (``region`` is then the robust certificate's, over both speed vertices)."""
 
     @property
     def decay_rate_per_s(self) -> float:
@@ -154,6 +169,95 @@ def _bisect(solve_at: Callable[[float], float], feasible_end: float, hard_end: f
     return good
 
 
+def _fastest_pdc(
+    name: str,
+    a: list[np.ndarray],
+    b: list[np.ndarray],
+    u_max_v: float,
+    points: list[np.ndarray],
+    continuous: bool,
+    backoff: float,
+) -> tuple[list[np.ndarray], np.ndarray, float, float]:
+    """Gains, ``X``, region and margin of the fastest PDC over the rules ``a, b`` (scaled units)."""
+    build = lmi.continuous_pdc_conditions if continuous else lmi.discrete_pdc_conditions
+    x = cp.Variable((2, 2), symmetric=True)
+    m = [cp.Variable((1, 2)) for _ in a]
+    eps = cp.Variable()
+    region = cp.Parameter(nonneg=True)
+    # No X <= I here: the ellipsoid must hold the region and the input bound caps M X^-1 M^T, which
+    # fixes the scale of X; a fixed shape (X ~ I) would forbid the Lyapunov functions stiff vertices need.
+    constraints = [eps <= 1.0]
+    for _, condition in build(a, b, x, m, region, cp.bmat):
+        constraints.append(lmi.symmetric(condition) >> eps * np.eye(condition.shape[0]))
+    constraints += _bounds(x, m, u_max_v, points)
+    problem = cp.Problem(cp.Maximize(eps), constraints)
+    loosest, hardest = (LOOSEST_DECAY_PER_S, HARDEST_DECAY_PER_S) if continuous else (LOOSEST_RADIUS, 0.0)
+    chosen, margin = _bisect_and_back_off(problem, region, eps, loosest, hardest, backoff, name)
+    inverse = np.linalg.inv(x.value)
+    return [mi.value @ inverse for mi in m], np.array(x.value), chosen, margin
+
+
+def _robust_certificate(
+    name: str,
+    a: list[np.ndarray],
+    b: list[np.ndarray],
+    gains: list[np.ndarray],
+    u_max_v: float,
+    points: list[np.ndarray],
+    backoff: float,
+) -> tuple[np.ndarray, float, float]:
+    """``X``, radius and margin certifying fixed angle-scheduled ``gains`` (scaled units) for any mix
+    of the speed vertices: with the gains fixed, ``M_j = F_j X`` is linear in ``X``."""
+    x = cp.Variable((2, 2), symmetric=True)
+    m = [gain @ x for gain in gains]
+    eps = cp.Variable()
+    region = cp.Parameter(nonneg=True)
+    constraints = [eps <= 1.0]
+    for _, condition in lmi.angle_scheduled_conditions(a, b, x, m, 0.0, region, cp.bmat):
+        constraints.append(lmi.symmetric(condition) >> eps * np.eye(condition.shape[0]))
+    constraints += _bounds(x, m, u_max_v, points)
+    problem = cp.Problem(cp.Maximize(eps), constraints)
+    chosen, margin = _bisect_and_back_off(
+        problem, region, eps, LOOSEST_RADIUS, 0.0, backoff, f"{name} (any mix of the speed vertices)"
+    )
+    return np.array(x.value), chosen, margin
+
+
+def _bounds(x: cp.Variable, m: list, u_max_v: float, points: list[np.ndarray]) -> list:
+    """The invariant ellipsoid holds the region's vertices, and ``|F_j x| <= u_max`` on it."""
+    constraints = [lmi.symmetric(lmi.ellipsoid_contains(x, point, cp.bmat)) >> 0 for point in points]
+    constraints += [lmi.symmetric(lmi.input_bound(x, mi, u_max_v, cp.bmat)) >> 0 for mi in m]
+    return constraints
+
+
+def _bisect_and_back_off(
+    problem: cp.Problem,
+    region: cp.Parameter,
+    eps: cp.Variable,
+    loosest: float,
+    hardest: float,
+    backoff: float,
+    name: str,
+) -> tuple[float, float]:
+    """The tightest feasible region by bisection, then ``backoff`` of the way back to the loosest,
+    solved there (the variables keep that solution); returns that region and its margin."""
+
+    def margin_at(value: float) -> float:
+        region.value = value
+        try:
+            problem.solve(solver=SOLVER)
+        except cp.error.SolverError:
+            return -np.inf
+        return float(eps.value) if problem.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) else -np.inf
+
+    tightest = _bisect(margin_at, loosest, hardest, name)
+    chosen = tightest + backoff * (loosest - tightest)
+    margin = margin_at(chosen)
+    if margin <= MIN_MARGIN:
+        raise DesignError(f"{name}: no margin at the backed-off region {chosen:g}")
+    return chosen, margin
+
+
 def synthesize_state_feedback(
     name: str,
     a: list[np.ndarray],
@@ -164,6 +268,7 @@ def synthesize_state_feedback(
     period_s: float,
     continuous: bool = False,
     backoff: float = 0.1,
+    schedule: str = "rules",
 ) -> StateFeedbackDesign:
     """The fastest certifiable PDC: bisect the decay, then back off and maximise the margin.
 
@@ -171,49 +276,34 @@ def synthesize_state_feedback(
     bound allows); continuous: the largest decay rate ``alpha``. The design is then solved
     ``backoff`` of the way back towards the loosest region, maximising the LMI margin there, so the
     certificate has room to spare. Solved in coordinates scaled by ``scale``.
+
+    ``schedule="angle"`` (ecu/DESIGN.md, "Tracking gains scheduled on the angle"): one gain per
+    angle zone, designed on the sliding plate's rules (the speed vertex without the smoothed
+    friction's damping) and then certified, by a common ``X`` of its own, for any mix of both speed
+    vertices: ``region`` and ``lyapunov_x`` are that robust certificate's, ``design_region`` the
+    decay the sliding plate gets.
     """
-    build = lmi.continuous_pdc_conditions if continuous else lmi.discrete_pdc_conditions
     t = np.diag(scale)
     t_inv = np.diag(1.0 / scale)
     a_s = [t_inv @ ai @ t for ai in a]
     b_s = [t_inv @ bi for bi in b]
-    x = cp.Variable((2, 2), symmetric=True)
-    m = [cp.Variable((1, 2)) for _ in range(RULES)]
-    eps = cp.Variable()
-    region = cp.Parameter(nonneg=True)
-    # No X <= I here: the ellipsoid must hold the region and the input bound caps M X^-1 M^T, which
-    # fixes the scale of X; a fixed shape (X ~ I) would forbid the Lyapunov functions stiff vertices need.
-    constraints = [eps <= 1.0]
-    for _, condition in build(a_s, b_s, x, m, region, cp.bmat):
-        constraints.append(lmi.symmetric(condition) >> eps * np.eye(condition.shape[0]))
-    for point in region_points:
-        constraints.append(lmi.symmetric(lmi.ellipsoid_contains(x, t_inv @ point, cp.bmat)) >> 0)
-    for mi in m:
-        constraints.append(lmi.symmetric(lmi.input_bound(x, mi, u_max_v, cp.bmat)) >> 0)
-    problem = cp.Problem(cp.Maximize(eps), constraints)
     started = time.perf_counter()
-
-    def margin_at(value: float) -> float:
-        region.value = value
-        try:
-            problem.solve(solver=SOLVER)
-        except cp.error.SolverError:
-            return -np.inf
-        return float(eps.value) if problem.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) else -np.inf
-
-    loosest, hardest = (LOOSEST_DECAY_PER_S, HARDEST_DECAY_PER_S) if continuous else (LOOSEST_RADIUS, 0.0)
-    tightest = _bisect(margin_at, loosest, hardest, name)
-    chosen = tightest + backoff * (loosest - tightest)
-    margin = margin_at(chosen)
-    if margin <= MIN_MARGIN:
-        raise DesignError(f"{name}: no margin at the backed-off region {chosen:g}")
-    gains = [mi.value @ np.linalg.inv(x.value) @ t_inv for mi in m]
-    lyapunov_x = t @ x.value @ t
+    rules = list(SPEED_VERTEX_RULES[1]) if schedule == "angle" else list(range(len(a)))
+    points = [t_inv @ point for point in region_points]
+    gains_s, x_s, design_region, margin = _fastest_pdc(
+        name, [a_s[i] for i in rules], [b_s[i] for i in rules], u_max_v, points, continuous, backoff
+    )
+    region = design_region
+    if schedule == "angle":
+        gains_s = [gains_s[zone] for zone in ANGLE_PARTITION_OF_RULE]
+        x_s, region, margin = _robust_certificate(name, a_s, b_s, gains_s, u_max_v, points, backoff)
+    gains = [g @ t_inv for g in gains_s]
+    lyapunov_x = t @ x_s @ t
     return StateFeedbackDesign(
         name=name,
         gains=gains,
         lyapunov_x=lyapunov_x,
-        region=chosen,
+        region=region,
         continuous=continuous,
         period_s=period_s,
         u_max_v=u_max_v,
@@ -221,8 +311,10 @@ def synthesize_state_feedback(
         margin=margin,
         solve_time_s=time.perf_counter() - started,
         certificate=lmi.state_feedback_certificate(
-            a, b, gains, lyapunov_x, chosen, continuous, u_max_v, region_points
+            a, b, gains, lyapunov_x, region, continuous, u_max_v, region_points, schedule
         ),
+        schedule=schedule,
+        design_region=design_region,
     )
 
 
@@ -367,6 +459,7 @@ def design_fftc(
         _region_points(settings.tracking_angle_rad, settings.tracking_speed_rad_s),
         np.array([settings.tracking_angle_rad, settings.tracking_speed_rad_s]),
         period,
+        schedule="angle",
     )
     observer = synthesize_observer(
         "paper observer K_i, L_i",

@@ -26,6 +26,10 @@ ANGLE_SMOOTHING_PER_RAD = 50.0
 """varpi of eq. (12) for the T-S model (the paper gives none): 50 1/rad for the preload's sign, and
 5 s/rad for the friction's at most, less where the period is longer (``speed_smoothing``)."""
 SMOOTHED_FRICTION_SLOPE_PER_PERIOD = 0.5
+LIMP_HOME_CONTACT_RAD = 0.003
+"""The law's model of the limp-home contact: full preload 3 mrad (6 TPS counts) from th0. The
+part's contact is steeper (about 1 mrad); wider than the angle's noise, so that the correction
+at the measured angle does not turn the noise into volts at th0."""
 
 
 def speed_smoothing(parameters: ThrottleParameters, period_s: float) -> float:
@@ -62,6 +66,7 @@ def throttle_model(parameters: ThrottleParameters, period_s: float = 0.001) -> T
         supply_voltage_v=p.supply_voltage_v,
         friction_smoothing_s_per_rad=speed_smoothing(p, period_s),
         spring_smoothing_per_rad=ANGLE_SMOOTHING_PER_RAD,
+        limp_home_contact_rad=LIMP_HOME_CONTACT_RAD,
     )
 
 

@@ -32,7 +32,7 @@ from etv_hil.tools.runs.in_process import run_in_process
 from etv_hil.tools.runs.processes import run_processes
 from etv_hil.tools.testbench.scenario import Scenario
 
-BASELINES = (("fftc", "float"), ("pdc", "fixed"), ("pid", "float"))
+BASELINES = (("fftc", "float"), ("pdc", "fixed"), ("fftc-paper", "fixed"), ("pid", "float"))
 
 
 @dataclass
