@@ -152,6 +152,13 @@ def travel_rad(database: Database | None = None) -> float:
     return float(database.dbc.attributes["ThrottleTravelRad"].value)
 
 
+def signal_limits(database: Database, message_name: str, signal_name: str) -> tuple[float, float]:
+    """A signal's physical range ``[minimum, maximum]`` as the DBC declares it."""
+    signal = database.get_message_by_name(message_name).get_signal_by_name(signal_name)
+    assert signal.minimum is not None and signal.maximum is not None, f"{message_name}.{signal_name}"
+    return float(signal.minimum), float(signal.maximum)
+
+
 def choice_names(database: Database, message_name: str, signal_name: str) -> dict[str, int]:
     """A signal's value table, name to raw value."""
     signal = database.get_message_by_name(message_name).get_signal_by_name(signal_name)

@@ -10,7 +10,7 @@ import math
 import re
 from dataclasses import dataclass, field
 
-from etv_hil.dbc import choice_names, load_database
+from etv_hil.dbc import choice_names, load_database, position_sensor_characteristics, signal_limits
 
 CLEAR_ALL = "Clear"
 
@@ -32,6 +32,18 @@ def fault_kind(text: str) -> str:
             return name
     expected = ", ".join(_snake(name) for name in fault_kinds())
     raise ValueError(f"unknown fault kind {text!r}; expected one of {expected}")
+
+
+def fault_value_range(kind: str) -> tuple[float, float, str]:
+    """What a fault's value may be, by DBC kind: a loss of effectiveness is a share, a TPS offset
+    stays within the ADC's input range, everything else within what ``Bench_FaultInject`` carries."""
+    if kind == "ActuatorEffectiveness":
+        return 0.0, 1.0, "share of the actuator's effectiveness lost"
+    if kind in ("TPS1Offset", "TPS2Offset"):
+        full_scale = position_sensor_characteristics()[0].adc_full_scale_v
+        return -full_scale, full_scale, "V at the ADC input"
+    low, high = signal_limits(load_database(), "Bench_FaultInject", "FaultValue")
+    return low, high, "as Bench_FaultInject.FaultValue carries it"
 
 
 @dataclass(frozen=True)

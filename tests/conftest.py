@@ -8,6 +8,7 @@ import subprocess
 import sys
 import uuid
 from collections.abc import Iterator
+from pathlib import Path
 
 import can
 import pytest
@@ -64,12 +65,16 @@ def _calibration_cache(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Non
         os.environ[CACHE_ENVIRONMENT] = previous
 
 
+def default_calibration_path(profile: str = "loh2013", period_s: float = 0.001) -> Path:
+    path = shipped_calibration(profile, period_s)
+    assert path is not None, f"no shipped calibration for {profile} at {period_s} s"
+    return path
+
+
 @functools.cache
 def default_calibration(profile: str = "loh2013", period_s: float = 0.001) -> EcuCalibration:
     """A shipped calibration, loaded once per test session."""
-    path = shipped_calibration(profile, period_s)
-    assert path is not None, f"no shipped calibration for {profile} at {period_s} s"
-    return load_calibration(path)
+    return load_calibration(default_calibration_path(profile, period_s))
 
 
 def etv_hil(*arguments: object, timeout: float = 120) -> subprocess.CompletedProcess[str]:

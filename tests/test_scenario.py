@@ -122,5 +122,7 @@ def test_the_cli_reports_a_bad_scenario_in_one_line_with_exit_2(tmp_path):
 def test_the_cli_rejects_bad_values_without_a_traceback():
     result = etv_hil("ecu", "--period", "-1", timeout=60)
     assert result.returncode == 2
-    assert "--period: expected a positive number, got '-1'" in result.stderr
-    assert "Traceback" not in result.stderr
+    assert result.stderr.splitlines() == [
+        "etv-hil ecu: error: argument --period: expected a period in s from 0.0001 to 0.1, got '-1' "
+        "(see etv-hil ecu --help)"
+    ]

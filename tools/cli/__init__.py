@@ -15,17 +15,19 @@ from etv_hil.dbc import ContractError
 from etv_hil.ecu.calibration import CalibrationError
 from etv_hil.plant_emulator.profiles import ProfileError
 from etv_hil.tools.cli import bench, compare, demo, design, ecu, hub, plant, run, soak
-from etv_hil.tools.cli.common import EXIT_FAILURE, EXIT_USAGE, UsageError
+from etv_hil.tools.cli.common import EXIT_FAILURE, EXIT_USAGE, Parser, UsageError
 from etv_hil.tools.design.store import CalibrationDesignError
 from etv_hil.tools.runs.folder import RunError
-from etv_hil.tools.runtime.bus import BusOpenError
+from etv_hil.tools.runtime.bus import BusOpenError, BusSettingsError
 from etv_hil.tools.testbench.scenario import ScenarioError
 
 SUBCOMMANDS = (demo, run, compare, ecu, plant, hub, design, soak, bench)
+BAD_INPUT = (ScenarioError, ProfileError, ContractError, CalibrationError, UsageError, BusSettingsError)
+"""What a user's file or option can be wrong with: one line, exit status 2."""
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="etv-hil",
         description="CAN-bus hardware-in-the-loop emulator of an electronic throttle, with a virtual ECU.",
     )
@@ -39,7 +41,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.handler(args)
-    except (ScenarioError, ProfileError, ContractError, CalibrationError, UsageError) as exc:
+    except BAD_INPUT as exc:
         print(f"etv-hil: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except (BusOpenError, RunError, CalibrationDesignError) as exc:

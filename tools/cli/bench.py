@@ -6,6 +6,8 @@ import argparse
 import json
 from pathlib import Path
 
+from etv_hil.tools.cli.common import output_file, output_folder
+
 
 def register(commands: argparse._SubParsersAction) -> None:
     bench = commands.add_parser(
@@ -22,9 +24,10 @@ def register(commands: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from etv_hil.tools.checks.benchmark import format_report, run_benchmark
 
-    folder = Path(args.out) if args.out else Path("runs") / "bench"
+    report_file = output_file(args.json, "--json")
+    folder = output_folder(args.out, "--out") or Path("runs") / "bench"
     report = run_benchmark(args.quick, folder)
-    if args.json:
-        Path(args.json).write_text(json.dumps(report, indent=2) + "\n")
+    if report_file is not None:
+        report_file.write_text(json.dumps(report, indent=2) + "\n")
     print(format_report(report))
     return 0

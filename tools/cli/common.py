@@ -4,11 +4,15 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
+from pathlib import Path
+from typing import NoReturn
 
 from etv_hil.ecu.laws import ARITHMETIC, CONTROLLERS
 from etv_hil.tools.runs.folder import RunResult
 from etv_hil.tools.runtime.assembly import MODES
+from etv_hil.tools.runtime.timing import MAX_CONTROL_PERIOD_S, MIN_CONTROL_PERIOD_S
 from etv_hil.tools.testbench.node import TestBench
 
 EXIT_USAGE = 2
@@ -19,14 +23,103 @@ class UsageError(ValueError):
     """Options that do not go together; the message names them (exit status 2)."""
 
 
-def positive_float(text: str) -> float:
+class Parser(argparse.ArgumentParser):
+    """argparse with its errors on one line (no usage block above them), as every other bad input."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _number(text: str) -> float:
     try:
-        value = float(text)
+        return float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+
+
+def positive_float(text: str) -> float:
+    value = _number(text)
     if not (math.isfinite(value) and value > 0):
         raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
     return value
+
+
+def non_negative_float(text: str) -> float:
+    value = _number(text)
+    if not (math.isfinite(value) and value >= 0):
+        raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {text!r}")
+    return value
+
+
+def control_period(text: str) -> float:
+    """A control period in s, within the bounds a scenario has too."""
+    value = _number(text)
+    if not (math.isfinite(value) and MIN_CONTROL_PERIOD_S <= value <= MAX_CONTROL_PERIOD_S):
+        raise argparse.ArgumentTypeError(
+            f"expected a period in s from {MIN_CONTROL_PERIOD_S:g} to {MAX_CONTROL_PERIOD_S:g}, got {text!r}"
+        )
+    return value
+
+
+def _integer(text: str, minimum: int, what: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+    if value < minimum:
+        raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}")
+    return value
+
+
+def positive_int(text: str) -> int:
+    return _integer(text, 1, "an integer >= 1")
+
+
+def non_negative_int(text: str) -> int:
+    return _integer(text, 0, "an integer >= 0")
+
+
+def output_folder(path: str | None, option: str) -> Path | None:
+    """Make the folder a command will write (checked before any work, so no run is lost to it)."""
+    if path is None:
+        return None
+    folder = Path(path)
+    if folder.exists() and not folder.is_dir():
+        raise UsageError(f"{option} {path}: exists and is not a folder")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"{option} {path}: cannot create the folder: {exc.strerror}") from None
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise UsageError(f"{option} {path}: the folder is not writable")
+    return folder
+
+
+def output_file(path: str | None, option: str) -> Path | None:
+    """A file a command will write: its folder must exist and be writable, and it no folder."""
+    if path is None:
+        return None
+    file = Path(path)
+    if file.is_dir():
+        raise UsageError(f"{option} {path}: is a folder (expected a file name)")
+    parent = file.parent
+    if not parent.is_dir():
+        raise UsageError(f"{option} {path}: the folder {parent} does not exist")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise UsageError(f"{option} {path}: the folder {parent} is not writable")
+    return file
+
+
+def input_file(path: str | None, option: str) -> Path | None:
+    """A file a command reads: it must be a readable file."""
+    if path is None:
+        return None
+    file = Path(path)
+    if not file.is_file():
+        raise UsageError(f"{option} {path}: {'is a folder' if file.is_dir() else 'no such file'}")
+    if not os.access(file, os.R_OK):
+        raise UsageError(f"{option} {path}: not readable")
+    return file
 
 
 def port(text: str) -> int:

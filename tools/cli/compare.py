@@ -7,7 +7,7 @@ from datetime import datetime
 from pathlib import Path
 
 from etv_hil.ecu.laws import ARITHMETIC, CONTROLLERS
-from etv_hil.tools.cli.common import UsageError, log
+from etv_hil.tools.cli.common import UsageError, log, output_folder
 from etv_hil.tools.runs.suite import default_workers, resolve_scenario, run_suite, suite_names
 
 
@@ -62,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
     workers = parse_workers(args.workers)
     # Every scenario is read before the first run starts: a typo in the last one costs nothing.
     scenarios = [resolve_scenario(argument) for argument in args.scenarios or suite_names()]
-    out = Path(args.out) if args.out else Path("runs") / f"{datetime.now():%Y%m%d-%H%M%S}-compare"
+    out = output_folder(args.out, "--out") or Path("runs") / f"{datetime.now():%Y%m%d-%H%M%S}-compare"
     result = run_suite(scenarios, controllers, args.arith, out, workers, log)
     print(result.markdown, end="")
     print(

@@ -3,10 +3,17 @@
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
 from etv_hil.tools.analysis.comparison import comparison_markdown
-from etv_hil.tools.cli.common import Progress, UsageError, add_run_options, log, print_summary
+from etv_hil.tools.cli.common import (
+    Progress,
+    UsageError,
+    add_run_options,
+    input_file,
+    log,
+    output_folder,
+    print_summary,
+)
 from etv_hil.tools.cli.run import run_scenario
 from etv_hil.tools.runs.experiment import DEMO_COLUMNS, run_experiment
 from etv_hil.tools.runs.folder import default_run_folder
@@ -27,8 +34,8 @@ def run(args: argparse.Namespace) -> int:
         return run_scenario(args, scenario)
     if args.in_process and args.mode != "lockstep":
         raise UsageError("--in-process runs in lockstep only")
-    out = Path(args.out) if args.out else default_run_folder(scenario)
-    calibration = Path(args.calibration) if args.calibration else None
+    calibration = input_file(args.calibration, "--calibration")
+    out = output_folder(args.out, "--out") or default_run_folder(scenario)
     result = run_experiment(scenario, out, args.mode, args.in_process, Progress(), log, calibration)
     print_summary(result.main)
     print("\n" + comparison_markdown(result.comparison, DEMO_COLUMNS), end="")

@@ -4,11 +4,10 @@ from __future__ import annotations
 
 import argparse
 import json
-from pathlib import Path
 
 from etv_hil.ecu.calibration import calibration_file_name
 from etv_hil.plant_emulator.profiles import DEFAULT_PROFILE, PROFILES, get_profile
-from etv_hil.tools.cli.common import EXIT_FAILURE, log, positive_float
+from etv_hil.tools.cli.common import EXIT_FAILURE, control_period, log, output_file
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -18,7 +17,7 @@ def register(commands: argparse._SubParsersAction) -> None:
     design.add_argument(
         "--profile", choices=tuple(PROFILES), default=DEFAULT_PROFILE, help="the throttle's data sheet"
     )
-    design.add_argument("--period", type=positive_float, default=0.001, help="ECU control period in s")
+    design.add_argument("--period", type=control_period, default=0.001, help="ECU control period in s")
     design.add_argument(
         "--out", help="calibration file (default ./ecu-<profile>-<period>ms.json); run it with --calibration"
     )
@@ -39,6 +38,8 @@ def run(args: argparse.Namespace) -> int:
     from etv_hil.tools.design.synthesis import DesignError, DesignSettings, design_fftc
     from etv_hil.tools.design.tuning import throttle_model
 
+    out = output_file(args.out or calibration_file_name(args.profile, args.period), "--out")
+    header = output_file(args.header, "--header")
     try:
         throttle = throttle_model(get_profile(args.profile), args.period)
         design = design_fftc(throttle, DesignSettings(period_s=args.period), args.profile)
@@ -46,10 +47,10 @@ def run(args: argparse.Namespace) -> int:
         log(f"etv-hil: error: design for {args.profile} at {args.period:g} s: {exc}")
         return EXIT_FAILURE
     document = calibration_document(design)
-    out = Path(args.out) if args.out else Path(calibration_file_name(args.profile, args.period))
+    assert out is not None
     write_calibration(document, out)
-    if args.header:
-        Path(args.header).write_text(c_header(document))
+    if header is not None:
+        header.write_text(c_header(document))
     report = design_report(design) | {"calibration": str(out), "sha256": document["sha256"]}
     print(json.dumps(report, indent=2) if args.json else format_report(report, out))
     return 0 if report["corrected_status"] == "certified" else EXIT_FAILURE

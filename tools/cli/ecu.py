@@ -8,7 +8,7 @@ import math
 from etv_hil.ecu.calibration import load_calibration
 from etv_hil.ecu.laws import ARITHMETIC, CONTROLLERS
 from etv_hil.plant_emulator.profiles import DEFAULT_PROFILE, PROFILES
-from etv_hil.tools.cli.common import UsageError, log, positive_float
+from etv_hil.tools.cli.common import UsageError, control_period, log
 from etv_hil.tools.design.store import calibration_for
 from etv_hil.tools.runtime.assembly import MODES, build_ecu, serve
 from etv_hil.tools.runtime.bus import add_bus_arguments, settings_from_args
@@ -37,7 +37,7 @@ def register(commands: argparse._SubParsersAction) -> None:
     )
     ecu.add_argument(
         "--period",
-        type=positive_float,
+        type=control_period,
         help=f"control period in s (default {DEFAULT_PERIOD_S:g}, or the file's)",
     )
     ecu.add_argument("--calibration", help="calibration file to run instead (from `etv-hil design --out`)")
@@ -56,6 +56,7 @@ def register(commands: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    bus = settings_from_args(args)
     if args.calibration:
         calibration = load_calibration(args.calibration)
         if args.period is not None and not math.isclose(args.period, calibration.period_s, rel_tol=1e-9):
@@ -72,7 +73,7 @@ def run(args: argparse.Namespace) -> int:
     serve(
         "ecu",
         node,
-        settings_from_args(args),
+        bus,
         args.mode,
         calibration.period_s,
         args.announce,

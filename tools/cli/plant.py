@@ -6,7 +6,7 @@ import argparse
 import dataclasses
 
 from etv_hil.plant_emulator.profiles import DEFAULT_PROFILE, PROFILES
-from etv_hil.tools.cli.common import positive_float
+from etv_hil.tools.cli.common import control_period
 from etv_hil.tools.cli.ecu import add_node_options
 from etv_hil.tools.runtime.assembly import build_plant, serve
 from etv_hil.tools.runtime.bus import settings_from_args
@@ -19,12 +19,13 @@ def register(commands: argparse._SubParsersAction) -> None:
     )
     plant.add_argument("--scenario", help="scenario file for the plant profile, faults, noise and seed")
     plant.add_argument("--profile", choices=tuple(PROFILES), default=DEFAULT_PROFILE)
-    plant.add_argument("--period", type=positive_float, help="control period in s (default: the scenario's)")
+    plant.add_argument("--period", type=control_period, help="control period in s (default: the scenario's)")
     add_node_options(plant, "realtime")
     plant.set_defaults(handler=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    bus = settings_from_args(args)
     if args.scenario:
         scenario = load_scenario(args.scenario)
     else:
@@ -40,7 +41,7 @@ def run(args: argparse.Namespace) -> int:
     serve(
         "plant",
         build_plant(scenario),
-        settings_from_args(args),
+        bus,
         args.mode,
         scenario.control_period_s,
         args.announce,

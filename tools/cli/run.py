@@ -5,7 +5,14 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from etv_hil.tools.cli.common import Progress, UsageError, add_run_options, log, print_summary
+from etv_hil.tools.cli.common import (
+    Progress,
+    UsageError,
+    add_run_options,
+    log,
+    output_folder,
+    print_summary,
+)
 from etv_hil.tools.design.store import scenario_calibration
 from etv_hil.tools.runs.in_process import run_in_process
 from etv_hil.tools.runs.processes import run_processes
@@ -20,12 +27,12 @@ def register(commands: argparse._SubParsersAction) -> None:
 
 
 def run_scenario(args: argparse.Namespace, scenario: Scenario) -> int:
-    out = Path(args.out) if args.out else None
+    if args.in_process and args.mode != "lockstep":
+        raise UsageError("--in-process runs in lockstep only")
     override = Path(args.calibration) if args.calibration else None
     calibration_path, calibration = scenario_calibration(scenario, override, log)
+    out = output_folder(args.out, "--out")
     if args.in_process:
-        if args.mode != "lockstep":
-            raise UsageError("--in-process runs in lockstep only")
         result = run_in_process(
             scenario, out, args.controller, Progress(), arith=args.arith, calibration=calibration
         )

@@ -4,20 +4,30 @@ from __future__ import annotations
 
 import argparse
 import json
-from pathlib import Path
 
-from etv_hil.tools.cli.common import EXIT_FAILURE
+from etv_hil.tools.cli.common import (
+    EXIT_FAILURE,
+    non_negative_float,
+    non_negative_int,
+    output_file,
+    positive_int,
+)
 from etv_hil.tools.testbench.scenario import builtin_scenario, load_scenario
 
 
 def register(commands: argparse._SubParsersAction) -> None:
     soak = commands.add_parser("soak", help="fuzz the running ECU with random and mutated frames (lockstep)")
-    soak.add_argument("--frames", type=int, default=100_000, help="hostile frames to inject (default 100000)")
-    soak.add_argument("--seed", type=int, default=1)
+    soak.add_argument(
+        "--frames", type=positive_int, default=100_000, help="hostile frames to inject (default 100000)"
+    )
+    soak.add_argument("--seed", type=non_negative_int, default=1)
     soak.add_argument("--scenario", help="scenario to run meanwhile (default the paper's)")
     soak.add_argument("--json", help="write the report as JSON to this file")
     soak.add_argument(
-        "--flood-seconds", type=float, default=2.0, help="real-time flood phase, 0 to skip (default 2)"
+        "--flood-seconds",
+        type=non_negative_float,
+        default=2.0,
+        help="real-time flood phase, 0 to skip (default 2)",
     )
     soak.set_defaults(handler=run)
 
@@ -29,12 +39,13 @@ def _listing(counts: dict[str, int]) -> str:
 def run(args: argparse.Namespace) -> int:
     from etv_hil.tools.checks.soak import flood_deadlines, run_soak
 
+    report_file = output_file(args.json, "--json")
     scenario = builtin_scenario("paper") if args.scenario is None else load_scenario(args.scenario)
     report = run_soak(scenario, args.frames, args.seed).to_json()
     if args.flood_seconds > 0:
         report["flood"] = flood_deadlines(scenario, args.flood_seconds)
-    if args.json:
-        Path(args.json).write_text(json.dumps(report, indent=2) + "\n")
+    if report_file is not None:
+        report_file.write_text(json.dumps(report, indent=2) + "\n")
     print(f"frames injected    {report['frames_injected']} ({_listing(report['injected_by_kind'])})")  # type: ignore[arg-type]
     print(f"frames rejected    {report['frames_rejected_total']} ({_listing(report['frames_rejected'])})")  # type: ignore[arg-type]
     print(f"ECU steps          {report['ecu_steps']}")

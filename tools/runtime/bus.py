@@ -12,13 +12,19 @@ from __future__ import annotations
 import argparse
 import socket
 from dataclasses import dataclass
+from pathlib import Path
 
 import can
-from etv_hil.tools.runtime.transports import DEFAULT_HUB_CHANNEL
+from etv_hil.tools.runtime.transports import DEFAULT_HUB_CHANNEL, parse_hub_channel
 
 
 class BusOpenError(RuntimeError):
     """A bus that cannot be opened; the message names the interface and channel."""
+
+
+class BusSettingsError(ValueError):
+    """Bus options that cannot name a bus (an unknown interface, a missing configuration file, a
+    channel the interface cannot read); the message names the option."""
 
 
 @dataclass(frozen=True)
@@ -51,7 +57,30 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def settings_from_args(args: argparse.Namespace) -> BusSettings:
-    return BusSettings(args.interface, args.channel, args.bitrate, args.bus_config, args.bus_context)
+    settings = BusSettings(args.interface, args.channel, args.bitrate, args.bus_config, args.bus_context)
+    check_settings(settings)
+    return settings
+
+
+def check_settings(settings: BusSettings) -> None:
+    """What can be told about the bus options before a bus is opened: the interface is one python-can
+    knows (its own or a plugin's), the configuration file exists, the bit rate is positive, and the
+    embedded hub's channel reads as ``host:port``."""
+    if settings.interface is not None and settings.interface not in can.interfaces.VALID_INTERFACES:
+        known = ", ".join(sorted(can.interfaces.VALID_INTERFACES))
+        raise BusSettingsError(f"--interface {settings.interface!r}: not a python-can interface ({known})")
+    if settings.config_file is not None:
+        path = Path(settings.config_file)
+        if not path.is_file():
+            what = "is a folder" if path.is_dir() else "no such file"
+            raise BusSettingsError(f"--bus-config {settings.config_file}: {what}")
+    if settings.bitrate is not None and settings.bitrate <= 0:
+        raise BusSettingsError(f"--bitrate {settings.bitrate}: expected a positive bit rate in bit/s")
+    if settings.interface == "etvhub" and settings.channel is not None:
+        try:
+            parse_hub_channel(settings.channel)
+        except ValueError as exc:
+            raise BusSettingsError(f"--channel {settings.channel!r}: {exc}") from None
 
 
 def resolve_config(settings: BusSettings) -> dict[str, object]:

@@ -10,6 +10,12 @@ import time
 from collections import deque
 from collections.abc import Iterable
 
+MIN_CONTROL_PERIOD_S = 1e-4
+MAX_CONTROL_PERIOD_S = 0.1
+"""The control periods every node and scenario accepts: 0.1 ms (beyond it no node of this Python
+package keeps up, and the plant's 20 kHz sub-steps would not fit in a period) to 100 ms (the DBC's
+reception timeouts are a few cycles of 1-10 ms frames)."""
+
 
 def percentiles(samples_s: Iterable[float]) -> dict[str, float | int | None]:
     """Count, median and 99th percentile (nearest rank on the sorted samples) of latencies in s."""

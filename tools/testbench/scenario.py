@@ -57,8 +57,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
+from etv_hil.dbc import load_database, position_sensor_characteristics, signal_limits
 from etv_hil.ecu.laws import ARITHMETIC, CONTROLLERS
-from etv_hil.plant_emulator.faults import ScheduledFault, fault_kind
+from etv_hil.plant_emulator.faults import ScheduledFault, fault_kind, fault_value_range
 from etv_hil.plant_emulator.physics import FRICTION_MODELS
 from etv_hil.plant_emulator.profiles import (
     DEFAULT_PROFILE,
@@ -68,7 +69,16 @@ from etv_hil.plant_emulator.profiles import (
     get_profile,
     with_overrides,
 )
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from etv_hil.tools.runtime.timing import MAX_CONTROL_PERIOD_S, MIN_CONTROL_PERIOD_S
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -79,6 +89,26 @@ SCENARIO_DIR = Path(__file__).with_name("scenarios")
 REFERENCE_KINDS = ("step", "square", "sine", "ramp", "points", "csv")
 SAFE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,99}")
 """A scenario's name becomes a folder name: letters, digits, '.', '_' and '-', no path."""
+
+
+# The physical ranges a scenario's values must lie in, from the DBC (the contract the bench sends
+# through): values beyond them are rejected, never clamped.
+_DATABASE = load_database()
+TARGET_RANGE_RAD = signal_limits(_DATABASE, "Bench_Setpoint", "TargetAngle")
+"""What ``Bench_Setpoint.TargetAngle`` can carry: every reference angle lies in it."""
+MAX_REFERENCE_HZ = 0.5 / (_DATABASE.get_message_by_name("Bench_Setpoint").cycle_time * 1e-3)
+"""Half the setpoint frame's rate: a faster periodic reference cannot be sent (50 Hz)."""
+MAX_TPS_NOISE_COUNTS = float(position_sensor_characteristics(_DATABASE)[0].adc_max_counts)
+MAX_CURRENT_NOISE_A = signal_limits(_DATABASE, "TB_Sensors", "MotorCurrent")[1]
+
+TargetAngle = Annotated[float, Field(ge=TARGET_RANGE_RAD[0], le=TARGET_RANGE_RAD[1])]
+
+
+def _reference_point(point: list[float]) -> list[float]:
+    low, high = TARGET_RANGE_RAD
+    if not low <= point[1] <= high:
+        raise ValueError(f"angle {point[1]!r} rad outside the target range {low:g}..{high:g} rad")
+    return point
 
 
 class ScenarioError(ValueError):
@@ -94,15 +124,15 @@ Interpolation = Literal["linear", "hold"]
 
 class _Step(_Strict):
     kind: Literal["step"]
-    initial_rad: float = 0.0
-    final_rad: float
+    initial_rad: TargetAngle = 0.0
+    final_rad: TargetAngle
     time_s: float = Field(0.0, ge=0.0)
 
 
 class _Periodic(_Strict):
-    low_rad: float
-    high_rad: float
-    frequency_hz: float = Field(gt=0.0)
+    low_rad: TargetAngle
+    high_rad: TargetAngle
+    frequency_hz: float = Field(gt=0.0, le=MAX_REFERENCE_HZ)
 
 
 class _Square(_Periodic):
@@ -115,8 +145,8 @@ class _Sine(_Periodic):
 
 class _Ramp(_Strict):
     kind: Literal["ramp"]
-    start_rad: float
-    end_rad: float
+    start_rad: TargetAngle
+    end_rad: TargetAngle
     start_s: float = Field(0.0, ge=0.0)
     end_s: float
 
@@ -129,7 +159,9 @@ class _Ramp(_Strict):
 
 class _Points(_Strict):
     kind: Literal["points"]
-    points: list[Annotated[list[float], Field(min_length=2, max_length=2)]] = Field(min_length=1)
+    points: list[
+        Annotated[list[float], Field(min_length=2, max_length=2), AfterValidator(_reference_point)]
+    ] = Field(min_length=1)
     interpolation: Interpolation = "linear"
 
     @field_validator("points")
@@ -167,8 +199,8 @@ class _Ecu(_Strict):
 
 
 class _Sensors(_Strict):
-    tps_noise_counts: float = Field(1.0, ge=0.0)
-    current_noise_a: float = Field(0.01, ge=0.0)
+    tps_noise_counts: float = Field(1.0, ge=0.0, le=MAX_TPS_NOISE_COUNTS)
+    current_noise_a: float = Field(0.01, ge=0.0, le=MAX_CURRENT_NOISE_A)
 
 
 class _Fault(_Strict):
@@ -186,6 +218,9 @@ class _Fault(_Strict):
     def _ends_after_start(self) -> _Fault:
         if self.end_s is not None and not self.end_s > self.start_s:
             raise _KeyError("end_s", f"expected a finite number > {self.start_s:g}", self.end_s)
+        low, high, unit = fault_value_range(self.kind)
+        if not low <= self.value <= high:
+            raise _KeyError("value", f"expected {low:g} to {high:g} ({unit}) for {self.kind}", self.value)
         return self
 
 
@@ -201,7 +236,7 @@ class _Metrics(_Strict):
 class _ScenarioFile(_Strict):
     name: str | None = None
     duration_s: float = Field(gt=0.0, le=86_400.0)
-    control_period_s: float = Field(0.001, ge=1e-4, le=0.1)
+    control_period_s: float = Field(0.001, ge=MIN_CONTROL_PERIOD_S, le=MAX_CONTROL_PERIOD_S)
     seed: int = Field(0, ge=0)
     reference: Annotated[_Step | _Square | _Sine | _Ramp | _Points | _Csv, Field(discriminator="kind")]
     plant: _Plant = _Plant()
@@ -246,14 +281,17 @@ def _where(loc: tuple[Any, ...], data: object) -> str:
     return ".".join(parts)
 
 
-def _point_error(loc: tuple[Any, ...], data: dict[str, Any]) -> str | None:
+def _point_error(error: dict[str, Any], data: dict[str, Any]) -> str | None:
     """An element of ``reference.points`` that is no ``[time_s, angle_rad]`` pair, named as a whole."""
+    loc = tuple(error["loc"])
     if loc[:1] != ("reference",) or "points" not in loc:
         return None
     after = loc[loc.index("points") + 1 :]
     indices = [item for item in after if isinstance(item, int)]
     if not indices:
         return None
+    if error["type"] == "value_error":
+        return f"reference.points[{indices[0]}]: {(error.get('ctx') or {}).get('error')}"
     points = data.get("reference", {}).get("points", [])
     element = points[indices[0]] if isinstance(points, list) and indices[0] < len(points) else None
     return f"reference.points[{indices[0]}]: expected [time_s, angle_rad], got {element!r}"
@@ -267,7 +305,7 @@ def _bound(ctx: dict[str, Any]) -> str:
 def _message(error: dict[str, Any], data: object) -> str:
     kind, ctx, value = error["type"], error.get("ctx") or {}, error.get("input")
     loc = tuple(error["loc"])
-    if isinstance(data, dict) and (point := _point_error(loc, data)) is not None:
+    if isinstance(data, dict) and (point := _point_error(error, data)) is not None:
         return point
     where = _where(loc, data)
     if kind == "missing":
@@ -405,6 +443,11 @@ def _read_trace(path: Path, source: str) -> tuple[list[float], list[float]]:
             ) from None
         if not (math.isfinite(time_s) and math.isfinite(angle)):
             raise ScenarioError(f"{path}:{line}: expected finite numbers, got {row!r}")
+        if not TARGET_RANGE_RAD[0] <= angle <= TARGET_RANGE_RAD[1]:
+            low, high = TARGET_RANGE_RAD
+            raise ScenarioError(
+                f"{path}:{line}: angle_rad {angle!r} outside the target range {low:g}..{high:g} rad"
+            )
         if times and time_s <= times[-1]:
             raise ScenarioError(f"{path}:{line}: expected strictly increasing times, got {time_s:g}")
         times.append(time_s)
@@ -433,9 +476,16 @@ def scenario_from_data(data: dict[str, Any], source: str, base_dir: Path, text: 
         raise ScenarioError(f"{source}: {_message(exc.errors()[0], data)}") from None
     plant = model.plant
     try:
-        with_overrides(get_profile(plant.profile), plant.overrides)
+        part = with_overrides(get_profile(plant.profile), plant.overrides)
     except ProfileError as exc:
         raise ScenarioError(f"{source}: plant.overrides: {exc}") from None
+    if plant.initial_angle_rad is not None and not (
+        part.min_angle_rad <= plant.initial_angle_rad <= part.max_angle_rad
+    ):
+        travel = f"{part.min_angle_rad:g} to {part.max_angle_rad:g} rad (the part's travel)"
+        raise ScenarioError(
+            f"{source}: plant.initial_angle_rad: expected {travel}, got {plant.initial_angle_rad!r}"
+        )
     reference = _reference(model.reference, base_dir, source)
     faults = tuple(
         ScheduledFault(f.kind, f.start_s, math.inf if f.end_s is None else f.end_s, f.value)

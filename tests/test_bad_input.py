@@ -1,0 +1,338 @@
+"""Every bad input a user can give gets one line naming what is wrong, exit status 2, and nothing runs.
+
+Each case is a command line (and the files it names). The test calls the command line's ``main`` in
+this process with every runner replaced by a trap: a case that gets past the checks at the edge
+reaches a runner and fails, so the checks must come before any work (nothing half-written, no run
+lost to a typo in its output path).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pytest
+from etv_hil.tools.cli import main
+
+from .conftest import default_calibration_path
+
+BASE = """name = "t"
+duration_s = 0.05
+seed = 1
+[reference]
+kind = "step"
+final_rad = 0.6
+[plant]
+initial_angle_rad = 0.3
+"""
+
+
+def scenario(**replace: str) -> str:
+    """BASE with some lines replaced (``key=...``) or, with ``extra``, lines appended."""
+    text = BASE
+    for key, line in replace.items():
+        if key == "extra":
+            text += line + "\n"
+            continue
+        text = re.sub(rf"(?m)^{key} = .*$", line, text)
+    return text
+
+
+@dataclass(frozen=True)
+class Case:
+    argv: tuple[str, ...]
+    says: str
+    """A fragment the one line must contain (the file, key or option at fault)."""
+    files: dict[str, str | bytes] = field(default_factory=dict)
+
+
+def run_case(*argv: str, says: str, **files: str | bytes) -> Case:
+    return Case(tuple(argv), says, files)
+
+
+def scenario_case(says: str, text: str | bytes, **files: str | bytes) -> Case:
+    return Case(("run", "{d}/s.toml", "--in-process", "--out", "{d}/out"), says, {"s.toml": text, **files})
+
+
+POINTS = 'kind = "points"\npoints = '
+CSV_REF = '[reference]\nkind = "csv"\nfile = "trace.csv"\n'
+CSV_BASE = 'name = "t"\nduration_s = 0.05\n' + CSV_REF
+
+
+def csv_case(says: str, trace: str | bytes) -> Case:
+    return scenario_case(says, CSV_BASE, **{"trace.csv": trace})
+
+
+def reference(body: str) -> str:
+    return f'name = "t"\nduration_s = 0.05\n[reference]\n{body}\n'
+
+
+CASES = {
+    # --- scenario files: encoding, syntax, structure -----------------------------------------------
+    "non-utf8 comment": scenario_case("not UTF-8", BASE.encode() + b"# caf\xe9\n"),
+    "non-utf8 string": scenario_case("not UTF-8", BASE.replace('"t"', '"t\xe9"').encode("latin-1")),
+    "not toml": scenario_case("not valid TOML", "duration_s = = 1\n"),
+    "missing reference": scenario_case("reference: missing", 'duration_s = 1.0\n'),
+    "unknown top key": scenario_case("durations: unknown key", scenario(extra="durations = 1.0")),
+    "unknown reference key": scenario_case(
+        "reference.finale_rad: unknown key", reference('kind = "step"\nfinal_rad = 0.5\nfinale_rad = 1')
+    ),
+    "unknown reference kind": scenario_case("reference.kind", reference('kind = "triangle"')),
+    "reference not a table": scenario_case("reference", 'duration_s = 1.0\nreference = 3\n'),
+    "duration zero": scenario_case("duration_s", scenario(duration_s="duration_s = 0.0")),
+    "duration negative": scenario_case("duration_s", scenario(duration_s="duration_s = -1.0")),
+    "duration nan": scenario_case("duration_s", scenario(duration_s="duration_s = nan")),
+    "duration inf": scenario_case("duration_s", scenario(duration_s="duration_s = inf")),
+    "duration beyond a day": scenario_case("duration_s", scenario(duration_s="duration_s = 1e9")),
+    "duration a string": scenario_case("duration_s", scenario(duration_s='duration_s = "1"')),
+    "period too short": scenario_case("control_period_s", scenario(extra="control_period_s = 1e-9")),
+    "period too long": scenario_case("control_period_s", scenario(extra="control_period_s = 1.0")),
+    "seed negative": scenario_case("seed", scenario(seed="seed = -1")),
+    "seed a float": scenario_case("seed", scenario(seed="seed = 1.5")),
+    "name with a path": scenario_case("name", scenario(name='name = "x/../../../../elsewhere"')),
+    "name dot dot": scenario_case("name", scenario(name='name = ".."')),
+    "name empty": scenario_case("name", scenario(name='name = ""')),
+    "name with a space": scenario_case("name", scenario(name='name = "a b"')),
+    "name not a string": scenario_case("name", scenario(name="name = 3")),
+    # --- scenario files: physical ranges are rejected, never clamped -------------------------------
+    "initial angle far open": scenario_case(
+        "plant.initial_angle_rad", scenario(extra="").replace("initial_angle_rad = 0.3", "initial_angle_rad = 100.0")
+    ),
+    "initial angle negative": scenario_case(
+        "plant.initial_angle_rad", BASE.replace("initial_angle_rad = 0.3", "initial_angle_rad = -5.0")
+    ),
+    "initial angle nan": scenario_case(
+        "plant.initial_angle_rad", BASE.replace("initial_angle_rad = 0.3", "initial_angle_rad = nan")
+    ),
+    "step target huge": scenario_case("reference.final_rad", scenario(final_rad="final_rad = 1e300")),
+    "step target nan": scenario_case("reference.final_rad", scenario(final_rad="final_rad = nan")),
+    "step target below the closed stop": scenario_case(
+        "reference.final_rad", scenario(final_rad="final_rad = -1.0")
+    ),
+    "step initial beyond travel": scenario_case(
+        "reference.initial_rad", scenario(final_rad="final_rad = 0.5\ninitial_rad = 9.0")
+    ),
+    "step time negative": scenario_case("reference.time_s", scenario(final_rad="final_rad = 0.5\ntime_s = -1.0")),
+    "square frequency huge": scenario_case(
+        "reference.frequency_hz", reference('kind = "square"\nlow_rad = 0.2\nhigh_rad = 1.0\nfrequency_hz = 1e308')
+    ),
+    "square frequency zero": scenario_case(
+        "reference.frequency_hz", reference('kind = "square"\nlow_rad = 0.2\nhigh_rad = 1.0\nfrequency_hz = 0.0')
+    ),
+    "square low beyond travel": scenario_case(
+        "reference.low_rad", reference('kind = "square"\nlow_rad = -3.0\nhigh_rad = 1.0\nfrequency_hz = 1.0')
+    ),
+    "sine high inf": scenario_case(
+        "reference.high_rad", reference('kind = "sine"\nlow_rad = 0.2\nhigh_rad = inf\nfrequency_hz = 1.0')
+    ),
+    "ramp ends before it starts": scenario_case(
+        "reference.end_s",
+        reference('kind = "ramp"\nstart_rad = 0.2\nend_rad = 1.0\nstart_s = 1.0\nend_s = 0.5'),
+    ),
+    "ramp end angle huge": scenario_case(
+        "reference.end_rad", reference('kind = "ramp"\nstart_rad = 0.2\nend_rad = 1e300\nend_s = 0.5')
+    ),
+    "points nan": scenario_case("reference.points[0]", reference(POINTS + "[[0.0, nan]]")),
+    "points inf time": scenario_case("reference.points[1]", reference(POINTS + "[[0.0, 0.2], [inf, 0.3]]")),
+    "points not increasing": scenario_case(
+        "reference.points", reference(POINTS + "[[0.0, 0.2], [0.0, 0.3]]")
+    ),
+    "points empty": scenario_case("reference.points", reference(POINTS + "[]")),
+    "points triple": scenario_case("reference.points[0]", reference(POINTS + "[[0.0, 0.2, 0.3]]")),
+    "points a string": scenario_case("reference.points", reference(POINTS + '"0,0.2"')),
+    "points angle beyond travel": scenario_case(
+        "reference.points[1]", reference(POINTS + "[[0.0, 0.2], [1.0, 7.0]]")
+    ),
+    "points interpolation unknown": scenario_case(
+        "reference.interpolation", reference(POINTS + '[[0.0, 0.2]]\ninterpolation = "cubic"')
+    ),
+    "fault value huge": scenario_case(
+        "faults[0].value", scenario(extra='[[faults]]\nkind = "actuator_voltage"\nstart_s = 0.0\nvalue = 1e300')
+    ),
+    "fault value nan": scenario_case(
+        "faults[0].value", scenario(extra='[[faults]]\nkind = "actuator_voltage"\nstart_s = 0.0\nvalue = nan')
+    ),
+    "fault kind unknown": scenario_case(
+        "faults[0].kind", scenario(extra='[[faults]]\nkind = "lightning"\nstart_s = 0.0\nvalue = 1.0')
+    ),
+    "fault start negative": scenario_case(
+        "faults[0].start_s", scenario(extra='[[faults]]\nkind = "actuator_voltage"\nstart_s = -1.0\nvalue = 1.0')
+    ),
+    "fault ends before it starts": scenario_case(
+        "faults[0].end_s",
+        scenario(extra='[[faults]]\nkind = "actuator_voltage"\nstart_s = 1.0\nend_s = 0.5\nvalue = 1.0'),
+    ),
+    "fault effectiveness above one": scenario_case(
+        "faults[0].value",
+        scenario(extra='[[faults]]\nkind = "actuator_effectiveness"\nstart_s = 0.0\nvalue = 1.5'),
+    ),
+    "fault unknown key": scenario_case(
+        "faults[0].size", scenario(extra='[[faults]]\nkind = "actuator_voltage"\nstart_s = 0.0\nsize = 1.0')
+    ),
+    "faults a table": scenario_case("faults", scenario(extra='[faults]\nkind = "actuator_voltage"')),
+    "tps noise huge": scenario_case("sensors.tps_noise_counts", scenario(extra="[sensors]\ntps_noise_counts = 1e300")),
+    "tps noise negative": scenario_case("sensors.tps_noise_counts", scenario(extra="[sensors]\ntps_noise_counts = -1.0")),
+    "current noise inf": scenario_case("sensors.current_noise_a", scenario(extra="[sensors]\ncurrent_noise_a = inf")),
+    "sensors unknown key": scenario_case("sensors.noise: unknown key", scenario(extra="[sensors]\nnoise = 1.0")),
+    "plant profile unknown": scenario_case("plant.profile", scenario(extra="").replace("[plant]", '[plant]\nprofile = "bosch"')),
+    "plant friction unknown": scenario_case("plant.friction", BASE.replace("[plant]", '[plant]\nfriction = "sticky"')),
+    "plant substep rate low": scenario_case("plant.substep_rate_hz", BASE.replace("[plant]", "[plant]\nsubstep_rate_hz = 10.0")),
+    "override unknown": scenario_case("plant.overrides", BASE + "[plant.overrides]\nmass_kg = 1.0\n"),
+    "override nan": scenario_case("plant.overrides", BASE + "[plant.overrides]\ncoulomb_friction_nm = nan\n"),
+    "override negative inertia": scenario_case("plant.overrides", BASE + "[plant.overrides]\ninertia_kg_m2 = -1.0\n"),
+    "override a string": scenario_case("plant.overrides", BASE + '[plant.overrides]\ncoulomb_friction_nm = "x"\n'),
+    "override inf": scenario_case("plant.overrides", BASE + "[plant.overrides]\nspring_rate_nm_per_rad = inf\n"),
+    "controller unknown": scenario_case("controller.name", scenario(extra='[controller]\nname = "mpc"')),
+    "arith unknown": scenario_case("controller.arith", scenario(extra='[controller]\narith = "double"')),
+    "metrics settle negative": scenario_case("metrics.settle_window_s", scenario(extra="[metrics]\nsettle_window_s = -1.0")),
+    "ecu profile unknown": scenario_case("ecu.profile", scenario(extra='[ecu]\nprofile = "bosch"')),
+    "ecu profile and file": scenario_case("ecu.file", scenario(extra='[ecu]\nprofile = "loh2013"\nfile = "c.json"')),
+    "ecu file missing": scenario_case("c.json", scenario(extra='[ecu]\nfile = "c.json"')),
+    "ecu file not json": scenario_case("c.json", scenario(extra='[ecu]\nfile = "c.json"'), **{"c.json": "{"}),
+    "ecu file not utf8": scenario_case("c.json", scenario(extra='[ecu]\nfile = "c.json"'), **{"c.json": b"\xff\xfe"}),
+    "ecu file for another period": scenario_case(
+        "control_period_s", scenario(extra='control_period_s = 0.002\n[ecu]\nfile = "c.json"'), **{"c.json": "@default"}
+    ),
+    # --- CSV references -----------------------------------------------------------------------------
+    "csv missing": scenario_case("trace.csv", CSV_BASE),
+    "csv not utf8": csv_case("not UTF-8", b"time_s,angle_rad\n0,0.2\n# \xe9\n"),
+    "csv nan": csv_case("trace.csv:2", "time_s,angle_rad\nnan,0.2\n"),
+    "csv inf": csv_case("trace.csv:3", "time_s,angle_rad\n0.0,0.2\n0.1,inf\n"),
+    "csv missing column": csv_case("trace.csv:2", "time_s,angle\n0.0,0.2\n"),
+    "csv empty": csv_case("trace.csv", "time_s,angle_rad\n"),
+    "csv not increasing": csv_case("trace.csv:3", "time_s,angle_rad\n0.0,0.2\n0.0,0.3\n"),
+    "csv text value": csv_case("trace.csv:2", "time_s,angle_rad\n0.0,open\n"),
+    "csv angle beyond travel": csv_case("trace.csv:3", "time_s,angle_rad\n0.0,0.2\n0.1,5.0\n"),
+    "csv is a directory": scenario_case("trace.csv", CSV_BASE, **{"trace.csv/x": ""}),
+    # --- run / demo / compare options -----------------------------------------------------------------
+    "scenario file missing": run_case("run", "{d}/nope.toml", says="nope.toml"),
+    "scenario is a directory": run_case("run", "{d}", says="cannot read scenario"),
+    "run out is a file": run_case("run", "{d}/s.toml", "--out", "{d}/f", says="--out", **{"s.toml": BASE, "f": "x"}),
+    "run out in /proc": run_case("run", "{d}/s.toml", "--out", "/proc/etv-hil/x", says="--out", **{"s.toml": BASE}),
+    "run out below a file": run_case("run", "{d}/s.toml", "--out", "/dev/null/x", says="--out", **{"s.toml": BASE}),
+    "run mode unknown": run_case("run", "{d}/s.toml", "--mode", "fast", says="--mode", **{"s.toml": BASE}),
+    "run controller unknown": run_case("run", "{d}/s.toml", "--controller", "mpc", says="--controller", **{"s.toml": BASE}),
+    "run arith unknown": run_case("run", "{d}/s.toml", "--arith", "double", says="--arith", **{"s.toml": BASE}),
+    "run calibration missing": run_case("run", "{d}/s.toml", "--calibration", "{d}/c.json", says="c.json", **{"s.toml": BASE}),
+    "run calibration not json": run_case(
+        "run", "{d}/s.toml", "--calibration", "{d}/c.json", says="c.json", **{"s.toml": BASE, "c.json": "[]"}
+    ),
+    "run in process in real time": run_case(
+        "run", "{d}/s.toml", "--in-process", "--mode", "realtime", says="--in-process", **{"s.toml": BASE}
+    ),
+    "run unknown option": run_case("run", "{d}/s.toml", "--fast", says="--fast", **{"s.toml": BASE}),
+    "demo out is a file": run_case("demo", "--out", "{d}/f", says="--out", f="x"),
+    "demo mode unknown": run_case("demo", "--mode", "fast", says="--mode"),
+    "demo calibration missing": run_case("demo", "--calibration", "{d}/c.json", says="c.json"),
+    "compare controller unknown": run_case("compare", "step", "--controllers", "pid,mpc", says="--controllers"),
+    "compare controller twice": run_case("compare", "step", "--controllers", "pid,pid", says="--controllers"),
+    "compare scenario unknown": run_case("compare", "nosuch", says="nosuch"),
+    "compare workers zero": run_case("compare", "step", "--workers", "0", says="--workers"),
+    "compare workers text": run_case("compare", "step", "--workers", "two", says="--workers"),
+    "compare out is a file": run_case("compare", "step", "--out", "{d}/f", says="--out", f="x"),
+    # --- node options ---------------------------------------------------------------------------------
+    "ecu period tiny": run_case("ecu", "--period", "1e-9", says="--period"),
+    "ecu period huge": run_case("ecu", "--period", "10", says="--period"),
+    "ecu period zero": run_case("ecu", "--period", "0", says="--period"),
+    "ecu period nan": run_case("ecu", "--period", "nan", says="--period"),
+    "ecu period text": run_case("ecu", "--period", "fast", says="--period"),
+    "ecu controller unknown": run_case("ecu", "--controller", "mpc", says="--controller"),
+    "ecu profile unknown": run_case("ecu", "--profile", "bosch", says="--profile"),
+    "ecu calibration missing": run_case("ecu", "--calibration", "{d}/c.json", says="c.json"),
+    "ecu calibration of another period": run_case(
+        "ecu", "--calibration", "@default", "--period", "0.002", says="--period"
+    ),
+    "ecu interface unknown": run_case("ecu", "--interface", "nosuchiface", says="--interface"),
+    "ecu bus config missing": run_case("ecu", "--bus-config", "{d}/can.conf", says="--bus-config"),
+    "ecu bus config a directory": run_case("ecu", "--bus-config", "{d}", says="--bus-config"),
+    "ecu bitrate text": run_case("ecu", "--bitrate", "fast", says="--bitrate"),
+    "ecu bitrate negative": run_case("ecu", "--bitrate", "-5", says="--bitrate"),
+    "ecu hub channel garbage": run_case("ecu", "--interface", "etvhub", "--channel", "garbage", says="--channel"),
+    "ecu hub channel bad port": run_case(
+        "ecu", "--interface", "etvhub", "--channel", "127.0.0.1:99999", says="--channel"
+    ),
+    "ecu mode unknown": run_case("ecu", "--mode", "fast", says="--mode"),
+    "plant period tiny": run_case("plant", "--period", "1e-7", says="--period"),
+    "plant scenario missing": run_case("plant", "--scenario", "{d}/nope.toml", says="nope.toml"),
+    "plant scenario bad": run_case("plant", "--scenario", "{d}/s.toml", says="duration_s", **{"s.toml": "duration_s = -1.0\n[reference]\nkind='step'\nfinal_rad=0.5\n"}),
+    "plant profile unknown": run_case("plant", "--profile", "bosch", says="--profile"),
+    "plant interface unknown": run_case("plant", "--interface", "nosuchiface", says="--interface"),
+    "plant bus config missing": run_case("plant", "--bus-config", "{d}/can.conf", says="--bus-config"),
+    # --- design, soak, bench --------------------------------------------------------------------------
+    "design out is a directory": run_case("design", "--out", "{d}", says="--out"),
+    "design out in a missing directory": run_case("design", "--out", "{d}/no/c.json", says="--out"),
+    "design header in a missing directory": run_case(
+        "design", "--out", "{d}/c.json", "--header", "{d}/no/c.h", says="--header"
+    ),
+    "design period zero": run_case("design", "--period", "0", says="--period"),
+    "design period tiny": run_case("design", "--period", "1e-9", says="--period"),
+    "design profile unknown": run_case("design", "--profile", "bosch", says="--profile"),
+    "soak frames negative": run_case("soak", "--frames", "-5", says="--frames"),
+    "soak frames text": run_case("soak", "--frames", "many", says="--frames"),
+    "soak flood negative": run_case("soak", "--flood-seconds", "-3", says="--flood-seconds"),
+    "soak flood nan": run_case("soak", "--flood-seconds", "nan", says="--flood-seconds"),
+    "soak json in a missing directory": run_case("soak", "--json", "{d}/no/soak.json", says="--json"),
+    "soak scenario missing": run_case("soak", "--scenario", "{d}/nope.toml", says="nope.toml"),
+    "soak seed negative": run_case("soak", "--seed", "-1", says="--seed"),
+    "bench out is a file": run_case("bench", "--out", "{d}/f", says="--out", f="x"),
+    "bench json in a missing directory": run_case("bench", "--json", "{d}/no/b.json", says="--json"),
+    "no command": run_case(says="COMMAND"),
+    "unknown command": run_case("fly", says="fly"),
+}
+
+
+class _Reached(AssertionError):
+    """A runner was called: the bad input got past the checks at the edge."""
+
+
+RUNNERS = (
+    "etv_hil.tools.cli.run.run_in_process",
+    "etv_hil.tools.cli.run.run_processes",
+    "etv_hil.tools.cli.demo.run_experiment",
+    "etv_hil.tools.cli.compare.run_suite",
+    "etv_hil.tools.cli.ecu.serve",
+    "etv_hil.tools.cli.plant.serve",
+    "etv_hil.tools.checks.soak.run_soak",
+    "etv_hil.tools.checks.soak.flood_deadlines",
+    "etv_hil.tools.checks.benchmark.run_benchmark",
+    "etv_hil.tools.design.synthesis.design_fftc",
+)
+
+
+def _trap(name: str):
+    def reached(*args: object, **kwargs: object) -> None:
+        raise _Reached(f"{name} ran")
+
+    return reached
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_bad_input_gets_one_line_naming_it_and_exit_status_2(name, tmp_path, monkeypatch, capsys):
+    case = CASES[name]
+    default = json.loads(default_calibration_path().read_text())
+    for relative, content in case.files.items():
+        path = tmp_path / relative
+        path.parent.mkdir(parents=True, exist_ok=True)
+        if content == "@default":
+            content = json.dumps(default)
+        path.write_bytes(content if isinstance(content, bytes) else content.encode())
+    for runner in RUNNERS:
+        monkeypatch.setattr(runner, _trap(runner))
+    argv = [part.replace("{d}", str(tmp_path)).replace("@default", str(default_calibration_path())) for part in case.argv]
+    monkeypatch.chdir(tmp_path)
+    try:
+        status = main(argv)
+    except SystemExit as exc:
+        status = exc.code
+    captured = capsys.readouterr()
+    lines = [line for line in captured.err.splitlines() if line.strip()]
+    assert status == 2, f"exit status {status}, stderr {captured.err!r}"
+    assert len(lines) == 1 and lines[0].startswith("etv-hil"), captured.err
+    assert case.says in lines[0], lines[0]
+    assert captured.out == ""
+
+
+def test_the_table_holds_at_least_a_hundred_cases():
+    assert len(CASES) >= 100
