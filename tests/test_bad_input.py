@@ -11,7 +11,6 @@ from __future__ import annotations
 import json
 import re
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import pytest
 from etv_hil.tools.cli import main
@@ -74,13 +73,13 @@ CASES = {
     "non-utf8 comment": scenario_case("not UTF-8", BASE.encode() + b"# caf\xe9\n"),
     "non-utf8 string": scenario_case("not UTF-8", BASE.replace('"t"', '"t\xe9"').encode("latin-1")),
     "not toml": scenario_case("not valid TOML", "duration_s = = 1\n"),
-    "missing reference": scenario_case("reference: missing", 'duration_s = 1.0\n'),
+    "missing reference": scenario_case("reference: missing", "duration_s = 1.0\n"),
     "unknown top key": scenario_case("durations: unknown key", scenario(extra="durations = 1.0")),
     "unknown reference key": scenario_case(
         "reference.finale_rad: unknown key", reference('kind = "step"\nfinal_rad = 0.5\nfinale_rad = 1')
     ),
     "unknown reference kind": scenario_case("reference.kind", reference('kind = "triangle"')),
-    "reference not a table": scenario_case("reference", 'duration_s = 1.0\nreference = 3\n'),
+    "reference not a table": scenario_case("reference", "duration_s = 1.0\nreference = 3\n"),
     "duration zero": scenario_case("duration_s", scenario(duration_s="duration_s = 0.0")),
     "duration negative": scenario_case("duration_s", scenario(duration_s="duration_s = -1.0")),
     "duration nan": scenario_case("duration_s", scenario(duration_s="duration_s = nan")),
@@ -98,7 +97,8 @@ CASES = {
     "name not a string": scenario_case("name", scenario(name="name = 3")),
     # --- scenario files: physical ranges are rejected, never clamped -------------------------------
     "initial angle far open": scenario_case(
-        "plant.initial_angle_rad", scenario(extra="").replace("initial_angle_rad = 0.3", "initial_angle_rad = 100.0")
+        "plant.initial_angle_rad",
+        scenario(extra="").replace("initial_angle_rad = 0.3", "initial_angle_rad = 100.0"),
     ),
     "initial angle negative": scenario_case(
         "plant.initial_angle_rad", BASE.replace("initial_angle_rad = 0.3", "initial_angle_rad = -5.0")
@@ -114,12 +114,16 @@ CASES = {
     "step initial beyond travel": scenario_case(
         "reference.initial_rad", scenario(final_rad="final_rad = 0.5\ninitial_rad = 9.0")
     ),
-    "step time negative": scenario_case("reference.time_s", scenario(final_rad="final_rad = 0.5\ntime_s = -1.0")),
+    "step time negative": scenario_case(
+        "reference.time_s", scenario(final_rad="final_rad = 0.5\ntime_s = -1.0")
+    ),
     "square frequency huge": scenario_case(
-        "reference.frequency_hz", reference('kind = "square"\nlow_rad = 0.2\nhigh_rad = 1.0\nfrequency_hz = 1e308')
+        "reference.frequency_hz",
+        reference('kind = "square"\nlow_rad = 0.2\nhigh_rad = 1.0\nfrequency_hz = 1e308'),
     ),
     "square frequency zero": scenario_case(
-        "reference.frequency_hz", reference('kind = "square"\nlow_rad = 0.2\nhigh_rad = 1.0\nfrequency_hz = 0.0')
+        "reference.frequency_hz",
+        reference('kind = "square"\nlow_rad = 0.2\nhigh_rad = 1.0\nfrequency_hz = 0.0'),
     ),
     "square low beyond travel": scenario_case(
         "reference.low_rad", reference('kind = "square"\nlow_rad = -3.0\nhigh_rad = 1.0\nfrequency_hz = 1.0')
@@ -149,7 +153,8 @@ CASES = {
         "reference.interpolation", reference(POINTS + '[[0.0, 0.2]]\ninterpolation = "cubic"')
     ),
     "fault value huge": scenario_case(
-        "faults[0].value", scenario(extra='[[faults]]\nkind = "actuator_voltage"\nstart_s = 0.0\nvalue = 1e300')
+        "faults[0].value",
+        scenario(extra='[[faults]]\nkind = "actuator_voltage"\nstart_s = 0.0\nvalue = 1e300'),
     ),
     "fault value nan": scenario_case(
         "faults[0].value", scenario(extra='[[faults]]\nkind = "actuator_voltage"\nstart_s = 0.0\nvalue = nan')
@@ -158,7 +163,8 @@ CASES = {
         "faults[0].kind", scenario(extra='[[faults]]\nkind = "lightning"\nstart_s = 0.0\nvalue = 1.0')
     ),
     "fault start negative": scenario_case(
-        "faults[0].start_s", scenario(extra='[[faults]]\nkind = "actuator_voltage"\nstart_s = -1.0\nvalue = 1.0')
+        "faults[0].start_s",
+        scenario(extra='[[faults]]\nkind = "actuator_voltage"\nstart_s = -1.0\nvalue = 1.0'),
     ),
     "fault ends before it starts": scenario_case(
         "faults[0].end_s",
@@ -172,28 +178,56 @@ CASES = {
         "faults[0].size", scenario(extra='[[faults]]\nkind = "actuator_voltage"\nstart_s = 0.0\nsize = 1.0')
     ),
     "faults a table": scenario_case("faults", scenario(extra='[faults]\nkind = "actuator_voltage"')),
-    "tps noise huge": scenario_case("sensors.tps_noise_counts", scenario(extra="[sensors]\ntps_noise_counts = 1e300")),
-    "tps noise negative": scenario_case("sensors.tps_noise_counts", scenario(extra="[sensors]\ntps_noise_counts = -1.0")),
-    "current noise inf": scenario_case("sensors.current_noise_a", scenario(extra="[sensors]\ncurrent_noise_a = inf")),
-    "sensors unknown key": scenario_case("sensors.noise: unknown key", scenario(extra="[sensors]\nnoise = 1.0")),
-    "plant profile unknown": scenario_case("plant.profile", scenario(extra="").replace("[plant]", '[plant]\nprofile = "bosch"')),
-    "plant friction unknown": scenario_case("plant.friction", BASE.replace("[plant]", '[plant]\nfriction = "sticky"')),
-    "plant substep rate low": scenario_case("plant.substep_rate_hz", BASE.replace("[plant]", "[plant]\nsubstep_rate_hz = 10.0")),
+    "tps noise huge": scenario_case(
+        "sensors.tps_noise_counts", scenario(extra="[sensors]\ntps_noise_counts = 1e300")
+    ),
+    "tps noise negative": scenario_case(
+        "sensors.tps_noise_counts", scenario(extra="[sensors]\ntps_noise_counts = -1.0")
+    ),
+    "current noise inf": scenario_case(
+        "sensors.current_noise_a", scenario(extra="[sensors]\ncurrent_noise_a = inf")
+    ),
+    "sensors unknown key": scenario_case(
+        "sensors.noise: unknown key", scenario(extra="[sensors]\nnoise = 1.0")
+    ),
+    "plant profile unknown": scenario_case(
+        "plant.profile", scenario(extra="").replace("[plant]", '[plant]\nprofile = "bosch"')
+    ),
+    "plant friction unknown": scenario_case(
+        "plant.friction", BASE.replace("[plant]", '[plant]\nfriction = "sticky"')
+    ),
+    "plant substep rate low": scenario_case(
+        "plant.substep_rate_hz", BASE.replace("[plant]", "[plant]\nsubstep_rate_hz = 10.0")
+    ),
     "override unknown": scenario_case("plant.overrides", BASE + "[plant.overrides]\nmass_kg = 1.0\n"),
     "override nan": scenario_case("plant.overrides", BASE + "[plant.overrides]\ncoulomb_friction_nm = nan\n"),
-    "override negative inertia": scenario_case("plant.overrides", BASE + "[plant.overrides]\ninertia_kg_m2 = -1.0\n"),
-    "override a string": scenario_case("plant.overrides", BASE + '[plant.overrides]\ncoulomb_friction_nm = "x"\n'),
-    "override inf": scenario_case("plant.overrides", BASE + "[plant.overrides]\nspring_rate_nm_per_rad = inf\n"),
+    "override negative inertia": scenario_case(
+        "plant.overrides", BASE + "[plant.overrides]\ninertia_kg_m2 = -1.0\n"
+    ),
+    "override a string": scenario_case(
+        "plant.overrides", BASE + '[plant.overrides]\ncoulomb_friction_nm = "x"\n'
+    ),
+    "override inf": scenario_case(
+        "plant.overrides", BASE + "[plant.overrides]\nspring_rate_nm_per_rad = inf\n"
+    ),
     "controller unknown": scenario_case("controller.name", scenario(extra='[controller]\nname = "mpc"')),
     "arith unknown": scenario_case("controller.arith", scenario(extra='[controller]\narith = "double"')),
-    "metrics settle negative": scenario_case("metrics.settle_window_s", scenario(extra="[metrics]\nsettle_window_s = -1.0")),
+    "metrics settle negative": scenario_case(
+        "metrics.settle_window_s", scenario(extra="[metrics]\nsettle_window_s = -1.0")
+    ),
     "ecu profile unknown": scenario_case("ecu.profile", scenario(extra='[ecu]\nprofile = "bosch"')),
-    "ecu profile and file": scenario_case("ecu.file", scenario(extra='[ecu]\nprofile = "loh2013"\nfile = "c.json"')),
+    "ecu profile and file": scenario_case(
+        "ecu.file", scenario(extra='[ecu]\nprofile = "loh2013"\nfile = "c.json"')
+    ),
     "ecu file missing": scenario_case("c.json", scenario(extra='[ecu]\nfile = "c.json"')),
     "ecu file not json": scenario_case("c.json", scenario(extra='[ecu]\nfile = "c.json"'), **{"c.json": "{"}),
-    "ecu file not utf8": scenario_case("c.json", scenario(extra='[ecu]\nfile = "c.json"'), **{"c.json": b"\xff\xfe"}),
+    "ecu file not utf8": scenario_case(
+        "c.json", scenario(extra='[ecu]\nfile = "c.json"'), **{"c.json": b"\xff\xfe"}
+    ),
     "ecu file for another period": scenario_case(
-        "control_period_s", scenario(extra='control_period_s = 0.002\n[ecu]\nfile = "c.json"'), **{"c.json": "@default"}
+        "control_period_s",
+        scenario(extra='control_period_s = 0.002\n[ecu]\nfile = "c.json"'),
+        **{"c.json": "@default"},
     ),
     # --- CSV references -----------------------------------------------------------------------------
     "csv missing": scenario_case("trace.csv", CSV_BASE),
@@ -209,13 +243,25 @@ CASES = {
     # --- run / demo / compare options -----------------------------------------------------------------
     "scenario file missing": run_case("run", "{d}/nope.toml", says="nope.toml"),
     "scenario is a directory": run_case("run", "{d}", says="cannot read scenario"),
-    "run out is a file": run_case("run", "{d}/s.toml", "--out", "{d}/f", says="--out", **{"s.toml": BASE, "f": "x"}),
-    "run out in /proc": run_case("run", "{d}/s.toml", "--out", "/proc/etv-hil/x", says="--out", **{"s.toml": BASE}),
-    "run out below a file": run_case("run", "{d}/s.toml", "--out", "/dev/null/x", says="--out", **{"s.toml": BASE}),
+    "run out is a file": run_case(
+        "run", "{d}/s.toml", "--out", "{d}/f", says="--out", **{"s.toml": BASE, "f": "x"}
+    ),
+    "run out in /proc": run_case(
+        "run", "{d}/s.toml", "--out", "/proc/etv-hil/x", says="--out", **{"s.toml": BASE}
+    ),
+    "run out below a file": run_case(
+        "run", "{d}/s.toml", "--out", "/dev/null/x", says="--out", **{"s.toml": BASE}
+    ),
     "run mode unknown": run_case("run", "{d}/s.toml", "--mode", "fast", says="--mode", **{"s.toml": BASE}),
-    "run controller unknown": run_case("run", "{d}/s.toml", "--controller", "mpc", says="--controller", **{"s.toml": BASE}),
-    "run arith unknown": run_case("run", "{d}/s.toml", "--arith", "double", says="--arith", **{"s.toml": BASE}),
-    "run calibration missing": run_case("run", "{d}/s.toml", "--calibration", "{d}/c.json", says="c.json", **{"s.toml": BASE}),
+    "run controller unknown": run_case(
+        "run", "{d}/s.toml", "--controller", "mpc", says="--controller", **{"s.toml": BASE}
+    ),
+    "run arith unknown": run_case(
+        "run", "{d}/s.toml", "--arith", "double", says="--arith", **{"s.toml": BASE}
+    ),
+    "run calibration missing": run_case(
+        "run", "{d}/s.toml", "--calibration", "{d}/c.json", says="c.json", **{"s.toml": BASE}
+    ),
     "run calibration not json": run_case(
         "run", "{d}/s.toml", "--calibration", "{d}/c.json", says="c.json", **{"s.toml": BASE, "c.json": "[]"}
     ),
@@ -226,7 +272,9 @@ CASES = {
     "demo out is a file": run_case("demo", "--out", "{d}/f", says="--out", f="x"),
     "demo mode unknown": run_case("demo", "--mode", "fast", says="--mode"),
     "demo calibration missing": run_case("demo", "--calibration", "{d}/c.json", says="c.json"),
-    "compare controller unknown": run_case("compare", "step", "--controllers", "pid,mpc", says="--controllers"),
+    "compare controller unknown": run_case(
+        "compare", "step", "--controllers", "pid,mpc", says="--controllers"
+    ),
     "compare controller twice": run_case("compare", "step", "--controllers", "pid,pid", says="--controllers"),
     "compare scenario unknown": run_case("compare", "nosuch", says="nosuch"),
     "compare workers zero": run_case("compare", "step", "--workers", "0", says="--workers"),
@@ -239,7 +287,7 @@ CASES = {
     "ecu period nan": run_case("ecu", "--period", "nan", says="--period"),
     "ecu period text": run_case("ecu", "--period", "fast", says="--period"),
     "ecu controller unknown": run_case("ecu", "--controller", "mpc", says="--controller"),
-    "ecu profile unknown": run_case("ecu", "--profile", "bosch", says="--profile"),
+    "ecu --profile unknown": run_case("ecu", "--profile", "bosch", says="--profile"),
     "ecu calibration missing": run_case("ecu", "--calibration", "{d}/c.json", says="c.json"),
     "ecu calibration of another period": run_case(
         "ecu", "--calibration", "@default", "--period", "0.002", says="--period"
@@ -249,15 +297,23 @@ CASES = {
     "ecu bus config a directory": run_case("ecu", "--bus-config", "{d}", says="--bus-config"),
     "ecu bitrate text": run_case("ecu", "--bitrate", "fast", says="--bitrate"),
     "ecu bitrate negative": run_case("ecu", "--bitrate", "-5", says="--bitrate"),
-    "ecu hub channel garbage": run_case("ecu", "--interface", "etvhub", "--channel", "garbage", says="--channel"),
+    "ecu hub channel garbage": run_case(
+        "ecu", "--interface", "etvhub", "--channel", "garbage", says="--channel"
+    ),
     "ecu hub channel bad port": run_case(
         "ecu", "--interface", "etvhub", "--channel", "127.0.0.1:99999", says="--channel"
     ),
     "ecu mode unknown": run_case("ecu", "--mode", "fast", says="--mode"),
     "plant period tiny": run_case("plant", "--period", "1e-7", says="--period"),
     "plant scenario missing": run_case("plant", "--scenario", "{d}/nope.toml", says="nope.toml"),
-    "plant scenario bad": run_case("plant", "--scenario", "{d}/s.toml", says="duration_s", **{"s.toml": "duration_s = -1.0\n[reference]\nkind='step'\nfinal_rad=0.5\n"}),
-    "plant profile unknown": run_case("plant", "--profile", "bosch", says="--profile"),
+    "plant scenario bad": run_case(
+        "plant",
+        "--scenario",
+        "{d}/s.toml",
+        says="duration_s",
+        **{"s.toml": "duration_s = -1.0\n[reference]\nkind='step'\nfinal_rad=0.5\n"},
+    ),
+    "plant --profile unknown": run_case("plant", "--profile", "bosch", says="--profile"),
     "plant interface unknown": run_case("plant", "--interface", "nosuchiface", says="--interface"),
     "plant bus config missing": run_case("plant", "--bus-config", "{d}/can.conf", says="--bus-config"),
     # --- design, soak, bench --------------------------------------------------------------------------
@@ -283,7 +339,7 @@ CASES = {
 }
 
 
-class _Reached(AssertionError):
+class _RunnerReachedError(AssertionError):
     """A runner was called: the bad input got past the checks at the edge."""
 
 
@@ -303,7 +359,7 @@ RUNNERS = (
 
 def _trap(name: str):
     def reached(*args: object, **kwargs: object) -> None:
-        raise _Reached(f"{name} ran")
+        raise _RunnerReachedError(f"{name} ran")
 
     return reached
 
@@ -320,7 +376,10 @@ def test_bad_input_gets_one_line_naming_it_and_exit_status_2(name, tmp_path, mon
         path.write_bytes(content if isinstance(content, bytes) else content.encode())
     for runner in RUNNERS:
         monkeypatch.setattr(runner, _trap(runner))
-    argv = [part.replace("{d}", str(tmp_path)).replace("@default", str(default_calibration_path())) for part in case.argv]
+    argv = [
+        part.replace("{d}", str(tmp_path)).replace("@default", str(default_calibration_path()))
+        for part in case.argv
+    ]
     monkeypatch.chdir(tmp_path)
     try:
         status = main(argv)
