@@ -85,9 +85,12 @@ def test_a_calibration_ships_for_every_physical_profile_at_1_and_2_ms():
 @pytest.mark.parametrize(("profile", "period_s"), SHIPPED)
 def test_the_shipped_calibrations_are_what_the_design_produces(profile, period_s, design):
     """Regenerated with the installed solver: the same T-S rules and ECU sections exactly, the same
-    certified radius within the bisection's resolution, the same gains within 1e-3. Exact equality
-    of the gains is not the solver's to give: the margin is maximised on a face of optimal points,
-    and which one an interior-point method returns changes with its version (seen: 1e-5 apart)."""
+    certified radius within the bisection's resolution and the same optimal margin (the objective)
+    within the solver's accuracy (1 %; seen 0.2 % apart on a margin of 5e-4); the shipped gains
+    certify (``load_calibration`` re-checks every LMI). The gains
+    themselves are not compared: the margin is maximised on a face of optimal points, and which one
+    an interior-point method returns changes with the solver's version and the machine (seen: F and
+    K 2.6 % apart with margins equal to 1e-7)."""
     regenerated = design if (profile, period_s) == ("loh2013", 0.001) else _design(profile, period_s)
     regenerated = calibration_document(regenerated)
     shipped = json.loads(shipped_calibration(profile, period_s).read_text())
@@ -98,9 +101,10 @@ def test_the_shipped_calibrations_are_what_the_design_produces(profile, period_s
     resolution = LOOSEST_RADIUS / 2**BISECTION_STEPS
     for loop in ("controller", "tracking"):
         assert abs(regenerated["fftc"][loop]["radius"] - shipped["fftc"][loop]["radius"]) <= 2 * resolution
-    for section, key in (("controller", "F"), ("tracking", "G"), ("observer", "K"), ("observer", "L")):
-        new, old = np.array(regenerated["fftc"][section][key]), np.array(shipped["fftc"][section][key])
-        assert np.allclose(new, old, rtol=1e-3, atol=1e-9 * np.abs(old).max()), key
+    for section in ("controller", "tracking", "observer"):
+        margin = shipped["fftc"][section]["margin"]
+        assert regenerated["fftc"][section]["margin"] == pytest.approx(margin, rel=1e-2, abs=1e-6), section
+    load_calibration(shipped_calibration(profile, period_s))
 
 
 def test_the_ecu_loads_the_shipped_calibration():
