@@ -85,3 +85,6 @@ def test_a_killed_hub_is_reported(tmp_path):
     for node in ("ecu", "plant"):  # the nodes say they lost the bus, in one line each
         log = (tmp_path / f"{node}.log").read_text()
         assert "lost the CAN bus" in log and "Traceback" not in log
+    # Their exit status is their own (1, a bus that failed), not the orchestrator's SIGTERM.
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    assert metrics["exit_status"] == {"plant": 1, "ECU": 1, "hub": -9}

@@ -23,6 +23,7 @@ from e2e.p01 import e2e_p01_protect
 from etv_hil.dbc.com import Com
 from etv_hil.ecu.application import MODE_LIMP_HOME
 from etv_hil.tools.design.store import scenario_calibration
+from etv_hil.tools.runtime import interruption
 from etv_hil.tools.runtime.assembly import build_ecu, build_plant
 from etv_hil.tools.runtime.schedulers import run_realtime
 from etv_hil.tools.testbench.node import TestBench
@@ -45,9 +46,12 @@ class SoakReport:
     reactions: Counter = field(default_factory=Counter)
     """How often each DTC became active, and how often the ECU entered limp-home."""
     wall_time_s: float = 0.0
+    interrupted: str | None = None
+    """The signal that stopped the soak early, if one did."""
 
     def to_json(self) -> dict[str, object]:
         return {
+            "interrupted": self.interrupted,
             "frames_injected": self.frames_injected,
             "injected_by_kind": dict(self.injected_by_kind),
             "frames_rejected": self.frames_rejected,
@@ -140,7 +144,7 @@ def run_soak(
     try:
         for frame in plant.start():
             buses["plant"].send(frame)
-        while report.frames_injected < frames:
+        while report.frames_injected < frames and not interruption.requested():
             progressed = False
             for name, node in (("plant", plant), ("ecu", ecu), ("bench", bench)):
                 bus = buses[name]
@@ -197,6 +201,7 @@ def run_soak(
     report.frames_rejected = statistics["frames_rejected"]  # type: ignore[assignment]
     report.frames_accepted = statistics["frames_accepted"]  # type: ignore[assignment]
     report.wall_time_s = time.perf_counter() - started
+    report.interrupted = interruption.signal_name()
     return report
 
 

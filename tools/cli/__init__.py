@@ -2,7 +2,8 @@
 
 Each subcommand module registers its parser and its handler (``register``); ``main`` parses and
 calls the handler, and turns the errors a user can cause into one line and an exit status:
-2 for bad input (a file, a key, an option), 1 for a run or a bus that failed.
+2 for bad input (a file, a key, an option), 1 for a run or a bus that failed, 128 + the signal's
+number for a run stopped by SIGINT, SIGTERM or SIGHUP (``tools.runtime.interruption``).
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from etv_hil.tools.cli.common import EXIT_FAILURE, EXIT_USAGE, Parser, UsageErro
 from etv_hil.tools.design.store import CalibrationDesignError
 from etv_hil.tools.runs.folder import RunError
 from etv_hil.tools.runtime.bus import BusOpenError, BusSettingsError
+from etv_hil.tools.runtime.interruption import RunInterruptedError, handling_signals
 from etv_hil.tools.testbench.scenario import ScenarioError
 
 SUBCOMMANDS = (demo, run, compare, ecu, plant, hub, design, soak, bench)
@@ -40,16 +42,17 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        return args.handler(args)
+        with handling_signals():
+            return args.handler(args)
+    except RunInterruptedError as exc:
+        print(f"etv-hil: {exc}", file=sys.stderr)
+        return exc.exit_status
     except BAD_INPUT as exc:
         print(f"etv-hil: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except (BusOpenError, RunError, CalibrationDesignError) as exc:
         print(f"etv-hil: error: {exc}", file=sys.stderr)
         return EXIT_FAILURE
-    except KeyboardInterrupt:
-        print("etv-hil: interrupted", file=sys.stderr)
-        return 130
 
 
 if __name__ == "__main__":

@@ -12,6 +12,7 @@ from etv_hil.tools.cli.common import (
     output_file,
     positive_int,
 )
+from etv_hil.tools.runtime import interruption
 from etv_hil.tools.testbench.scenario import builtin_scenario, load_scenario
 
 
@@ -41,9 +42,11 @@ def run(args: argparse.Namespace) -> int:
 
     report_file = output_file(args.json, "--json")
     scenario = builtin_scenario("paper") if args.scenario is None else load_scenario(args.scenario)
-    report = run_soak(scenario, args.frames, args.seed).to_json()
-    if args.flood_seconds > 0:
-        report["flood"] = flood_deadlines(scenario, args.flood_seconds)
+    # A signal ends the soak early: the report of what ran is still printed and written.
+    with interruption.graceful():
+        report = run_soak(scenario, args.frames, args.seed).to_json()
+        if args.flood_seconds > 0 and not interruption.requested():
+            report["flood"] = flood_deadlines(scenario, args.flood_seconds)
     if report_file is not None:
         report_file.write_text(json.dumps(report, indent=2) + "\n")
     print(f"frames injected    {report['frames_injected']} ({_listing(report['injected_by_kind'])})")  # type: ignore[arg-type]
@@ -60,4 +63,5 @@ def run(args: argparse.Namespace) -> int:
             f"ECU deadline misses {f['deadline_misses']} of {f['ecu_steps']} periods "  # type: ignore[index]
             f"(without: {f['deadline_misses_without_flood']} of {f['ecu_steps_without_flood']})"  # type: ignore[index]
         )
+    interruption.raise_if_requested("the report above covers what ran")
     return 0 if report["crashes"] == 0 and report["unsafe_commands"] == 0 else EXIT_FAILURE

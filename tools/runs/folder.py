@@ -115,8 +115,10 @@ def finish(
     transport: str,
     wall_time_s: float,
     figures: bool,
+    interrupted: str | None = None,
 ) -> RunResult:
-    """Write the signals, the metrics and (optionally) the figures of a completed run."""
+    """Write the signals, the metrics and (optionally) the figures of a completed run, or of one
+    stopped by the signal ``interrupted`` names (up to its last full step)."""
     table = bench.recorder.table(mode == "lockstep", scenario.steps, target_limits(calibration))
     write_csv(table, folder / "signals.csv")
     accommodated = choice_names(bench.com.database, "ECU_Status", "OperatingMode")["FaultAccommodated"]
@@ -131,6 +133,7 @@ def finish(
         **sides(scenario, calibration),
         "control_period_s": scenario.control_period_s,
         "duration_s": scenario.duration_s,
+        "interrupted": interrupted,
         "steps_recorded": len(table["time_s"]),
         **evaluate_run(table, scenario, accommodated, calibration.safety.duty_limit_pct),
         "deadline_misses": int(ecu_stats.get("deadline_misses", 0)),  # type: ignore[arg-type]

@@ -21,6 +21,7 @@ from etv_hil.tools.runs.folder import (
     finish,
     prepare_folder,
 )
+from etv_hil.tools.runtime import interruption
 from etv_hil.tools.runtime.assembly import build_ecu, build_plant, node_statistics
 from etv_hil.tools.runtime.schedulers import SchedulerStatistics, run_lockstep_in_process
 from etv_hil.tools.testbench.node import TestBench
@@ -51,17 +52,19 @@ def run_in_process(
     buses = [can.Bus(interface="virtual", channel=channel) for _ in range(3)]
     started = time.perf_counter()
     try:
-        run_lockstep_in_process(
-            [(plant, buses[0]), (ecu, buses[1]), (bench, buses[2])],
-            until=lambda: bench.finished,
-            on_step=bench_progress(progress, bench),
-        )
+        # A signal stops the run between two rounds of steps; the folder is then written as it stands.
+        with interruption.graceful():
+            run_lockstep_in_process(
+                [(plant, buses[0]), (ecu, buses[1]), (bench, buses[2])],
+                until=lambda: bench.finished or interruption.requested(),
+                on_step=bench_progress(progress, bench),
+            )
     finally:
         for bus in buses:
             bus.shutdown()
         bench.recorder.close()
     wall_time = time.perf_counter() - started
-    return finish(
+    result = finish(
         scenario,
         calibration,
         bench,
@@ -74,4 +77,9 @@ def run_in_process(
         "virtual",
         wall_time,
         figures,
+        interrupted=interruption.signal_name(),
     )
+    interruption.raise_if_requested(
+        f"the run up to {bench.step_index * scenario.control_period_s:.3f} s is in {folder}"
+    )
+    return result

@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 import queue
+import signal
 import subprocess
 import sys
 import threading
@@ -30,6 +32,7 @@ from etv_hil.tools.runs.folder import (
     prepare_folder,
     write_partial,
 )
+from etv_hil.tools.runtime import interruption
 from etv_hil.tools.runtime.bus import BusSettings, open_bus
 from etv_hil.tools.runtime.schedulers import DeadlockError, run_lockstep, run_realtime
 from etv_hil.tools.testbench.node import TestBench
@@ -39,10 +42,16 @@ START_TIMEOUT_S = 30.0
 STOP_TIMEOUT_S = 10.0
 STALL_TIMEOUT_S = 10.0
 REACTION_GRACE_S = 0.2
+SELF_EXIT_GRACE_S = 5.0
+"""How long the survivors of a dead hub get to notice and exit on their own, so that their exit
+status is theirs ("lost the CAN bus"), not the orchestrator's SIGTERM."""
 
 
 class NodeProcess:
-    """A node (or hub) process of ``etv-hil``, whose stdout carries JSON event lines."""
+    """A node (or hub) process of ``etv-hil``, whose stdout carries JSON event lines.
+
+    It runs in a process group of its own (a terminal's Ctrl-C reaches the orchestrator, which stops
+    the children in order) and dies with the orchestrator (``interruption.die_with_parent``)."""
 
     def __init__(self, name: str, arguments: list[str], log_path: Path) -> None:
         self.name = name
@@ -53,6 +62,8 @@ class NodeProcess:
             stderr=self._log,
             stdin=subprocess.DEVNULL,
             text=True,
+            process_group=0,
+            env=interruption.child_environment(),
         )
         self.events: queue.Queue[dict[str, object]] = queue.Queue()
         self.stopped: dict[str, object] | None = None
@@ -74,6 +85,7 @@ class NodeProcess:
     def wait_ready(self, timeout_s: float) -> dict[str, object]:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
+            interruption.raise_if_requested(f"while {self.name} was starting")
             if self.process.poll() is not None:
                 raise RunError(
                     f"{self.name} process exited with status {self.process.returncode} while starting"
@@ -86,18 +98,26 @@ class NodeProcess:
                 return event
         raise RunError(f"{self.name} process did not get ready within {timeout_s:g} s")
 
-    def stop(self) -> int:
+    def stop(self, grace_s: float = 0.0) -> int:
+        """Stop the process (after ``grace_s`` to exit on its own) and its group; its exit status."""
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            self.process.wait(timeout=grace_s)
         self.died_on_its_own = self.process.poll() is not None
         if not self.died_on_its_own:
-            self.process.terminate()
+            self._signal_group(signal.SIGTERM)
         try:
             self.process.wait(timeout=STOP_TIMEOUT_S)
         except subprocess.TimeoutExpired:
-            self.process.kill()
+            self._signal_group(signal.SIGKILL)
             self.process.wait()
         self._reader.join(timeout=2)
         self._log.close()
         return self.process.returncode
+
+    def _signal_group(self, signum: int) -> None:
+        # The group is the child's own (process_group=0): whatever it started goes with it.
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.killpg(self.process.pid, signum)
 
 
 def _bus_arguments(interface: str, channel: str) -> list[str]:
@@ -141,6 +161,9 @@ def run_processes(
 
     def watch() -> None:
         while not stop.is_set():
+            if interruption.requested():
+                stop.set()
+                return
             for child in children:
                 code = child.process.poll()
                 if code is not None:
@@ -153,59 +176,74 @@ def run_processes(
 
     bench_bus: can.BusABC | None = None
     started = time.perf_counter()
-    try:
-        # The hub gets a process of its own: it relays every frame to every node, and must not share
-        # an interpreter lock with the bench's recorder.
-        hub = NodeProcess(
-            "hub", ["hub", "--port", "0", "--transport", transport, "--announce"], folder / "hub.log"
-        )
-        children.append(hub)
-        ready = hub.wait_ready(START_TIMEOUT_S)
-        interface, channel = str(ready["interface"]), str(ready["channel"])
-        common = [
-            "--mode",
-            mode,
-            "--period",
-            repr(scenario.control_period_s),
-            *_bus_arguments(interface, channel),
-        ]
-        children.append(
-            NodeProcess(
-                "ECU",
-                ["ecu", "--controller", controller, "--arith", arith, "--calibration", str(calibration_path)]
-                + common
-                + (["--lock-to-sensor"] if lock_to_sensor else []),
-                folder / "ecu.log",
-            )
-        )
-        children[-1].wait_ready(START_TIMEOUT_S)
-        bench_bus = open_bus(BusSettings(interface=interface, channel=channel))
-        children.append(
-            NodeProcess("plant", ["plant", "--scenario", str(scenario_path), *common], folder / "plant.log")
-        )
-        children[-1].wait_ready(START_TIMEOUT_S)
-        watcher = threading.Thread(target=watch, daemon=True)
-        watcher.start()
-        if on_started is not None:
-            on_started({child.name: child.process.pid for child in children})
-        on_step = bench_progress(progress, bench)
+    with interruption.graceful():
         try:
-            if lockstep:
-                run_lockstep(bench_bus, bench, stop, on_step, stall_timeout_s=STALL_TIMEOUT_S)
-            else:
-                run_realtime(bench_bus, bench, scenario.control_period_s, stop, on_step)
-        except DeadlockError as exc:
-            failure.append(str(exc))
-        except Exception as exc:  # the bus to a dead hub fails in backend-specific ways
-            failure.append(f"the bench lost the bus ({type(exc).__name__}: {exc})")
-    finally:
-        stop.set()
-        if bench_bus is not None:
-            _shutdown_quietly(bench_bus)
-        bench.recorder.close()
-        statuses = {child.name: child.stop() for child in reversed(children)}
+            # The hub gets a process of its own: it relays every frame to every node, and must not share
+            # an interpreter lock with the bench's recorder.
+            hub = NodeProcess(
+                "hub", ["hub", "--port", "0", "--transport", transport, "--announce"], folder / "hub.log"
+            )
+            children.append(hub)
+            ready = hub.wait_ready(START_TIMEOUT_S)
+            interface, channel = str(ready["interface"]), str(ready["channel"])
+            common = [
+                "--mode",
+                mode,
+                "--period",
+                repr(scenario.control_period_s),
+                *_bus_arguments(interface, channel),
+            ]
+            children.append(
+                NodeProcess(
+                    "ECU",
+                    [
+                        "ecu",
+                        "--controller",
+                        controller,
+                        "--arith",
+                        arith,
+                        "--calibration",
+                        str(calibration_path),
+                    ]
+                    + common
+                    + (["--lock-to-sensor"] if lock_to_sensor else []),
+                    folder / "ecu.log",
+                )
+            )
+            children[-1].wait_ready(START_TIMEOUT_S)
+            bench_bus = open_bus(BusSettings(interface=interface, channel=channel))
+            children.append(
+                NodeProcess(
+                    "plant", ["plant", "--scenario", str(scenario_path), *common], folder / "plant.log"
+                )
+            )
+            children[-1].wait_ready(START_TIMEOUT_S)
+            watcher = threading.Thread(target=watch, daemon=True)
+            watcher.start()
+            if on_started is not None:
+                on_started({child.name: child.process.pid for child in children})
+            on_step = bench_progress(progress, bench)
+            try:
+                if lockstep:
+                    run_lockstep(bench_bus, bench, stop, on_step, stall_timeout_s=STALL_TIMEOUT_S)
+                else:
+                    run_realtime(bench_bus, bench, scenario.control_period_s, stop, on_step)
+            except DeadlockError as exc:
+                failure.append(str(exc))
+            except Exception as exc:  # the bus to a dead hub fails in backend-specific ways
+                failure.append(f"the bench lost the bus ({type(exc).__name__}: {exc})")
+        finally:
+            stop.set()
+            if bench_bus is not None:
+                _shutdown_quietly(bench_bus)
+            bench.recorder.close()
+            # The survivors of a dead hub exit on their own ("lost the CAN bus"): their status.
+            hub_died = bool(children) and children[0].process.poll() is not None
+            grace_s = SELF_EXIT_GRACE_S if hub_died else 0.0
+            statuses = {child.name: child.stop(grace_s) for child in reversed(children)}
     wall_time = time.perf_counter() - started
-    if failure:
+    signal_name = interruption.signal_name()
+    if failure and signal_name is None:
         # A process that died is the cause, not the bus errors it left behind; the hub, started
         # first, takes the others with it, so the first in start order is named.
         dead = [child for child in children if child.died_on_its_own]
@@ -215,7 +253,7 @@ def run_processes(
         write_partial(scenario, calibration, bench, mode, folder, cause, statuses)
         raise RunError(f"{cause}; the log and the signals up to there are in {folder}")
     bad = {name: code for name, code in statuses.items() if code != 0}
-    if bad:
+    if bad and signal_name is None:
         raise RunError(f"processes exited abnormally: {bad}; logs in {folder}")
     ecu_stats = (children[1].stopped or {}).get("statistics", {})
     plant_stats = (children[2].stopped or {}).get("statistics", {})
@@ -232,11 +270,16 @@ def run_processes(
         f"{transport} hub",
         wall_time,
         figures=True,
+        interrupted=signal_name,
     )
     result.metrics["process_statistics"] = {
         child.name: (child.stopped or {}).get("statistics") for child in children
     }
+    result.metrics["exit_status"] = statuses
     (folder / "metrics.json").write_text(json.dumps(result.metrics, indent=2) + "\n")
+    interruption.raise_if_requested(
+        f"the run up to {bench.step_index * scenario.control_period_s:.3f} s is in {folder}"
+    )
     return result
 
 

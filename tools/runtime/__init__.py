@@ -5,5 +5,7 @@
 * ``bus``: opening a python-can bus from the standard options, the embedded hub as the fallback;
 * ``assembly``: building the ECU and plant nodes, and serving one node as a process;
 * ``timing``: latency and CPU statistics;
+* ``interruption``: SIGINT, SIGTERM and SIGHUP as a request to stop on a full step; children that
+  do not outlive their parent;
 * ``transports``: the embedded hubs between processes (``etvhub``, python-can-remote).
 """

@@ -20,6 +20,7 @@ from etv_hil.ecu.node import EcuNode
 from etv_hil.plant_emulator.emulator import ThrottleEmulator
 from etv_hil.plant_emulator.node import PlantNode
 from etv_hil.tools.runtime.bus import BusOpenError, BusSettings, open_bus
+from etv_hil.tools.runtime.interruption import SIGNALS
 from etv_hil.tools.runtime.schedulers import SchedulerStatistics, run_locked, run_lockstep, run_realtime
 from etv_hil.tools.runtime.timing import CpuMeter
 from etv_hil.tools.testbench.scenario import Scenario
@@ -63,13 +64,14 @@ def serve(
     out: TextIO = sys.stdout,
     locked: bool = False,
 ) -> dict[str, object]:
-    """Run one node until SIGINT/SIGTERM; with ``announce``, JSON ready/stopped lines go to ``out``."""
+    """Run one node until SIGINT, SIGTERM or SIGHUP; with ``announce``, JSON ready/stopped lines go
+    to ``out``."""
     stop = threading.Event()
 
     def request_stop(signum: int, _frame: object) -> None:
         stop.set()
 
-    previous = {s: signal.signal(s, request_stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    previous = {s: signal.signal(s, request_stop) for s in SIGNALS}
     bus = open_bus(settings)
     cpu = CpuMeter()
     try:

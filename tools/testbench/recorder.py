@@ -26,6 +26,7 @@ from etv_hil.dbc import leading_message, position_sensor_characteristics
 from etv_hil.dbc.com import Com
 
 BASE_MESSAGE = "TB_Truth"
+COMMAND_MESSAGE = "ECU_Command"
 
 COLUMNS: dict[str, tuple[str, str]] = {
     # column: (message, signal)
@@ -120,7 +121,13 @@ class Recorder:
         ``requested_rad`` is the bench's reference at each step, limited to ``target_limits_rad``
         (the ECU's target clamp, where the run knows its calibration): what the plate should follow,
         the metrics' target. Without limits it is the target the ECU reports."""
-        steps = self.count(BASE_MESSAGE) if max_steps is None else min(max_steps, self.count(BASE_MESSAGE))
+        steps = self.count(BASE_MESSAGE)
+        if lockstep:
+            # A step is complete once the ECU's command for it is recorded: an interrupted or failed
+            # run ends on its last full step.
+            steps = min(steps, self.count(COMMAND_MESSAGE))
+        if max_steps is not None:
+            steps = min(steps, max_steps)
         base_times = np.asarray(self.timestamps[BASE_MESSAGE][:steps])
         step_numbers = np.arange(steps)
         table: dict[str, np.ndarray] = {"time_s": step_numbers * self.com.period_s}
