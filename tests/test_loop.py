@@ -109,3 +109,29 @@ def test_a_missing_peer_is_reported_as_a_deadlock(virtual_channel):
     finally:
         for bus in buses:
             bus.shutdown()
+
+
+def test_two_lockstep_runs_of_a_scenario_write_the_same_files_byte_for_byte(tmp_path):
+    extra = '[[faults]]\nkind = "actuator_voltage"\nstart_s = 0.1\nvalue = 1.0\n'
+    for run in ("first", "second"):
+        run_in_process(step_scenario(duration_s=0.3, extra=extra), tmp_path / run, figures=False)
+    for name in ("signals.csv", "can.blf"):
+        assert (tmp_path / "first" / name).read_bytes() == (tmp_path / "second" / name).read_bytes(), name
+
+
+def test_the_lockstep_log_is_on_simulated_time_and_marks_the_bench_frames_as_sent(tmp_path):
+    scenario = step_scenario(duration_s=0.2)
+    run_in_process(scenario, tmp_path, figures=False)
+    database = cantools.database.load_file(DBC_PATH)
+    with can.BLFReader(str(tmp_path / "can.blf")) as log:
+        frames = list(log)
+    stamps = np.array([frame.timestamp for frame in frames])
+    assert stamps[0] == 0.0 and np.all(np.diff(stamps) > 0) and stamps[-1] < scenario.duration_s
+    command = database.get_message_by_name("ECU_Command").frame_id
+    commands = np.array([f.timestamp for f in frames if f.arbitration_id == command])
+    # One command a period, each in its own step, over exactly the scenario's steps.
+    assert len(commands) == scenario.steps
+    assert np.all(np.floor(commands / scenario.control_period_s + 1e-9) == np.arange(scenario.steps))
+    senders = {m.frame_id: m.senders[0] for m in database.messages}
+    for frame in frames:
+        assert frame.is_rx == (senders[frame.arbitration_id] != "TestBench")

@@ -25,6 +25,9 @@ def test_a_lockstep_run_across_processes_equals_the_in_process_run(tmp_path):
     assert across.metrics["transport"] == "etvhub hub" and across.metrics["frames_rejected"] == 0
     for column in ("true_angle_rad", "duty_pct", "tps1_counts", "target_rad"):
         assert np.array_equal(across.table[column], alone.table[column]), column
+    # Lockstep stops on simulated time and logs on it: the same files, byte for byte.
+    for name in ("signals.csv", "can.blf"):
+        assert (tmp_path / "hub" / name).read_bytes() == (tmp_path / "virtual" / name).read_bytes(), name
     assert (tmp_path / "hub" / "figures" / "tracking.png").exists()
     assert (tmp_path / "hub" / "ecu.log").exists() and (tmp_path / "hub" / "plant.log").exists()
 

@@ -3,7 +3,7 @@
 In lockstep it steps on each ``TB_Truth`` frame (one per plant period) and sends the setpoint on
 the setpoint's DBC cycle, which is exactly when the ECU waits for it. In real time it steps on its
 own clock. It is finished when the scenario's steps are done and, in lockstep, the ECU's frames of
-the last step have been recorded.
+the last step have been recorded (``finished``).
 """
 
 from __future__ import annotations
@@ -37,7 +37,7 @@ class TestBench:
         self.period_s = period_s
         self.total_steps = total_steps
         self.lockstep = lockstep
-        self.recorder = Recorder(self.com, blf_path)
+        self.recorder = Recorder(self.com, blf_path, simulated_time=lockstep, max_steps=total_steps)
         self.step_index = 0
         setpoint = self.com.database.get_message_by_name("Bench_Setpoint")
         self._setpoint_every = steps_per_transmission(setpoint, period_s)
@@ -48,24 +48,31 @@ class TestBench:
 
     @property
     def finished(self) -> bool:
-        if self.step_index < self.total_steps:
-            return False
-        return not self.lockstep or self.recorder.count("ECU_Command") >= self.total_steps
+        """Real time: the scenario's steps are done. Lockstep: and the ECU has begun the step after
+        the last, so every frame of the last step is in (``Recorder.complete_steps``): the run
+        stops on simulated time, the same step in every run."""
+        if not self.lockstep:
+            return self.step_index >= self.total_steps
+        return self.recorder.complete_steps(lockstep=True) >= self.total_steps
 
     def start(self) -> list[can.Message]:
         return []
 
     def on_frame(self, frame: can.Message) -> bool:
-        self.recorder.log_frame(frame)
         name = self.com.receive(frame, self.step_index)
+        step = None
         if name is not None:
             signals = self.com.rx[name].signals
             assert signals is not None
-            self.recorder.add(name, frame.timestamp, signals)
+            step = self.recorder.add(name, frame.timestamp, signals)
+        self.recorder.log_frame(frame, step)
         return name == "TB_Truth"
 
     def ready(self) -> bool:
-        return self.step_index < self.total_steps and self.com.is_fresh("TB_Truth")
+        # Lockstep runs one step more than the scenario's (sending the setpoint the ECU may wait
+        # for), so that the ECU reaches the step after the last; that step is not recorded.
+        last = self.total_steps + 1 if self.lockstep else self.total_steps
+        return self.step_index < last and self.com.is_fresh("TB_Truth")
 
     def step(self) -> list[can.Message]:
         self.com.take_fresh("TB_Truth")
@@ -84,8 +91,8 @@ class TestBench:
     def _sent(self, name: str, signals: dict[str, float]) -> can.Message:
         frame = self.com.encode(name, signals)
         frame.timestamp = time.time()
-        self.recorder.log_frame(frame)
-        self.recorder.add(name, frame.timestamp, signals, self.step_index)
+        step = self.recorder.add(name, frame.timestamp, signals, self.step_index)
+        self.recorder.log_frame(frame, step, sent=True)
         return frame
 
     def fault_injection(self, kind: str, active: bool, value: float = 0.0) -> can.Message:

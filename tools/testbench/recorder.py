@@ -59,16 +59,44 @@ COLUMNS: dict[str, tuple[str, str]] = {
 }
 
 
+SENDER_ORDER = ("ThrottleBody", "TestBench", "ECU")
+"""Within one lockstep step the nodes send in this order (the plant samples, the bench sets the
+target, the ECU answers both): the order of the simulated-time log."""
+FRAME_SPACING_S = 1e-6
+"""Simulated-time log: the frames of one step lie this far apart from the step's start, in order."""
+
+
 class Recorder:
-    def __init__(self, com: Com, blf_path: Path | None = None) -> None:
+    """The bench's recorder (see the module docstring).
+
+    ``simulated_time`` (lockstep): ``can.blf`` is stamped with simulated time, the frames of step
+    ``k`` from ``k * period`` in the nodes' causal order (``SENDER_ORDER``, then each node's own),
+    so that two runs of a scenario write the same file byte for byte, and a replay with
+    ``python -m can.player`` keeps the run's timing. In real time the stamps are the wall clock's.
+    Only the steps a lockstep run completed go to the log (``complete_steps``), at most ``max_steps``.
+    """
+
+    def __init__(
+        self,
+        com: Com,
+        blf_path: Path | None = None,
+        simulated_time: bool = False,
+        max_steps: int | None = None,
+    ) -> None:
         self.com = com
         self._writer = can.BLFWriter(str(blf_path)) if blf_path is not None else None
+        self.simulated_time = simulated_time
+        self.max_steps = max_steps
+        self._pending: dict[int, list[tuple[int, int, can.Message]]] = defaultdict(list)
+        self._arrivals = 0
+        self._last_step = 0
         self.timestamps: dict[str, list[float]] = defaultdict(list)
         self.values: dict[str, list[dict[str, float]]] = defaultdict(list)
         self.steps: dict[str, list[int]] = defaultdict(list)
         """The lockstep step of every recorded frame."""
         database = com.database
         self._sender = {m.name: (m.senders or [""])[0] for m in database.messages}
+        self._sender_of_id = {m.frame_id: (m.senders or [""])[0] for m in database.messages}
         self._leading = {
             node.name: leading_message(database, node.name, com.period_s) for node in database.nodes
         }
@@ -76,15 +104,41 @@ class Recorder:
         self.references: dict[int, float] = {}
         """The bench's reference at each of its steps, exact (the setpoint frames hold it 10 ms)."""
 
-    def log_frame(self, frame: can.Message) -> None:
-        if self._writer is not None:
-            # BLF numbers channels; a backend's channel name (a hub URL, a virtual channel) is no number.
-            frame.channel = None
+    def log_frame(self, frame: can.Message, step: int | None = None, sent: bool = False) -> None:
+        """Log a frame the bench saw (or ``sent``) to ``can.blf``; ``step`` is its lockstep step (as
+        ``add`` returned it), else the latest step known (a frame the bench could not decode)."""
+        if self._writer is None:
+            return
+        # BLF numbers channels; a backend's channel name (a hub URL, a virtual channel) is no number.
+        frame.channel = None
+        frame.is_rx = not sent
+        if not self.simulated_time:
+            self._writer.on_message_received(frame)
+            return
+        step = self._last_step if step is None else step
+        self._last_step = max(self._last_step, step)
+        try:
+            sender = SENDER_ORDER.index(self._sender_of_id.get(frame.arbitration_id, ""))
+        except ValueError:
+            sender = len(SENDER_ORDER)
+        self._arrivals += 1
+        self._pending[step].append((sender, self._arrivals, frame))
+        # A frame of step k + 2 is sent only after every frame of step k is in (lockstep causality).
+        for done in sorted(k for k in self._pending if k <= step - 2):
+            self._write_step(done)
+
+    def _write_step(self, step: int) -> None:
+        frames = sorted(self._pending.pop(step))
+        if self.max_steps is not None and step >= self.max_steps:
+            return
+        assert self._writer is not None
+        for index, (_, _, frame) in enumerate(frames):
+            frame.timestamp = step * self.com.period_s + index * FRAME_SPACING_S
             self._writer.on_message_received(frame)
 
-    def add(self, name: str, timestamp: float, signals: dict[str, float], step: int | None = None) -> None:
+    def add(self, name: str, timestamp: float, signals: dict[str, float], step: int | None = None) -> int:
         """Record a message's signals; ``step`` for the bench's own frames, else counted from the
-        sender's leading message."""
+        sender's leading message. Returns the step."""
         if step is None:
             sender = self._sender.get(name, "")
             if self._leading.get(sender) == name:
@@ -93,6 +147,7 @@ class Recorder:
         self.timestamps[name].append(timestamp)
         self.values[name].append(dict(signals))
         self.steps[name].append(step)
+        return step
 
     def add_reference(self, step: int, reference_rad: float) -> None:
         self.references[step] = reference_rad
@@ -100,8 +155,25 @@ class Recorder:
     def count(self, name: str) -> int:
         return len(self.values[name])
 
+    def complete_steps(self, lockstep: bool) -> int:
+        """Steps recorded in full: in lockstep a step is complete once the ECU has begun the next one
+        (its frames of a step come in ID order, and some are sent only on change), so that an
+        interrupted, failed or finished run ends on the same rule."""
+        steps = self.count(BASE_MESSAGE)
+        if lockstep:
+            steps = min(steps, self.count(COMMAND_MESSAGE) - 1)
+        if self.max_steps is not None:
+            steps = min(steps, self.max_steps)
+        return max(steps, 0)
+
     def close(self) -> None:
         if self._writer is not None:
+            if self.simulated_time:
+                complete = self.complete_steps(lockstep=True)
+                for step in sorted(self._pending):
+                    if step < complete:
+                        self._write_step(step)
+                self._pending.clear()
             self._writer.stop()
             self._writer = None
 
@@ -121,11 +193,7 @@ class Recorder:
         ``requested_rad`` is the bench's reference at each step, limited to ``target_limits_rad``
         (the ECU's target clamp, where the run knows its calibration): what the plate should follow,
         the metrics' target. Without limits it is the target the ECU reports."""
-        steps = self.count(BASE_MESSAGE)
-        if lockstep:
-            # A step is complete once the ECU's command for it is recorded: an interrupted or failed
-            # run ends on its last full step.
-            steps = min(steps, self.count(COMMAND_MESSAGE))
+        steps = self.complete_steps(lockstep)
         if max_steps is not None:
             steps = min(steps, max_steps)
         base_times = np.asarray(self.timestamps[BASE_MESSAGE][:steps])
