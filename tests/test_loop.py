@@ -92,7 +92,7 @@ def test_a_fault_injection_frame_from_the_bench_sticks_the_plate(virtual_channel
     finally:
         for bus in buses:
             bus.shutdown()
-    table = bench.recorder.table(lockstep=True)
+    table = bench.recorder.table()
     # The frame takes effect from the next plant period on; the ECU asks for 1.2 rad in vain.
     assert np.all(np.abs(table["true_angle_rad"] - 0.3) < 1e-3)
     assert plant.emulator.faults.commanded == {"StuckPlate": 0.0}

@@ -22,6 +22,7 @@ reference at each control step limited to the ECU's target clamp):
 
 from __future__ import annotations
 
+import itertools
 import math
 from typing import TYPE_CHECKING
 
@@ -49,171 +50,324 @@ def _target(table: dict[str, np.ndarray]) -> np.ndarray:
     return table["requested_rad"] if "requested_rad" in table else table["target_rad"]
 
 
-def step_responses(
-    time_s: np.ndarray,
-    target_rad: np.ndarray,
-    angle_rad: np.ndarray,
-    settle_window_s: float,
-    step_threshold_rad: float = STEP_THRESHOLD_RAD,
-) -> list[dict[str, float | None]]:
-    valid = np.isfinite(target_rad)
-    if not valid.any():
-        return []
-    first = int(np.argmax(valid))
-    jumps = np.flatnonzero(np.abs(np.diff(target_rad[first:])) > step_threshold_rad) + first + 1
-    starts = [first, *jumps.tolist()]
-    ends = [*jumps.tolist(), len(time_s)]
-    steps = []
-    for index, (start, end) in enumerate(zip(starts, ends, strict=True)):
-        to_rad = float(target_rad[start])
-        from_rad = float(angle_rad[start]) if index == 0 else float(target_rad[start - 1])
-        if abs(to_rad - from_rad) <= step_threshold_rad:
-            continue
-        direction = math.copysign(1.0, to_rad - from_rad)
-        window = angle_rad[start:end]
-        progress = (window - from_rad) * direction
-        reached = np.flatnonzero(progress >= 0.9 * abs(to_rad - from_rad))
-        t_start = float(time_s[start])
-        t90 = float(time_s[start + reached[0]]) - t_start if reached.size else None
-        overshoot = max(float(np.max((window - to_rad) * direction)), 0.0)
-        settled = time_s[start:end] >= t_start + settle_window_s
-        steady = float(np.max(np.abs(window[settled] - to_rad))) if settled.any() else None
-        steps.append(
-            {
-                "t_start_s": t_start,
-                "from_rad": from_rad,
-                "to_rad": to_rad,
-                "t90_s": t90,
-                "overshoot_rad": overshoot,
-                "steady_state_error_rad": steady,
-            }
-        )
-    return steps
-
-
-def run_metrics(table: dict[str, np.ndarray], settle_window_s: float) -> dict[str, object]:
-    """Tracking metrics of a recorded run (see the module docstring for the definitions)."""
-    target = _target(table)
-    error = target - table["true_angle_rad"]
-    error = error[np.isfinite(error)]
-    steps = step_responses(table["time_s"], target, table["true_angle_rad"], settle_window_s)
-    return {
-        "rms_error_rad": _finite(float(np.sqrt(np.mean(error**2)))) if error.size else None,
-        "max_abs_error_rad": _finite(float(np.max(np.abs(error)))) if error.size else None,
-        "settle_window_s": settle_window_s,
-        "steps": steps,
-    }
-
-
-def _rising_edges(flags: np.ndarray) -> np.ndarray:
-    flags = flags.astype(bool)
-    return np.flatnonzero(flags & ~np.concatenate([[False], flags[:-1]]))
-
-
-def _since_change(time_s: np.ndarray, changes: np.ndarray, window_s: float) -> np.ndarray:
-    """True where no change happened within the last ``window_s``."""
-    quiet = np.ones(time_s.size, dtype=bool)
-    for index in changes:
-        quiet &= ~((time_s >= time_s[index]) & (time_s < time_s[index] + window_s))
-    return quiet
-
-
 def _column(table: dict[str, np.ndarray], name: str) -> np.ndarray:
     return np.nan_to_num(table[name]) if name in table else np.zeros_like(table["time_s"])
-
-
-def actuator_fault_state(table: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Where an additive fault is applied, where a loss of effectiveness is, and the samples where
-    the applied actuator faults change (their edges)."""
-    additive = np.abs(_column(table, "applied_fault_v")) > 1e-9
-    loss = _column(table, "effectiveness_loss")
-    effectiveness = (_column(table, "fault_effectiveness_active") > 0.5) | (loss > 1e-9)
-    changes = np.flatnonzero(
-        (np.abs(np.diff(_column(table, "applied_fault_v"))) > 1e-9)
-        | (np.abs(np.diff(loss)) > 1e-9)
-        | (np.diff(effectiveness.astype(int)) != 0)
-    )
-    return additive, effectiveness, changes + 1
-
-
-def request_settled(table: dict[str, np.ndarray], settle_window_s: float) -> np.ndarray:
-    """Samples whose request has not changed for ``settle_window_s`` (and not before it)."""
-    time_s = table["time_s"]
-    target = _target(table)
-    changes = np.flatnonzero(np.abs(np.diff(target)) > REQUEST_CHANGE_RAD) + 1
-    settled = _since_change(time_s, changes, settle_window_s) & np.isfinite(target)
-    return settled & (time_s >= time_s[0] + settle_window_s) if time_s.size else settled
-
-
-def hold_phases(table: dict[str, np.ndarray], settle_window_s: float) -> np.ndarray:
-    """Holds: the request settled and the applied faults unchanged for ``FAULT_SETTLE_S``."""
-    _, _, fault_changes = actuator_fault_state(table)
-    hold = request_settled(table, settle_window_s) & np.isfinite(table["est_fault_v"])
-    return hold & _since_change(table["time_s"], fault_changes, FAULT_SETTLE_S)
 
 
 def _equivalent_fault(table: dict[str, np.ndarray]) -> np.ndarray:
     return table["equivalent_fault_v"] if "equivalent_fault_v" in table else _column(table, "applied_fault_v")
 
 
+def _previous(values: np.ndarray, carried: float | bool) -> np.ndarray:
+    """Each sample's predecessor, the first one's carried over from the previous chunk."""
+    return np.concatenate([[carried], values[:-1]]).astype(values.dtype)
+
+
+def _last_change_time(time_s: np.ndarray, changed: np.ndarray, carried_s: float) -> np.ndarray:
+    """At each sample, the time of the latest change at or before it (``carried_s`` before any)."""
+    return np.maximum.accumulate(np.concatenate([[carried_s], np.where(changed, time_s, -np.inf)]))[1:]
+
+
+class _Step:
+    """The response to one target step, as it is being recorded."""
+
+    def __init__(self, t_start_s: float, from_rad: float, to_rad: float, threshold_rad: float) -> None:
+        self.t_start_s, self.from_rad, self.to_rad = t_start_s, from_rad, to_rad
+        self.counted = abs(to_rad - from_rad) > threshold_rad
+        self.direction = math.copysign(1.0, to_rad - from_rad)
+        self.t90_s: float | None = None
+        self.overshoot_rad = 0.0
+        self.steady_state_error_rad: float | None = None
+
+    def update(self, time_s: np.ndarray, angle_rad: np.ndarray, settle_window_s: float) -> None:
+        if not self.counted or not time_s.size:
+            return
+        if self.t90_s is None:
+            progress = (angle_rad - self.from_rad) * self.direction
+            reached = np.flatnonzero(progress >= 0.9 * abs(self.to_rad - self.from_rad))
+            if reached.size:
+                self.t90_s = float(time_s[reached[0]]) - self.t_start_s
+        self.overshoot_rad = max(
+            self.overshoot_rad, float(np.max((angle_rad - self.to_rad) * self.direction))
+        )
+        settled = time_s >= self.t_start_s + settle_window_s
+        if settled.any():
+            error = float(np.max(np.abs(angle_rad[settled] - self.to_rad)))
+            previous = self.steady_state_error_rad
+            self.steady_state_error_rad = error if previous is None else max(previous, error)
+
+    def as_dict(self) -> dict[str, float | None]:
+        return {
+            "t_start_s": self.t_start_s,
+            "from_rad": self.from_rad,
+            "to_rad": self.to_rad,
+            "t90_s": self.t90_s,
+            "overshoot_rad": self.overshoot_rad,
+            "steady_state_error_rad": self.steady_state_error_rad,
+        }
+
+
+class RunMetrics:
+    """Every metric of the module docstring, accumulated over a run's table chunk by chunk.
+
+    A run of any length is judged in constant memory: ``update`` takes consecutive rows of the
+    recorded table (a dict of equal-length columns, any number of rows) and keeps only what the
+    definitions need from the past (the running step, the times of the last request and fault
+    changes, the open fault onsets and edges, sums and extrema). The result does not depend on
+    how the table was cut (a test checks it)."""
+
+    def __init__(
+        self,
+        settle_window_s: float,
+        accommodated_mode: int,
+        step_threshold_rad: float = STEP_THRESHOLD_RAD,
+    ) -> None:
+        self.settle_window_s = settle_window_s
+        self.accommodated_mode = accommodated_mode
+        self.step_threshold_rad = step_threshold_rad
+        self._started = False
+        self._first_time_s = 0.0
+        self._last_target = math.nan
+        self._opened = False
+        """A step has been opened: the first one starts at the first valid request."""
+        self._step: _Step | None = None
+        self._steps: list[dict[str, float | None]] = []
+        self._request_change_s = -math.inf
+        self._fault_change_s = -math.inf
+        self._previous_fault_v = 0.0
+        self._previous_loss = 0.0
+        self._previous_effectiveness = False
+        self._previous_faulty = False
+        self._previous_detected = False
+        self._onset_s: float | None = None
+        """The onset of the fault being applied, while it is not yet detected."""
+        self._delays: list[float | None] = []
+        self._false_detections = 0
+        self._edges_s: list[float] = []
+        self._edge_peaks: list[float | None] = []
+        self._open_edges: list[int] = []
+        """Indices into the edge lists whose window is still open."""
+        self._sums: dict[str, list[float]] = {
+            name: [0.0, 0.0, 0.0]  # sum of squares, count, largest absolute value
+            for name in ("error", "estimate", "during", "held")
+        }
+        self._reported = 0
+        self._wrong = 0
+
+    def _accumulate(self, name: str, values: np.ndarray) -> None:
+        values = values[np.isfinite(values)]
+        if values.size:
+            total = self._sums[name]
+            total[0] += float(np.sum(values**2))
+            total[1] += values.size
+            total[2] = max(total[2], float(np.max(np.abs(values))))
+
+    def _rms(self, name: str) -> float | None:
+        squares, count, _ = self._sums[name]
+        return math.sqrt(squares / count) if count else None
+
+    def _masks(self, table: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """Per-sample states of these rows (request settled, hold, faults); the state carried on."""
+        time_s = table["time_s"]
+        target = _target(table)
+        if not self._started:
+            self._first_time_s = float(time_s[0])
+        first_time_s = self._first_time_s
+        previous_target = _previous(target, self._last_target)
+        request_changed = np.abs(target - previous_target) > REQUEST_CHANGE_RAD
+        request_change_s = _last_change_time(time_s, request_changed, self._request_change_s)
+        settled = (
+            (time_s >= request_change_s + self.settle_window_s)
+            & np.isfinite(target)
+            & (time_s >= first_time_s + self.settle_window_s)
+        )
+        fault_v = _column(table, "applied_fault_v")
+        loss = _column(table, "effectiveness_loss")
+        additive = np.abs(fault_v) > 1e-9
+        effectiveness = (_column(table, "fault_effectiveness_active") > 0.5) | (loss > 1e-9)
+        edges = (
+            (np.abs(fault_v - _previous(fault_v, self._previous_fault_v)) > 1e-9)
+            | (np.abs(loss - _previous(loss, self._previous_loss)) > 1e-9)
+            | (effectiveness != _previous(effectiveness, self._previous_effectiveness))
+        )
+        if not self._started:
+            edges[:1] = False  # the first sample has no predecessor: no edge
+        fault_change_s = _last_change_time(time_s, edges, self._fault_change_s)
+        hold = settled & np.isfinite(table["est_fault_v"]) & (time_s >= fault_change_s + FAULT_SETTLE_S)
+        self._started = True
+        self._last_target = float(target[-1])
+        self._request_change_s = float(request_change_s[-1])
+        self._fault_change_s = float(fault_change_s[-1])
+        self._previous_fault_v, self._previous_loss = float(fault_v[-1]), float(loss[-1])
+        self._previous_effectiveness = bool(effectiveness[-1])
+        return {
+            "settled": settled,
+            "hold": hold,
+            "additive": additive,
+            "effectiveness": effectiveness,
+            "edges": edges,
+            "previous_target": previous_target,
+        }
+
+    def update(self, table: dict[str, np.ndarray]) -> None:
+        """Take the next rows of the run's table."""
+        time_s = table["time_s"]
+        if not time_s.size:
+            return
+        angle = table["true_angle_rad"]
+        target = _target(table)
+        masks = self._masks(table)
+        self._update_steps(time_s, target, angle, masks["previous_target"])
+        tracking = target - angle
+        self._accumulate("error", tracking)
+        self._update_faults(table, time_s, tracking, masks)
+
+    def _update_steps(
+        self, time_s: np.ndarray, target: np.ndarray, angle: np.ndarray, previous: np.ndarray
+    ) -> None:
+        """A step starts where the request jumps; the first at the first valid request, from the
+        plate's angle there, the others from the request before the jump."""
+        starts = np.flatnonzero(np.abs(target - previous) > self.step_threshold_rad).tolist()
+        if not self._opened:
+            valid = np.flatnonzero(np.isfinite(target))
+            if not valid.size:
+                return
+            starts = [int(valid[0]), *[k for k in starts if k > valid[0]]]
+        bounds = [*starts, time_s.size]
+        if self._step is not None:
+            self._step.update(time_s[: bounds[0]], angle[: bounds[0]], self.settle_window_s)
+        for start, end in itertools.pairwise(bounds):
+            self._close_step()
+            from_rad = float(previous[start]) if self._opened else float(angle[start])
+            self._opened = True
+            self._step = _Step(float(time_s[start]), from_rad, float(target[start]), self.step_threshold_rad)
+            self._step.update(time_s[start:end], angle[start:end], self.settle_window_s)
+
+    def _close_step(self) -> None:
+        if self._step is not None and self._step.counted:
+            self._steps.append(self._step.as_dict())
+        self._step = None
+
+    def _update_faults(
+        self,
+        table: dict[str, np.ndarray],
+        time_s: np.ndarray,
+        tracking: np.ndarray,
+        masks: dict[str, np.ndarray],
+    ) -> None:
+        additive, effectiveness, hold = masks["additive"], masks["effectiveness"], masks["hold"]
+        faulty = additive | effectiveness
+        detected = table["mode"] == self.accommodated_mode
+        self._accumulate("estimate", (table["est_fault_v"] - _equivalent_fault(table))[hold])
+        # Detection delays: a fault's onset waits for the first detection before the fault ends.
+        onsets = np.flatnonzero(faulty & ~_previous(faulty, self._previous_faulty))
+        pending = ([0] if self._onset_s is not None else []) + onsets.tolist()
+        for index, start in enumerate(pending):
+            carried = index == 0 and self._onset_s is not None
+            onset_s = self._onset_s if carried else float(time_s[start])
+            self._onset_s = None
+            ends = np.flatnonzero(~faulty[start:])
+            end = start + int(ends[0]) if ends.size else time_s.size
+            hits = np.flatnonzero(detected[start:end])
+            if hits.size:
+                self._delays.append(float(time_s[start + hits[0]]) - onset_s)  # type: ignore[operator]
+            elif ends.size:
+                self._delays.append(None)
+            else:
+                self._onset_s = onset_s
+        detections = np.flatnonzero(detected & ~_previous(detected, self._previous_detected))
+        self._false_detections += int(np.sum(~faulty[detections]))
+        self._previous_faulty, self._previous_detected = bool(faulty[-1]), bool(detected[-1])
+        # Peak tracking error just after each fault edge, over settled samples.
+        for edge in np.flatnonzero(masks["edges"]):
+            self._edges_s.append(float(time_s[edge]))
+            self._edge_peaks.append(None)
+            self._open_edges.append(len(self._edges_s) - 1)
+        still_open = []
+        for index in self._open_edges:
+            edge_s = self._edges_s[index]
+            window = (time_s >= edge_s) & (time_s < edge_s + FAULT_EDGE_WINDOW_S) & masks["settled"]
+            values = np.abs(tracking[window])
+            values = values[np.isfinite(values)]
+            if values.size:
+                peak = float(values.max())
+                previous = self._edge_peaks[index]
+                self._edge_peaks[index] = peak if previous is None else max(previous, peak)
+            if time_s[-1] < edge_s + FAULT_EDGE_WINDOW_S:
+                still_open.append(index)
+        self._open_edges = still_open
+        # Judged while a fault is applied: after it ends the detection holds for its off-debounce,
+        # which is not a wrong kind.
+        kinds = _column(table, "fault_kind")
+        reported = detected & faulty & (kinds > 0)
+        wrong = reported & (((kinds == 1) & ~additive) | ((kinds == 2) & ~effectiveness))
+        self._reported += int(reported.sum())
+        self._wrong += int(wrong.sum())
+        self._accumulate("during", tracking[faulty])
+        self._accumulate("held", tracking[hold & faulty])
+
+    def tracking(self) -> dict[str, object]:
+        """``rms_error_rad``, ``max_abs_error_rad`` and the step responses."""
+        steps = list(self._steps)
+        if self._step is not None and self._step.counted:
+            steps.append(self._step.as_dict())
+        count = self._sums["error"][1]
+        return {
+            "rms_error_rad": _finite(self._rms("error")) if count else None,  # type: ignore[arg-type]
+            "max_abs_error_rad": _finite(self._sums["error"][2]) if count else None,
+            "settle_window_s": self.settle_window_s,
+            "steps": steps,
+        }
+
+    def faults(self) -> dict[str, object]:
+        """Fault estimation and detection against the applied actuator faults (the plant's truth).
+
+        * ``fault_estimate_error_v_max``: largest ``|f_hat - f|`` over the holds, ``f`` the
+          equivalent fault; ``fault_estimate_error_v_rms`` its RMS there;
+        * ``detection_delay_s``: for each onset of an actuator fault, the time until the ECU reports
+          the fault-accommodated mode (None if it does not before the fault ends);
+        * ``false_detections``: entries into that mode while no actuator fault is applied;
+        * ``wrong_kind_reports``: samples where the ECU reports a fault's kind
+          (``ActuatorFaultKind``) that is not the applied one, as a share of the samples with a
+          fault applied and reported;
+        * ``fault_edge_peak_error_rad``: per fault edge, the peak tracking error just after it;
+        * ``rms_error_during_faults_rad`` (``..._hold_rad``: over the holds only).
+        """
+        estimate = self._sums["estimate"]
+        return {
+            "fault_estimate_error_v_max": estimate[2] if estimate[1] else None,
+            "fault_estimate_error_v_rms": self._rms("estimate"),
+            "detection_delay_s": [*self._delays, *([None] if self._onset_s is not None else [])],
+            "false_detections": self._false_detections,
+            "wrong_kind_reports": self._wrong / self._reported if self._reported else 0.0,
+            "fault_edges_s": list(self._edges_s),
+            "fault_edge_peak_error_rad": list(self._edge_peaks),
+            "rms_error_during_faults_rad": self._rms("during"),
+            "rms_error_during_faults_hold_rad": self._rms("held"),
+        }
+
+
+def _whole(table: dict[str, np.ndarray], settle_window_s: float, accommodated_mode: int = -1) -> RunMetrics:
+    metrics = RunMetrics(settle_window_s, accommodated_mode)
+    metrics.update(table)
+    return metrics
+
+
+def run_metrics(table: dict[str, np.ndarray], settle_window_s: float) -> dict[str, object]:
+    """Tracking metrics of a whole recorded table (see the module docstring for the definitions)."""
+    return _whole(table, settle_window_s).tracking()
+
+
 def fault_metrics(
     table: dict[str, np.ndarray], settle_window_s: float, accommodated_mode: int
 ) -> dict[str, object]:
-    """Fault estimation and detection against the applied actuator faults (the plant's truth).
+    """Fault metrics of a whole recorded table (``RunMetrics.faults``)."""
+    return _whole(table, settle_window_s, accommodated_mode).faults()
 
-    * ``fault_estimate_error_v_max``: largest ``|f_hat - f|`` over the holds, ``f`` the equivalent
-      fault; ``fault_estimate_error_v_rms`` its RMS there;
-    * ``detection_delay_s``: for each onset of an actuator fault, the time until the ECU reports the
-      fault-accommodated mode (None if it does not before the fault ends);
-    * ``false_detections``: entries into that mode while no actuator fault is applied;
-    * ``wrong_kind_reports``: samples where the ECU reports a fault's kind (``ActuatorFaultKind``)
-      that is not the applied one, as a share of the samples with a fault applied and reported;
-    * ``fault_edge_peak_error_rad``: per fault edge, the peak tracking error just after it;
-    * ``rms_error_during_faults_rad`` (``..._hold_rad``: over the holds only).
-    """
-    time_s = table["time_s"]
-    additive, effectiveness, edges = actuator_fault_state(table)
-    faulty = additive | effectiveness
-    detected = table["mode"] == accommodated_mode
-    hold = hold_phases(table, settle_window_s)
-    estimate_error = np.abs(table["est_fault_v"] - _equivalent_fault(table))[hold]
-    delays: list[float | None] = []
-    for onset in _rising_edges(faulty):
-        end = onset + int(np.argmin(faulty[onset:])) if not faulty[onset:].all() else len(time_s)
-        hits = np.flatnonzero(detected[onset:end])
-        delays.append(float(time_s[onset + hits[0]] - time_s[onset]) if hits.size else None)
-    false = [edge for edge in _rising_edges(detected) if not faulty[edge]]
-    target = _target(table)
-    tracking = target - table["true_angle_rad"]
-    settled = request_settled(table, settle_window_s)
-    peaks: list[float | None] = []
-    for edge in edges:
-        window = (time_s >= time_s[edge]) & (time_s < time_s[edge] + FAULT_EDGE_WINDOW_S) & settled
-        values = np.abs(tracking[window])
-        values = values[np.isfinite(values)]
-        peaks.append(float(values.max()) if values.size else None)
-    kinds = _column(table, "fault_kind")
-    # Judged while a fault is applied: after it ends the detection holds for its off-debounce,
-    # which is not a wrong kind.
-    reported = detected & faulty & (kinds > 0)
-    wrong = reported & (((kinds == 1) & ~additive) | ((kinds == 2) & ~effectiveness))
-    during = tracking[faulty]
-    during = during[np.isfinite(during)]
-    held = tracking[hold & faulty]
-    held = held[np.isfinite(held)]
-    return {
-        "fault_estimate_error_v_max": float(estimate_error.max()) if estimate_error.size else None,
-        "fault_estimate_error_v_rms": float(np.sqrt(np.mean(estimate_error**2)))
-        if estimate_error.size
-        else None,
-        "detection_delay_s": delays,
-        "false_detections": len(false),
-        "wrong_kind_reports": float(wrong.sum() / reported.sum()) if reported.any() else 0.0,
-        "fault_edges_s": [float(time_s[edge]) for edge in edges],
-        "fault_edge_peak_error_rad": peaks,
-        "rms_error_during_faults_rad": float(np.sqrt(np.mean(during**2))) if during.size else None,
-        "rms_error_during_faults_hold_rad": float(np.sqrt(np.mean(held**2))) if held.size else None,
-    }
+
+def hold_phases(table: dict[str, np.ndarray], settle_window_s: float) -> np.ndarray:
+    """Holds: the request settled and the applied faults unchanged for ``FAULT_SETTLE_S``."""
+    return RunMetrics(settle_window_s, -1)._masks(table)["hold"]
 
 
 def bang_bang_t90_s(
@@ -249,9 +403,18 @@ def evaluate_run(
     accommodated_mode: int,
     duty_limit_pct: float | None = None,
 ) -> dict[str, object]:
+    """Every metric of a whole recorded table (``evaluate``)."""
+    metrics = RunMetrics(scenario.settle_window_s, accommodated_mode)
+    metrics.update(table)
+    return evaluate(metrics, scenario, duty_limit_pct)
+
+
+def evaluate(
+    metrics: RunMetrics, scenario: Scenario, duty_limit_pct: float | None = None
+) -> dict[str, object]:
     """Every metric of a recorded run: tracking, each step against its physical limits (the plant as
     the scenario made it, driven bang-bang), fault estimation and detection."""
-    tracking = run_metrics(table, scenario.settle_window_s)
+    tracking = metrics.tracking()
     parameters = scenario.plant_parameters()
     schedule = scenario.faults
     for step in tracking["steps"]:  # type: ignore[union-attr]
@@ -280,4 +443,4 @@ def evaluate_run(
             )
             step["limit_t90_s"] = reachable
             step["t90_vs_limit"] = step["t90_s"] / reachable if step["t90_s"] and reachable else None
-    return tracking | fault_metrics(table, scenario.settle_window_s, accommodated_mode)
+    return tracking | metrics.faults()

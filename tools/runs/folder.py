@@ -17,9 +17,9 @@ import numpy as np
 from etv_hil.dbc import choice_names
 from etv_hil.ecu.calibration import EcuCalibration
 from etv_hil.tools.analysis.figures import write_figures
-from etv_hil.tools.analysis.metrics import evaluate_run
+from etv_hil.tools.analysis.metrics import RunMetrics, evaluate
 from etv_hil.tools.testbench.node import TestBench
-from etv_hil.tools.testbench.recorder import write_csv
+from etv_hil.tools.testbench.recorder import SignalsCsv
 from etv_hil.tools.testbench.scenario import Scenario
 
 Progress = Callable[[int, int, TestBench], None]
@@ -34,6 +34,37 @@ class RunResult:
     folder: Path
     metrics: dict[str, object]
     table: dict[str, np.ndarray]
+    """The recorded table: every step of a run up to ``recorder.RETAINED_ROWS`` steps, else every
+    ``metrics["table_decimation"]``-th (``signals.csv`` has every step)."""
+
+
+@dataclass
+class Recording:
+    """Where a run's rows go as they are recorded: ``signals.csv`` and the metrics."""
+
+    signals: SignalsCsv
+    metrics: RunMetrics
+
+
+def recording_bench(
+    scenario: Scenario, calibration: EcuCalibration, folder: Path, lockstep: bool
+) -> tuple[TestBench, Recording]:
+    """The bench of a run that writes ``folder``: its rows stream to ``signals.csv`` and to the
+    metrics, so that a run of any length records in constant memory."""
+    bench = TestBench(
+        scenario.reference,
+        scenario.control_period_s,
+        scenario.steps,
+        folder / "can.blf",
+        lockstep=lockstep,
+        target_limits_rad=target_limits(calibration),
+    )
+    accommodated = choice_names(bench.com.database, "ECU_Status", "OperatingMode")["FaultAccommodated"]
+    recording = Recording(
+        SignalsCsv(folder / "signals.csv"), RunMetrics(scenario.settle_window_s, accommodated)
+    )
+    bench.recorder.sinks += [recording.signals, recording.metrics.update]
+    return bench, recording
 
 
 def default_run_folder(scenario: Scenario) -> Path:
@@ -82,22 +113,22 @@ def target_limits(calibration: EcuCalibration) -> tuple[float, float]:
 
 def write_partial(
     scenario: Scenario,
-    calibration: EcuCalibration,
     bench: TestBench,
+    recording: Recording,
     mode: str,
     folder: Path,
     failure: str,
     statuses: dict[str, int],
 ) -> None:
     """What a failed run leaves: the signals up to the failure and a metrics.json naming it."""
-    table = bench.recorder.table(mode == "lockstep", scenario.steps, target_limits(calibration))
-    write_csv(table, folder / "signals.csv")
+    bench.recorder.close()
+    recording.signals.close()
     metrics = {
         "scenario": scenario.name,
         "mode": mode,
         "failure": failure,
         "exit_status": statuses,
-        "steps_recorded": len(table["time_s"]),
+        "steps_recorded": bench.recorder.rows_emitted,
     }
     (folder / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
 
@@ -106,6 +137,7 @@ def finish(
     scenario: Scenario,
     calibration: EcuCalibration,
     bench: TestBench,
+    recording: Recording,
     mode: str,
     controller: str,
     arith: str,
@@ -119,9 +151,9 @@ def finish(
 ) -> RunResult:
     """Write the signals, the metrics and (optionally) the figures of a completed run, or of one
     stopped by the signal ``interrupted`` names (up to its last full step)."""
-    table = bench.recorder.table(mode == "lockstep", scenario.steps, target_limits(calibration))
-    write_csv(table, folder / "signals.csv")
-    accommodated = choice_names(bench.com.database, "ECU_Status", "OperatingMode")["FaultAccommodated"]
+    bench.recorder.close()
+    recording.signals.close()
+    table = bench.recorder.table()
     rejected = ecu_stats.get("frames_rejected", {})
     metrics: dict[str, object] = {
         "scenario": scenario.name,
@@ -134,8 +166,9 @@ def finish(
         "control_period_s": scenario.control_period_s,
         "duration_s": scenario.duration_s,
         "interrupted": interrupted,
-        "steps_recorded": len(table["time_s"]),
-        **evaluate_run(table, scenario, accommodated, calibration.safety.duty_limit_pct),
+        "steps_recorded": bench.recorder.rows_emitted,
+        "table_decimation": bench.recorder.decimation,
+        **evaluate(recording.metrics, scenario, calibration.safety.duty_limit_pct),
         "deadline_misses": int(ecu_stats.get("deadline_misses", 0)),  # type: ignore[arg-type]
         "frames_rx": int(ecu_stats.get("frames_rx", 0)),  # type: ignore[arg-type]
         "frames_rejected": sum(rejected.values()) if isinstance(rejected, dict) else 0,

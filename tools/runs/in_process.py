@@ -20,11 +20,11 @@ from etv_hil.tools.runs.folder import (
     default_run_folder,
     finish,
     prepare_folder,
+    recording_bench,
 )
 from etv_hil.tools.runtime import interruption
 from etv_hil.tools.runtime.assembly import build_ecu, build_plant, node_statistics
 from etv_hil.tools.runtime.schedulers import SchedulerStatistics, run_lockstep_in_process
-from etv_hil.tools.testbench.node import TestBench
 from etv_hil.tools.testbench.scenario import Scenario
 
 
@@ -48,7 +48,7 @@ def run_in_process(
     channel = f"etv-hil-{uuid.uuid4().hex}"
     plant = build_plant(scenario)
     ecu = build_ecu(calibration, controller, arith)
-    bench = TestBench(scenario.reference, scenario.control_period_s, scenario.steps, folder / "can.blf")
+    bench, recording = recording_bench(scenario, calibration, folder, lockstep=True)
     buses = [can.Bus(interface="virtual", channel=channel) for _ in range(3)]
     started = time.perf_counter()
     try:
@@ -68,6 +68,7 @@ def run_in_process(
         scenario,
         calibration,
         bench,
+        recording,
         "lockstep",
         controller,
         arith,

@@ -30,12 +30,12 @@ from etv_hil.tools.runs.folder import (
     default_run_folder,
     finish,
     prepare_folder,
+    recording_bench,
     write_partial,
 )
 from etv_hil.tools.runtime import interruption
 from etv_hil.tools.runtime.bus import BusSettings, open_bus
 from etv_hil.tools.runtime.schedulers import DeadlockError, run_lockstep, run_realtime
-from etv_hil.tools.testbench.node import TestBench
 from etv_hil.tools.testbench.scenario import Scenario
 
 START_TIMEOUT_S = 30.0
@@ -152,9 +152,7 @@ def run_processes(
     folder = prepare_folder(out_dir or default_run_folder(scenario), scenario)
     scenario_path = Path(scenario.source) if Path(scenario.source).is_file() else folder / "scenario.toml"
     lockstep = mode == "lockstep"
-    bench = TestBench(
-        scenario.reference, scenario.control_period_s, scenario.steps, folder / "can.blf", lockstep=lockstep
-    )
+    bench, recording = recording_bench(scenario, calibration, folder, lockstep)
     children: list[NodeProcess] = []
     stop = threading.Event()
     failure: list[str] = []
@@ -250,7 +248,7 @@ def run_processes(
         cause = (
             f"{dead[0].name} process died with exit status {statuses[dead[0].name]}" if dead else failure[0]
         )
-        write_partial(scenario, calibration, bench, mode, folder, cause, statuses)
+        write_partial(scenario, bench, recording, mode, folder, cause, statuses)
         raise RunError(f"{cause}; the log and the signals up to there are in {folder}")
     bad = {name: code for name, code in statuses.items() if code != 0}
     if bad and signal_name is None:
@@ -261,6 +259,7 @@ def run_processes(
         scenario,
         calibration,
         bench,
+        recording,
         mode,
         controller,
         arith,

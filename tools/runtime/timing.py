@@ -30,9 +30,10 @@ def percentiles(samples_s: Iterable[float]) -> dict[str, float | int | None]:
 
 
 class LatencyLog:
-    """Latencies in seconds, the latest ``capacity`` of them (bounded memory in long runs)."""
+    """Latencies in seconds, the latest ``capacity`` of them (bounded memory in long runs: a minute
+    of 1 ms steps, so that a run of an hour holds no more than a run of a minute)."""
 
-    def __init__(self, capacity: int = 200_000) -> None:
+    def __init__(self, capacity: int = 60_000) -> None:
         self.values: deque[float] = deque(maxlen=capacity)
 
     def add(self, seconds: float) -> None:

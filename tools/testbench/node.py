@@ -31,13 +31,16 @@ class TestBench:
         blf_path: Path | None = None,
         lockstep: bool = True,
         com: Com | None = None,
+        target_limits_rad: tuple[float, float] | None = None,
     ) -> None:
+        """``target_limits_rad``: the ECU's target clamp, for the table's ``requested_rad``
+        (``tools.testbench.recorder``)."""
         self.com = com or Com(NODE_NAME, period_s)
         self.reference = reference
         self.period_s = period_s
         self.total_steps = total_steps
         self.lockstep = lockstep
-        self.recorder = Recorder(self.com, blf_path, simulated_time=lockstep, max_steps=total_steps)
+        self.recorder = Recorder(self.com, blf_path, lockstep, total_steps, reference, target_limits_rad)
         self.step_index = 0
         setpoint = self.com.database.get_message_by_name("Bench_Setpoint")
         self._setpoint_every = steps_per_transmission(setpoint, period_s)
@@ -53,7 +56,7 @@ class TestBench:
         stops on simulated time, the same step in every run."""
         if not self.lockstep:
             return self.step_index >= self.total_steps
-        return self.recorder.complete_steps(lockstep=True) >= self.total_steps
+        return self.recorder.complete_steps() >= self.total_steps
 
     def start(self) -> list[can.Message]:
         return []
@@ -76,7 +79,6 @@ class TestBench:
 
     def step(self) -> list[can.Message]:
         self.com.take_fresh("TB_Truth")
-        self.recorder.add_reference(self.step_index, self.reference(self.step_index * self.period_s))
         frames = []
         if self.com.scheduled("Bench_Setpoint", self.step_index):
             low, high = self._target_limits

@@ -1,32 +1,45 @@
-"""The test bench's recorder: every frame to a BLF log, every valid signal to a per-step table.
+"""The test bench's recorder: every frame to the CAN log, every valid signal to a per-step table.
 
-The BLF file (``can.blf``) holds the raw bus as seen by the bench plus the frames the bench sent,
-readable by python-can and decodable with the DBC by cantools. The table puts the signals of all
-messages on one time base, one row per control step:
+The CAN log (``can.blf``, ``tools.testbench.can_log``) holds the raw bus as seen by the bench plus
+the frames the bench sent. The table puts the signals of all messages on one time base, one row per
+control step:
 
-* lockstep: a node sends a step's frames in ID order, starting with its every-period message of the
-  lowest ID (``dbc.leading_message``: ``ECU_Command``, ``TB_Sensors``), so a frame belongs to the
-  step of the latest leading frame of its sender; the bench's own frames to the step that sent them.
-  This holds for frames sent on change as for cyclic ones, over any transport that keeps each
-  sender's order;
-* real time: a frame belongs to the last ground-truth step received before it.
+* lockstep: a node sends a step's frames starting with its every-period message of the lowest ID
+  (``dbc.leading_message``: ``ECU_Command``, ``TB_Sensors``), so a frame belongs to the step of the
+  latest leading frame of its sender; the bench's own frames to the step that sent them. This holds
+  for frames sent on change as for cyclic ones, over any transport that keeps each sender's order.
+  A step is complete once the ECU has begun the next one;
+* real time: a frame belongs to the last ground-truth step received before it; a step is complete
+  once the next ground-truth frame is in.
 
 Slower messages are held until their next frame, as a measurement tool would show them.
+
+The table streams: each complete step becomes a row at once, rows go in chunks of ``CHUNK_ROWS``
+to the recorder's ``sinks`` (``SignalsCsv`` writes ``signals.csv``, ``tools.analysis.metrics``
+accumulates the metrics) and only a bounded share is kept (``table``: every row of a run up to
+``RETAINED_ROWS`` steps, else every n-th), so that a run of any length records in constant memory.
 """
 
 from __future__ import annotations
 
 import csv
-from collections import defaultdict
+import math
+from collections import defaultdict, deque
+from collections.abc import Callable
 from pathlib import Path
 
 import can
 import numpy as np
 from etv_hil.dbc import leading_message, position_sensor_characteristics
 from etv_hil.dbc.com import Com
+from etv_hil.tools.testbench.can_log import CanLog
 
 BASE_MESSAGE = "TB_Truth"
 COMMAND_MESSAGE = "ECU_Command"
+SETPOINT_MESSAGE = "Bench_Setpoint"
+CHUNK_ROWS = 1000
+RETAINED_ROWS = 60_000
+"""Rows the recorder keeps for figures and callers: a minute at 1 ms; longer runs keep every n-th."""
 
 COLUMNS: dict[str, tuple[str, str]] = {
     # column: (message, signal)
@@ -58,182 +71,204 @@ COLUMNS: dict[str, tuple[str, str]] = {
     "fault_sensor_active": ("TB_Truth", "FaultSensor"),
 }
 
+DERIVED_COLUMNS = (
+    "tps1_angle_rad",
+    "tps2_angle_rad",
+    "equivalent_fault_v",
+    "setpoint_fresh",
+    "requested_rad",
+)
+TABLE_COLUMNS = ("time_s", *COLUMNS, *DERIVED_COLUMNS)
+"""The columns of the table and of ``signals.csv``, in order."""
 
-SENDER_ORDER = ("ThrottleBody", "TestBench", "ECU")
-"""Within one lockstep step the nodes send in this order (the plant samples, the bench sets the
-target, the ECU answers both): the order of the simulated-time log."""
-FRAME_SPACING_S = 1e-6
-"""Simulated-time log: the frames of one step lie this far apart from the step's start, in order."""
+Chunk = dict[str, np.ndarray]
+Sink = Callable[[Chunk], None]
 
 
 class Recorder:
     """The bench's recorder (see the module docstring).
 
-    ``simulated_time`` (lockstep): ``can.blf`` is stamped with simulated time, the frames of step
-    ``k`` from ``k * period`` in the nodes' causal order (``SENDER_ORDER``, then each node's own),
-    so that two runs of a scenario write the same file byte for byte, and a replay with
-    ``python -m can.player`` keeps the run's timing. In real time the stamps are the wall clock's.
-    Only the steps a lockstep run completed go to the log (``complete_steps``), at most ``max_steps``.
-    """
+    ``lockstep`` places frames by their senders' steps and logs on simulated time
+    (``tools.testbench.can_log``); ``max_steps`` rows at most; ``reference`` (the bench's reference,
+    a function of time) limited to ``target_limits_rad`` (the ECU's target clamp, where the run
+    knows its calibration) is the ``requested_rad`` column, what the plate should follow (without
+    limits: the target the ECU reports)."""
 
     def __init__(
         self,
         com: Com,
         blf_path: Path | None = None,
-        simulated_time: bool = False,
+        lockstep: bool = False,
         max_steps: int | None = None,
+        reference: Callable[[float], float] | None = None,
+        target_limits_rad: tuple[float, float] | None = None,
     ) -> None:
         self.com = com
-        self._writer = can.BLFWriter(str(blf_path)) if blf_path is not None else None
-        self.simulated_time = simulated_time
+        self.lockstep = lockstep
         self.max_steps = max_steps
-        self._pending: dict[int, list[tuple[int, int, can.Message]]] = defaultdict(list)
-        self._arrivals = 0
-        self._last_step = 0
-        self.timestamps: dict[str, list[float]] = defaultdict(list)
-        self.values: dict[str, list[dict[str, float]]] = defaultdict(list)
-        self.steps: dict[str, list[int]] = defaultdict(list)
-        """The lockstep step of every recorded frame."""
+        self.reference = reference
+        self.target_limits_rad = target_limits_rad
         database = com.database
+        self._log = (
+            CanLog(blf_path, database, com.period_s, lockstep, max_steps) if blf_path is not None else None
+        )
         self._sender = {m.name: (m.senders or [""])[0] for m in database.messages}
-        self._sender_of_id = {m.frame_id: (m.senders or [""])[0] for m in database.messages}
         self._leading = {
             node.name: leading_message(database, node.name, com.period_s) for node in database.nodes
         }
         self._leading_seen: dict[str, int] = defaultdict(int)
-        self.references: dict[int, float] = {}
-        """The bench's reference at each of its steps, exact (the setpoint frames hold it 10 ms)."""
+        self._counts: dict[str, int] = defaultdict(int)
+        messages = {message for message, _ in COLUMNS.values()}
+        self._queues: dict[str, deque[tuple[int, dict[str, float]]]] = {m: deque() for m in messages}
+        self._held: dict[str, dict[str, float]] = {}
+        self._rows: list[list[float]] = []
+        self._fresh: list[float] = []
+        self.rows_emitted = 0
+        self.sinks: list[Sink] = []
+        self.decimation = max(1, math.ceil(max_steps / RETAINED_ROWS)) if max_steps else 1
+        """The recorder keeps every ``decimation``-th row (``table``)."""
+        self._retained: list[Chunk] = []
+        tps1, tps2 = position_sensor_characteristics(database)
+        self._tps = (tps1, tps2)
+
+    # --- frames -------------------------------------------------------------------------------
 
     def log_frame(self, frame: can.Message, step: int | None = None, sent: bool = False) -> None:
-        """Log a frame the bench saw (or ``sent``) to ``can.blf``; ``step`` is its lockstep step (as
-        ``add`` returned it), else the latest step known (a frame the bench could not decode)."""
-        if self._writer is None:
-            return
-        # BLF numbers channels; a backend's channel name (a hub URL, a virtual channel) is no number.
-        frame.channel = None
-        frame.is_rx = not sent
-        if not self.simulated_time:
-            self._writer.on_message_received(frame)
-            return
-        step = self._last_step if step is None else step
-        self._last_step = max(self._last_step, step)
-        try:
-            sender = SENDER_ORDER.index(self._sender_of_id.get(frame.arbitration_id, ""))
-        except ValueError:
-            sender = len(SENDER_ORDER)
-        self._arrivals += 1
-        self._pending[step].append((sender, self._arrivals, frame))
-        # A frame of step k + 2 is sent only after every frame of step k is in (lockstep causality).
-        for done in sorted(k for k in self._pending if k <= step - 2):
-            self._write_step(done)
-
-    def _write_step(self, step: int) -> None:
-        frames = sorted(self._pending.pop(step))
-        if self.max_steps is not None and step >= self.max_steps:
-            return
-        assert self._writer is not None
-        for index, (_, _, frame) in enumerate(frames):
-            frame.timestamp = step * self.com.period_s + index * FRAME_SPACING_S
-            self._writer.on_message_received(frame)
+        """Log a frame the bench saw (or ``sent``) to ``can.blf``; ``step`` as ``add`` returned it,
+        None for a frame the bench could not decode."""
+        if self._log is not None:
+            self._log.log(frame, step, sent)
 
     def add(self, name: str, timestamp: float, signals: dict[str, float], step: int | None = None) -> int:
-        """Record a message's signals; ``step`` for the bench's own frames, else counted from the
-        sender's leading message. Returns the step."""
-        if step is None:
+        """Record a message's signals; ``step`` for the bench's own frames (lockstep), else counted
+        from the sender's leading message (lockstep) or the ground-truth frames (real time).
+        Returns the step (the table row) the frame belongs to."""
+        self._counts[name] += 1
+        if not self.lockstep:
+            step = self._counts[BASE_MESSAGE] - 1
+        elif step is None:
             sender = self._sender.get(name, "")
             if self._leading.get(sender) == name:
                 self._leading_seen[sender] += 1
             step = max(self._leading_seen[sender] - 1, 0)
-        self.timestamps[name].append(timestamp)
-        self.values[name].append(dict(signals))
-        self.steps[name].append(step)
+        queue = self._queues.get(name)
+        if queue is not None:
+            queue.append((step, dict(signals)))
+        self._emit(self._complete(final=False))
         return step
 
-    def add_reference(self, step: int, reference_rad: float) -> None:
-        self.references[step] = reference_rad
-
     def count(self, name: str) -> int:
-        return len(self.values[name])
+        return self._counts[name]
 
-    def complete_steps(self, lockstep: bool) -> int:
-        """Steps recorded in full: in lockstep a step is complete once the ECU has begun the next one
-        (its frames of a step come in ID order, and some are sent only on change), so that an
-        interrupted, failed or finished run ends on the same rule."""
-        steps = self.count(BASE_MESSAGE)
-        if lockstep:
-            steps = min(steps, self.count(COMMAND_MESSAGE) - 1)
+    def complete_steps(self) -> int:
+        """Steps recorded in full (see the module docstring), at most ``max_steps``: a finished,
+        interrupted or failed run ends on the same rule."""
+        return self._complete(final=True)
+
+    def _complete(self, final: bool) -> int:
+        steps = self._counts[BASE_MESSAGE]
+        if self.lockstep:
+            steps = min(steps, self._counts[COMMAND_MESSAGE] - 1)
+        elif not final:
+            steps -= 1  # the latest ground-truth step may still get frames
         if self.max_steps is not None:
             steps = min(steps, self.max_steps)
         return max(steps, 0)
 
-    def close(self) -> None:
-        if self._writer is not None:
-            if self.simulated_time:
-                complete = self.complete_steps(lockstep=True)
-                for step in sorted(self._pending):
-                    if step < complete:
-                        self._write_step(step)
-                self._pending.clear()
-            self._writer.stop()
-            self._writer = None
+    # --- rows ---------------------------------------------------------------------------------
 
-    def _frame_steps(self, name: str, lockstep: bool, base_times: np.ndarray) -> np.ndarray:
-        if lockstep:
-            return np.asarray(self.steps[name], dtype=int)
-        return np.searchsorted(base_times, np.asarray(self.timestamps[name]), side="right") - 1
+    def _emit(self, complete: int) -> None:
+        while self.rows_emitted < complete:
+            step = self.rows_emitted
+            fresh = 0.0
+            for message, queue in self._queues.items():
+                while queue and queue[0][0] <= step:
+                    row_step, self._held[message] = queue.popleft()
+                    if message == SETPOINT_MESSAGE and row_step == step:
+                        fresh = 1.0
+            self._rows.append(
+                [self._held[m][signal] if m in self._held else math.nan for m, signal in COLUMNS.values()]
+            )
+            self._fresh.append(fresh)
+            self.rows_emitted += 1
+            if len(self._rows) >= CHUNK_ROWS:
+                self._flush()
 
-    def table(
-        self,
-        lockstep: bool,
-        max_steps: int | None = None,
-        target_limits_rad: tuple[float, float] | None = None,
-    ) -> dict[str, np.ndarray]:
-        """The recorded signals on the ground-truth time base; NaN before a message's first frame.
+    def _flush(self) -> None:
+        if not self._rows:
+            return
+        first = self.rows_emitted - len(self._rows)
+        values = np.array(self._rows, dtype=float).reshape(len(self._rows), len(COLUMNS))
+        steps = np.arange(first, self.rows_emitted)
+        chunk: Chunk = {"time_s": steps * self.com.period_s}
+        chunk.update({column: values[:, index] for index, column in enumerate(COLUMNS)})
+        chunk.update(self._derived(chunk, steps))
+        self._rows, self._fresh = [], []
+        for sink in self.sinks:
+            sink(chunk)
+        kept = steps % self.decimation == 0
+        self._retained.append({column: values[kept].copy() for column, values in chunk.items()})
 
-        ``requested_rad`` is the bench's reference at each step, limited to ``target_limits_rad``
-        (the ECU's target clamp, where the run knows its calibration): what the plate should follow,
-        the metrics' target. Without limits it is the target the ECU reports."""
-        steps = self.complete_steps(lockstep)
-        if max_steps is not None:
-            steps = min(steps, max_steps)
-        base_times = np.asarray(self.timestamps[BASE_MESSAGE][:steps])
-        step_numbers = np.arange(steps)
-        table: dict[str, np.ndarray] = {"time_s": step_numbers * self.com.period_s}
-        for column, (message, signal) in COLUMNS.items():
-            frame_steps = self._frame_steps(message, lockstep, base_times)
-            samples = np.array([values[signal] for values in self.values[message]], dtype=float)
-            index = np.searchsorted(frame_steps, step_numbers, side="right") - 1
-            column_values = np.full(steps, np.nan)
-            valid = index >= 0
-            if samples.size:
-                column_values[valid] = samples[index[valid]]
-            table[column] = column_values
-        tps1, tps2 = position_sensor_characteristics(self.com.database)
-        table["tps1_angle_rad"] = tps1.angle_from_counts(table["tps1_counts"])
-        table["tps2_angle_rad"] = tps2.angle_from_counts(table["tps2_counts"])
+    def _derived(self, chunk: Chunk, steps: np.ndarray) -> Chunk:
+        tps1, tps2 = self._tps
+        derived: Chunk = {
+            "tps1_angle_rad": tps1.angle_from_counts(chunk["tps1_counts"]),
+            "tps2_angle_rad": tps2.angle_from_counts(chunk["tps2_counts"]),
+        }
         # What the FFTC's EstFault estimates: the terminal voltage error now, additive plus the loss
         # of effectiveness times the commanded voltage.
-        loss = np.nan_to_num(table["effectiveness_loss"])
+        loss = np.nan_to_num(chunk["effectiveness_loss"])
         commanded = np.where(
-            table["bridge_enabled"] == 1, table["duty_pct"] / 100 * table["supply_voltage_v"], 0.0
+            chunk["bridge_enabled"] == 1, chunk["duty_pct"] / 100 * chunk["supply_voltage_v"], 0.0
         )
-        table["equivalent_fault_v"] = table["applied_fault_v"] - loss * commanded
-        fresh = np.zeros(steps)
-        setpoint_steps = self._frame_steps("Bench_Setpoint", lockstep, base_times)
-        fresh[setpoint_steps[(setpoint_steps >= 0) & (setpoint_steps < steps)]] = 1.0
-        table["setpoint_fresh"] = fresh
-        reference = np.array([self.references.get(int(k), np.nan) for k in step_numbers])
-        if target_limits_rad is None or not np.isfinite(reference).any():
-            table["requested_rad"] = table["target_rad"].copy()
+        derived["equivalent_fault_v"] = chunk["applied_fault_v"] - loss * commanded
+        derived["setpoint_fresh"] = np.array(self._fresh, dtype=float)
+        if self.reference is None or self.target_limits_rad is None:
+            derived["requested_rad"] = chunk["target_rad"].copy()
         else:
-            table["requested_rad"] = np.clip(reference, *target_limits_rad)
-        return table
+            reference = np.array([self.reference(step * self.com.period_s) for step in steps])
+            derived["requested_rad"] = np.clip(reference, *self.target_limits_rad)
+        return derived
+
+    def close(self) -> None:
+        """Emit the last complete rows to the sinks and close the CAN log."""
+        complete = self._complete(final=True)
+        self._emit(complete)
+        self._flush()
+        if self._log is not None:
+            self._log.close(complete)
+            self._log = None
+
+    def table(self) -> Chunk:
+        """The rows kept (every ``decimation``-th), after ``close``'s flush of the last ones."""
+        self._emit(self._complete(final=True))
+        self._flush()
+        if not self._retained:
+            return {column: np.empty(0) for column in TABLE_COLUMNS}
+        return {column: np.concatenate([c[column] for c in self._retained]) for column in self._retained[0]}
 
 
-def write_csv(table: dict[str, np.ndarray], path: Path) -> None:
-    columns = list(table)
-    with path.open("w", newline="") as handle:
-        writer = csv.writer(handle)
-        writer.writerow(columns)
-        for row in zip(*(table[c] for c in columns), strict=True):
-            writer.writerow(["" if np.isnan(v) else f"{v:.6g}" for v in row])
+class SignalsCsv:
+    """A sink that writes the rows to ``signals.csv`` as they come (6 significant digits)."""
+
+    def __init__(self, path: Path, columns: tuple[str, ...] = TABLE_COLUMNS) -> None:
+        self._handle = path.open("w", newline="")
+        self._writer = csv.writer(self._handle)
+        self._columns = columns
+        self._writer.writerow(columns)
+
+    def __call__(self, chunk: Chunk) -> None:
+        for row in zip(*(chunk[c] for c in self._columns), strict=True):
+            self._writer.writerow(["" if np.isnan(v) else f"{v:.6g}" for v in row])
+
+    def close(self) -> None:
+        self._handle.close()
+
+
+def write_csv(table: Chunk, path: Path) -> None:
+    """A whole table to a CSV file, as ``SignalsCsv`` writes a run's."""
+    sink = SignalsCsv(path, tuple(table))
+    try:
+        sink(table)
+    finally:
+        sink.close()

@@ -1,0 +1,75 @@
+"""The bench's CAN log, ``can.blf``: every frame the bench saw and sent, on the run's time base.
+
+In lockstep the log is on simulated time: the frames of step ``k`` are stamped from ``k * period``,
+``FRAME_SPACING_S`` apart, in the nodes' causal order within the step (``SENDER_ORDER``: the plant
+samples, the bench sets the target, the ECU answers both; then each node's own order). Two runs of
+a scenario therefore write the same file byte for byte, whatever the transport's scheduling, and a
+replay with ``python -m can.player`` keeps the run's timing. Frames are held until their step can
+no longer get another frame (two steps later, by lockstep causality), so the log's memory is a
+couple of steps, whatever the run's length. In real time the stamps are the wall clock's.
+
+Frames the bench sent are marked Tx (``is_rx`` False), the others Rx.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections import defaultdict
+from pathlib import Path
+
+import can
+from cantools.database import Database
+
+SENDER_ORDER = ("ThrottleBody", "TestBench", "ECU")
+FRAME_SPACING_S = 1e-6
+"""Simulated time: the frames of one step lie this far apart from the step's start, in order."""
+
+
+class CanLog:
+    def __init__(
+        self, path: Path, database: Database, period_s: float, simulated_time: bool, max_steps: int | None
+    ) -> None:
+        self._writer = can.BLFWriter(str(path))
+        self.period_s = period_s
+        self.simulated_time = simulated_time
+        self.max_steps = max_steps
+        self._rank = {
+            m.frame_id: SENDER_ORDER.index(m.senders[0]) if m.senders and m.senders[0] in SENDER_ORDER else 3
+            for m in database.messages
+        }
+        self._pending: dict[int, list[tuple[int, int, can.Message]]] = defaultdict(list)
+        self._arrival = itertools.count()
+        self._latest_step = 0
+
+    def log(self, frame: can.Message, step: int | None, sent: bool) -> None:
+        """Log a frame; ``step`` is its lockstep step, None for one the bench could not place (a
+        frame it could not decode: the latest step known)."""
+        # BLF numbers channels; a backend's channel name (a hub URL, a virtual channel) is no number.
+        frame.channel = None
+        frame.is_rx = not sent
+        if not self.simulated_time:
+            self._writer.on_message_received(frame)
+            return
+        step = self._latest_step if step is None else step
+        self._latest_step = max(self._latest_step, step)
+        rank = self._rank.get(frame.arbitration_id, len(SENDER_ORDER))
+        self._pending[step].append((rank, next(self._arrival), frame))
+        # A frame of step k + 2 is sent only after every frame of step k is in (lockstep causality).
+        for done in sorted(k for k in self._pending if k <= step - 2):
+            self._write_step(done)
+
+    def _write_step(self, step: int) -> None:
+        frames = sorted(self._pending.pop(step), key=lambda entry: entry[:2])
+        if self.max_steps is not None and step >= self.max_steps:
+            return
+        for index, (_, _, frame) in enumerate(frames):
+            frame.timestamp = step * self.period_s + index * FRAME_SPACING_S
+            self._writer.on_message_received(frame)
+
+    def close(self, complete_steps: int) -> None:
+        """Write what is held of the steps the run completed, drop the rest, close the file."""
+        for step in sorted(self._pending):
+            if step < complete_steps:
+                self._write_step(step)
+        self._pending.clear()
+        self._writer.stop()
