@@ -111,6 +111,9 @@ class Com:
         self.rx: dict[str, RxChannel] = {}
         self.frames_rx = 0
         self.frames_ignored = 0
+        self.own_frames_echoed = 0
+        """Frames of this node's own IDs that came back (python-can's ``udp_multicast`` echoes every
+        frame to its sender): on a CAN bus a node does not receive what it sends."""
         for message in self.database.messages:
             protected = e2e_profile(message) == "P01"
             data_id = int(message_attribute(message, "E2EDataID"))
@@ -138,11 +141,20 @@ class Com:
                 )
                 self.rx[message.name] = channel
                 self._rx_by_id[message.frame_id] = channel
+        self._tx_ids = {channel.message.frame_id for channel in self.tx.values()}
+
+    def is_own(self, frame: can.Message) -> bool:
+        """A frame of an ID this node sends: its own, echoed by the interface."""
+        return frame.arbitration_id in self._tx_ids and not frame.is_extended_id
 
     # --- reception -------------------------------------------------------------------------------
 
     def receive(self, frame: can.Message, step: int) -> str | None:
-        """Check and store one frame; return the message name if it was accepted."""
+        """Check and store one frame; return the message name if it was accepted. An echo of this
+        node's own frames is not a received frame (``own_frames_echoed``)."""
+        if self.is_own(frame):
+            self.own_frames_echoed += 1
+            return None
         self.frames_rx += 1
         channel = self._rx_by_id.get(frame.arbitration_id)
         if channel is None or frame.is_extended_id != channel.message.is_extended_frame:
@@ -261,6 +273,7 @@ class Com:
         return {
             "frames_rx": self.frames_rx,
             "frames_ignored": self.frames_ignored,
+            "own_frames_echoed": self.own_frames_echoed,
             "frames_accepted": {name: ch.accepted for name, ch in self.rx.items()},
             "frames_rejected": self.frames_rejected(),
             "frames_rejected_by_message": {

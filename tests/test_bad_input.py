@@ -271,6 +271,13 @@ CASES = {
     "run unknown option": run_case("run", "{d}/s.toml", "--fast", says="--fast", **{"s.toml": BASE}),
     "demo out is a file": run_case("demo", "--out", "{d}/f", says="--out", f="x"),
     "demo mode unknown": run_case("demo", "--mode", "fast", says="--mode"),
+    "demo in process on a bus": run_case(
+        "demo", "--in-process", "--interface", "virtual", says="--in-process"
+    ),
+    "demo interface unknown": run_case("demo", "--interface", "nosuchiface", says="--interface"),
+    "run bitrate negative": run_case(
+        "run", "{d}/s.toml", "--bitrate", "-5", says="--bitrate", **{"s.toml": BASE}
+    ),
     "demo calibration missing": run_case("demo", "--calibration", "{d}/c.json", says="c.json"),
     "compare controller unknown": run_case(
         "compare", "step", "--controllers", "pid,mpc", says="--controllers"

@@ -12,6 +12,7 @@ from typing import NoReturn
 from etv_hil.ecu.laws import ARITHMETIC, CONTROLLERS
 from etv_hil.tools.runs.folder import RunResult
 from etv_hil.tools.runtime.assembly import MODES
+from etv_hil.tools.runtime.bus import BusSettings, add_bus_arguments, names_a_bus, settings_from_args
 from etv_hil.tools.runtime.timing import MAX_CONTROL_PERIOD_S, MIN_CONTROL_PERIOD_S
 from etv_hil.tools.testbench.node import TestBench
 
@@ -146,6 +147,18 @@ def add_run_options(command: argparse.ArgumentParser) -> None:
     command.add_argument(
         "--in-process", action="store_true", help="all nodes in this process on the python-can virtual bus"
     )
+    add_bus_arguments(command)
+
+
+def run_bus(args: argparse.Namespace) -> BusSettings | None:
+    """The bus a run's nodes go on: the one the bus options (or python-can's configuration and
+    environment) name, else None (the embedded hub, or python-can's virtual bus in process)."""
+    settings = settings_from_args(args)
+    if not names_a_bus(settings):
+        return None
+    if args.in_process:
+        raise UsageError("--in-process runs on python-can's virtual bus: drop the bus options")
+    return settings
 
 
 def log(text: str) -> None:

@@ -13,6 +13,7 @@ from etv_hil.tools.cli.common import (
     log,
     output_folder,
     print_summary,
+    run_bus,
 )
 from etv_hil.tools.cli.run import run_scenario
 from etv_hil.tools.runs.experiment import DEMO_COLUMNS, run_experiment
@@ -34,11 +35,14 @@ def run(args: argparse.Namespace) -> int:
         return run_scenario(args, scenario)
     if args.in_process and args.mode != "lockstep":
         raise UsageError("--in-process runs in lockstep only")
+    bus = run_bus(args)
     calibration = input_file(args.calibration, "--calibration")
     out = output_folder(args.out, "--out") or default_run_folder(scenario)
-    result = run_experiment(scenario, out, args.mode, args.in_process, Progress(), log, calibration)
+    result = run_experiment(scenario, out, args.mode, args.in_process, Progress(), log, calibration, bus)
     print_summary(result.main)
-    print("\n" + comparison_markdown(result.comparison, DEMO_COLUMNS), end="")
+    main = result.main.metrics
+    print(f"\nthe FFTC ran {main['mode']} on {main['transport']}; the baselines in one process, lockstep")
+    print(comparison_markdown(result.comparison, DEMO_COLUMNS), end="")
     print(f"fixed vs float duty on the same inputs: {result.fixed_vs_float_max_duty_diff_pct:.3f} % at most")
     print(f"figures 2-7 and comparison.md in {result.folder}")
     return 0

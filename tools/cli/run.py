@@ -12,6 +12,7 @@ from etv_hil.tools.cli.common import (
     log,
     output_folder,
     print_summary,
+    run_bus,
 )
 from etv_hil.tools.design.store import scenario_calibration
 from etv_hil.tools.runs.in_process import run_in_process
@@ -29,6 +30,7 @@ def register(commands: argparse._SubParsersAction) -> None:
 def run_scenario(args: argparse.Namespace, scenario: Scenario) -> int:
     if args.in_process and args.mode != "lockstep":
         raise UsageError("--in-process runs in lockstep only")
+    bus = run_bus(args)
     override = Path(args.calibration) if args.calibration else None
     calibration_path, calibration = scenario_calibration(scenario, override, log)
     out = output_folder(args.out, "--out")
@@ -45,6 +47,7 @@ def run_scenario(args: argparse.Namespace, scenario: Scenario) -> int:
             Progress(),
             arith=args.arith,
             calibration_path=calibration_path,
+            bus=bus,
         )
     print_summary(result)
     return 0

@@ -30,6 +30,7 @@ from etv_hil.tools.design.store import scenario_calibration
 from etv_hil.tools.runs.folder import Progress, RunResult
 from etv_hil.tools.runs.in_process import run_in_process
 from etv_hil.tools.runs.processes import run_processes
+from etv_hil.tools.runtime.bus import BusSettings
 from etv_hil.tools.testbench.scenario import Scenario
 
 BASELINES = (("fftc", "float"), ("pdc", "fixed"), ("fftc-paper", "fixed"), ("pid", "float"))
@@ -84,6 +85,10 @@ DEMO_COLUMNS = (LABEL_COLUMN, *SUITE_COLUMNS, *PAPER_COLUMNS)
 """The suite's columns and the paper's: its targets are on full-travel steps and fault windows."""
 
 
+def _how_it_ran(metrics: dict[str, object]) -> str:
+    return f"the FFTC {metrics['mode']} on {metrics['transport']}"
+
+
 def run_experiment(
     scenario: Scenario,
     out: Path,
@@ -92,13 +97,16 @@ def run_experiment(
     progress: Progress | None = None,
     log: Callable[[str], None] = print,
     calibration_path: Path | None = None,
+    bus: BusSettings | None = None,
 ) -> ExperimentResult:
+    """The FFTC run (across processes, on ``bus`` if given, else on the embedded hub; or in one
+    process), then the baselines in one process in lockstep, the comparison and the paper's figures."""
     calibration_path, calibration = scenario_calibration(scenario, calibration_path, log)
     if in_process:
         main = run_in_process(scenario, out, "fftc", progress, arith="fixed", calibration=calibration)
     else:
         main = run_processes(
-            scenario, mode, out, "fftc", progress, arith="fixed", calibration_path=calibration_path
+            scenario, mode, out, "fftc", progress, arith="fixed", calibration_path=calibration_path, bus=bus
         )
     baselines: dict[str, RunResult] = {}
     for controller, arith in BASELINES:
@@ -117,6 +125,7 @@ def run_experiment(
     rows = [comparison_row(run.metrics) for run in (main, *baselines.values())]
     (out / "comparison.md").write_text(
         f"# {scenario.name}: FFTC against its baselines\n\nSame scenario, same plant, same seed; "
+        f"{_how_it_ran(main.metrics)}; the baselines in one process, lockstep; "
         f"fixed vs float duty on the same recorded inputs: {difference:.3f} % at most.\n\n"
         + comparison_markdown(rows, DEMO_COLUMNS)
     )

@@ -34,7 +34,7 @@ from etv_hil.tools.runs.folder import (
     write_partial,
 )
 from etv_hil.tools.runtime import interruption
-from etv_hil.tools.runtime.bus import BusSettings, open_bus
+from etv_hil.tools.runtime.bus import BusSettings, node_arguments, open_bus, resolve_config
 from etv_hil.tools.runtime.schedulers import DeadlockError, run_lockstep, run_realtime
 from etv_hil.tools.testbench.scenario import Scenario
 
@@ -120,10 +120,6 @@ class NodeProcess:
             os.killpg(self.process.pid, signum)
 
 
-def _bus_arguments(interface: str, channel: str) -> list[str]:
-    return ["--interface", interface, "--channel", channel, "--announce"]
-
-
 def run_processes(
     scenario: Scenario,
     mode: str = "lockstep",
@@ -135,8 +131,12 @@ def run_processes(
     transport: str = "etvhub",
     lock_to_sensor: bool = False,
     calibration_path: Path | None = None,
+    bus: BusSettings | None = None,
 ) -> RunResult:
     """Hub, ECU and plant processes, the bench here; the ECU and plant talk only over CAN.
+
+    ``bus`` puts the nodes on a bus of the user's (any python-can interface) instead of a hub of
+    ``transport`` started here.
 
     The ECU process runs ``calibration_path`` (default: the scenario's calibration, see
     ``tools.design.store.scenario_calibration``), resolved here once so that a calibration designed on
@@ -173,23 +173,29 @@ def run_processes(
             time.sleep(0.05)
 
     bench_bus: can.BusABC | None = None
+    where = f"{transport} hub"
     started = time.perf_counter()
     with interruption.graceful():
         try:
-            # The hub gets a process of its own: it relays every frame to every node, and must not share
-            # an interpreter lock with the bench's recorder.
-            hub = NodeProcess(
-                "hub", ["hub", "--port", "0", "--transport", transport, "--announce"], folder / "hub.log"
-            )
-            children.append(hub)
-            ready = hub.wait_ready(START_TIMEOUT_S)
-            interface, channel = str(ready["interface"]), str(ready["channel"])
+            if bus is None:
+                # The hub gets a process of its own: it relays every frame to every node, and must
+                # not share an interpreter lock with the bench's recorder.
+                hub = NodeProcess(
+                    "hub", ["hub", "--port", "0", "--transport", transport, "--announce"], folder / "hub.log"
+                )
+                children.append(hub)
+                ready = hub.wait_ready(START_TIMEOUT_S)
+                bus = BusSettings(interface=str(ready["interface"]), channel=str(ready["channel"]))
+            else:
+                config = resolve_config(bus)
+                where = f"{config.get('interface')} {config.get('channel')}"
             common = [
                 "--mode",
                 mode,
                 "--period",
                 repr(scenario.control_period_s),
-                *_bus_arguments(interface, channel),
+                *node_arguments(bus),
+                "--announce",
             ]
             children.append(
                 NodeProcess(
@@ -209,7 +215,7 @@ def run_processes(
                 )
             )
             children[-1].wait_ready(START_TIMEOUT_S)
-            bench_bus = open_bus(BusSettings(interface=interface, channel=channel))
+            bench_bus = open_bus(bus)
             children.append(
                 NodeProcess(
                     "plant", ["plant", "--scenario", str(scenario_path), *common], folder / "plant.log"
@@ -236,14 +242,14 @@ def run_processes(
                 _shutdown_quietly(bench_bus)
             bench.recorder.close()
             # The survivors of a dead hub exit on their own ("lost the CAN bus"): their status.
-            hub_died = bool(children) and children[0].process.poll() is not None
+            hub_died = bool(children) and children[0].name == "hub" and children[0].process.poll() is not None
             grace_s = SELF_EXIT_GRACE_S if hub_died else 0.0
             statuses = {child.name: child.stop(grace_s) for child in reversed(children)}
     wall_time = time.perf_counter() - started
     signal_name = interruption.signal_name()
     if failure and signal_name is None:
-        # A process that died is the cause, not the bus errors it left behind; the hub, started
-        # first, takes the others with it, so the first in start order is named.
+        # A process that died is the cause, not the bus errors it left behind; the hub (if any),
+        # started first, takes the others with it, so the first in start order is named.
         dead = [child for child in children if child.died_on_its_own]
         cause = (
             f"{dead[0].name} process died with exit status {statuses[dead[0].name]}" if dead else failure[0]
@@ -253,8 +259,9 @@ def run_processes(
     bad = {name: code for name, code in statuses.items() if code != 0}
     if bad and signal_name is None:
         raise RunError(f"processes exited abnormally: {bad}; logs in {folder}")
-    ecu_stats = (children[1].stopped or {}).get("statistics", {})
-    plant_stats = (children[2].stopped or {}).get("statistics", {})
+    nodes = {child.name: child for child in children}
+    ecu_stats = (nodes["ECU"].stopped or {}).get("statistics", {})
+    plant_stats = (nodes["plant"].stopped or {}).get("statistics", {})
     result = finish(
         scenario,
         calibration,
@@ -266,7 +273,7 @@ def run_processes(
         ecu_stats,
         plant_stats,
         folder,
-        f"{transport} hub",
+        where,
         wall_time,
         figures=True,
         interrupted=signal_name,

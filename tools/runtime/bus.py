@@ -106,6 +106,33 @@ def resolve_config(settings: BusSettings) -> dict[str, object]:
     )
 
 
+def names_a_bus(settings: BusSettings) -> bool:
+    """True if the options, python-can's configuration files or its environment variables name an
+    interface: a run then puts its nodes on that bus instead of starting the embedded hub."""
+    if settings.interface is not None:
+        return True
+    try:
+        can.util.load_config(path=settings.config_file, context=settings.context)
+    except can.exceptions.CanInterfaceNotImplementedError:
+        return False
+    return True
+
+
+def node_arguments(settings: BusSettings) -> list[str]:
+    """The bus options that put a node process on the bus ``settings`` names."""
+    arguments: list[str] = []
+    for option, value in (
+        ("--interface", settings.interface),
+        ("--channel", settings.channel),
+        ("--bitrate", settings.bitrate),
+        ("--bus-config", settings.config_file),
+        ("--bus-context", settings.context),
+    ):
+        if value is not None:
+            arguments += [option, str(value)]
+    return arguments
+
+
 def open_bus(settings: BusSettings | None = None, **overrides: object) -> can.BusABC:
     """Open the bus the settings describe (``overrides`` win, e.g. ``receive_own_messages``)."""
     settings = settings or BusSettings()

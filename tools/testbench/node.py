@@ -62,6 +62,8 @@ class TestBench:
         return []
 
     def on_frame(self, frame: can.Message) -> bool:
+        if self.com.is_own(frame):
+            return False  # an interface's echo of a frame the bench sent, and logged, itself
         name = self.com.receive(frame, self.step_index)
         step = None
         if name is not None:

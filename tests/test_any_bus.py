@@ -1,0 +1,81 @@
+"""A scenario over a bus the user names: the same files, byte for byte, as over the embedded hub."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+
+import pytest
+from etv_hil.tools.runs.in_process import run_in_process
+from etv_hil.tools.runs.processes import run_processes
+from etv_hil.tools.runtime.bus import BusSettings
+
+from .conftest import STEP_SCENARIO, step_scenario
+
+EXTRA = '[[faults]]\nkind = "actuator_voltage"\nstart_s = 0.1\nvalue = 1.0\n'
+PRIVATE_MULTICAST = (
+    'ip link set lo up && ip link set lo multicast on && ip route add 239.0.0.0/8 dev lo && exec "$@"'
+)
+"""A network namespace holding nothing but loopback: multicast cannot reach the machine's network."""
+
+
+@pytest.fixture(scope="module")
+def reference_run(tmp_path_factory):
+    """The scenario in one process: lockstep files are the same on every transport."""
+    folder = tmp_path_factory.mktemp("reference")
+    run_in_process(step_scenario(duration_s=0.3, extra=EXTRA), folder, figures=False)
+    return folder
+
+
+def _same_files(first, second) -> None:
+    for name in ("signals.csv", "can.blf"):
+        assert (first / name).read_bytes() == (second / name).read_bytes(), name
+
+
+def test_a_run_over_python_can_remote_writes_the_files_of_the_embedded_hub(tmp_path, reference_run):
+    hub = subprocess.Popen(
+        [sys.executable, "-m", "etv_hil.tools", "hub", "--transport", "remote", "--port", "0", "--announce"],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        ready = json.loads(hub.stdout.readline())
+        bus = BusSettings(interface="remote", channel=ready["channel"])
+        result = run_processes(step_scenario(duration_s=0.3, extra=EXTRA), "lockstep", tmp_path, bus=bus)
+    finally:
+        hub.terminate()
+        hub.wait(timeout=10)
+    assert result.metrics["transport"] == f"remote {ready['channel']}"
+    _same_files(tmp_path, reference_run)
+
+
+def _namespaces_available() -> bool:
+    if shutil.which("unshare") is None or shutil.which("ip") is None:
+        return False
+    probe = subprocess.run(
+        ["unshare", "-n", "sh", "-c", PRIVATE_MULTICAST, "sh", "true"], capture_output=True
+    )
+    return probe.returncode == 0
+
+
+@pytest.mark.skipif(
+    not _namespaces_available(), reason="needs a private network namespace (root, unshare, ip)"
+)
+def test_a_run_over_udp_multicast_in_a_private_namespace_writes_the_files_of_the_embedded_hub(
+    tmp_path, reference_run
+):
+    (tmp_path / "step.toml").write_text(STEP_SCENARIO.format(duration=0.3, final=0.8) + EXTRA)
+    command = [sys.executable, "-m", "etv_hil.tools", "run", str(tmp_path / "step.toml")]
+    command += ["--interface", "udp_multicast", "--channel", "239.74.163.2", "--out", str(tmp_path / "run")]
+    done = subprocess.run(
+        ["unshare", "-n", "sh", "-c", PRIVATE_MULTICAST, "sh", *command],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert done.returncode == 0, done.stderr
+    metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert metrics["transport"] == "udp_multicast 239.74.163.2"
+    _same_files(tmp_path / "run", reference_run)
