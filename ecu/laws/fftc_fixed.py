@@ -734,26 +734,18 @@ class FixedPointFftcController:
 
     def step(self, inputs: ControlInputs) -> ControlOutputs:
         xh = self.estimate
-        duty_raw = self.step_raw(
-            inputs.tps1_counts,
-            inputs.tps2_counts,
-            round(inputs.motor_current_a / CURRENT_LSB_A),
-            round(inputs.target_rad / TARGET_LSB_RAD),
-            round(inputs.supply_voltage_v / SUPPLY_LSB_V),
-            inputs.target_fresh,
-            None if inputs.applied_duty_pct is None else round(inputs.applied_duty_pct / DUTY_LSB_PCT),
-        )
-        return ControlOutputs(
-            duty_pct=duty_raw * DUTY_LSB_PCT,
-            estimated_angle_rad=to_float(xh[0] + self.theta0, Z),
-            estimated_speed_rad_s=to_float(xh[1], W),
-            estimated_fault_v=to_float(self.fault, V),
-            actuator_fault_detected=self.fault_detected,
-            actuator_fault_kind=self.fault_kind,
-            estimated_additive_fault_v=to_float(self.additive, V),
-            estimated_effectiveness=to_float(self.effectiveness, MU),
-            estimated_disturbance_v=to_float(self.disturbance, V),
-            fault_residual_v=to_float(self.residual, V),
+        duty_raw = self.step_raw(*raw_inputs(inputs))
+        return control_outputs(
+            duty_raw=duty_raw,
+            angle_raw=xh[0] + self.theta0,
+            speed_raw=xh[1],
+            fault_raw=self.fault,
+            additive_raw=self.additive,
+            disturbance_raw=self.disturbance,
+            residual_raw=self.residual,
+            effectiveness_raw=self.effectiveness,
+            detected=self.fault_detected,
+            kind=self.fault_kind,
         )
 
     # --- the gains as the integers hold them -----------------------------------------------------
@@ -801,3 +793,45 @@ class FixedPointFftcController:
             q.document,
             self.calibration.supply_voltage_v,
         )
+
+
+def raw_inputs(inputs: ControlInputs) -> tuple[int, int, int, int, int, bool, int | None]:
+    """The arguments of ``step_raw``: the DBC's raw values of one period's inputs."""
+    return (
+        inputs.tps1_counts,
+        inputs.tps2_counts,
+        round(inputs.motor_current_a / CURRENT_LSB_A),
+        round(inputs.target_rad / TARGET_LSB_RAD),
+        round(inputs.supply_voltage_v / SUPPLY_LSB_V),
+        inputs.target_fresh,
+        None if inputs.applied_duty_pct is None else round(inputs.applied_duty_pct / DUTY_LSB_PCT),
+    )
+
+
+def control_outputs(
+    *,
+    duty_raw: int,
+    angle_raw: int,
+    speed_raw: int,
+    fault_raw: int,
+    additive_raw: int,
+    disturbance_raw: int,
+    residual_raw: int,
+    effectiveness_raw: int,
+    detected: bool,
+    kind: str,
+) -> ControlOutputs:
+    """One period's outputs from the integers of the law (the estimate the period started from, the
+    fault estimates it ended with), for the Python law and its generated C alike."""
+    return ControlOutputs(
+        duty_pct=duty_raw * DUTY_LSB_PCT,
+        estimated_angle_rad=to_float(angle_raw, Z),
+        estimated_speed_rad_s=to_float(speed_raw, W),
+        estimated_fault_v=to_float(fault_raw, V),
+        actuator_fault_detected=detected,
+        actuator_fault_kind=kind,
+        estimated_additive_fault_v=to_float(additive_raw, V),
+        estimated_effectiveness=to_float(effectiveness_raw, MU),
+        estimated_disturbance_v=to_float(disturbance_raw, V),
+        fault_residual_v=to_float(residual_raw, V),
+    )

@@ -1,0 +1,327 @@
+"""C sources of the fixed-point control task, from the constants of the Python fixed-point law.
+
+The algorithm is C written once (``c/etv_fftc.c``, mirroring ``ecu.laws.fftc_fixed`` function by
+function); what depends on the calibration is generated here from a ``FixedPointFftcController``
+built on it, so the C and the Python run on the very same integers: the Q formats
+(``etv_fftc_config.h``) and every constant with its format (``etv_fftc_calibration.c``). The
+variants (FFTC, PDC, the paper's observer) share the table and are chosen at reset.
+
+``STATE_FIELDS`` names the state both sides expose, in one order, for the back-to-back test.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import inspect
+from collections.abc import Callable
+from importlib import resources
+from pathlib import Path
+
+from etv_hil.dbc import position_sensor_characteristics
+from etv_hil.ecu.calibration import EcuCalibration
+from etv_hil.ecu.laws import fftc_fixed
+from etv_hil.ecu.laws.fftc_fixed import FixedPointFftcController
+from etv_hil.ecu.laws.fixed_point import INT32_MAX, INT32_MIN, Coefficient, mac
+
+FAULT_KINDS = ("None", "Additive", "Effectiveness", "Undetermined")
+"""The DBC's ActuatorFaultKind value table, the C's ``etv_fault_kind``."""
+VARIANTS = {"fftc": 0, "pdc": 1, "fftc-paper": 2}
+"""The C's ``etv_variant`` for each controller name of ``ecu.laws.CONTROLLERS``."""
+TEMPLATE_FILES = ("etv_fftc.h", "etv_fftc.c")
+HOST_FILE = "etv_fftc_host.c"
+FIRMWARE_FILES = (*TEMPLATE_FILES, "etv_fftc_config.h", "etv_fftc_calibration.c")
+"""What goes into an MCU build; ``etv_fftc_host.c`` adds the batch entry of the tests and the HIL."""
+
+Law = FixedPointFftcController
+
+# (C field, the Python law's value, what it is): the calibration table.
+TABLE: tuple[tuple[str, Callable[[Law], object], str], ...] = (
+    ("tps_closed_counts", lambda law: [closed for closed, _ in law._tps], "TPS1/2 counts when closed"),
+    ("tps_rad_per_count_half", lambda law: [k for _, k in law._tps], "0.5 / counts_per_rad of TPS1/2"),
+    ("target_lsb_rad", lambda law: law._target_lsb, "the DBC's TargetAngle step"),
+    ("supply_lsb_v", lambda law: law._supply_lsb, "the DBC's SupplyVoltage step"),
+    ("current_lsb_a", lambda law: law._current_lsb, "the DBC's MotorCurrent step"),
+    ("duty_limit", lambda law: law._duty_limit, "the duty clamp, a fraction of the supply"),
+    ("duty_steps_per_unit", lambda law: round(100 / fftc_fixed.DUTY_LSB_PCT), "raw duty of 100 %"),
+    ("theta0_rad", lambda law: law.theta0, "the model's rest angle, Q(ETV_Z)"),
+    ("target_min_rad", lambda law: law.target_min, "Q(ETV_Z), relative to theta0"),
+    ("target_max_rad", lambda law: law.target_max, "Q(ETV_Z), relative to theta0"),
+    ("travel_low_rad", lambda law: law.low, "Q(ETV_Z), relative to theta0"),
+    ("travel_high_rad", lambda law: law.high, "Q(ETV_Z), relative to theta0"),
+    ("stop_zone_rad", lambda law: law.stop_zone, "Q(ETV_Z)"),
+    ("detect_on_v", lambda law: law.detector.on, "Q(ETV_V)"),
+    ("detect_off_v", lambda law: law.detector.off, "Q(ETV_V)"),
+    ("detect_on_periods", lambda law: law.detector.on_steps, "periods"),
+    ("detect_off_periods", lambda law: law.detector.off_steps, "periods"),
+    ("current_now", lambda law: law._current_now, "R / (1 - a) per current count"),
+    ("current_before", lambda law: law._current_before, "-R a / (1 - a) per current count"),
+    ("back_emf_v_s_per_rad", lambda law: law._back_emf, "Kv"),
+    ("speed_share", lambda law: law._speed_share, "where in the period the back-EMF speed is taken"),
+    ("residual_weight", lambda law: law._residual_weight, "the residual's low-pass weight"),
+    ("conductance_s", lambda law: law._conductance, "1 / R"),
+    ("current_average", lambda law: law._current_average, "(1 - a) L / (R Ts)"),
+    ("coulomb_v", lambda law: law._coulomb, "Coulomb friction as a voltage, Q(ETV_V)"),
+    ("input_gain", lambda law: law._input_gain, "the model's input gain"),
+    ("inverse_gain", lambda law: law._inverse_gain, "1 / input gain"),
+    ("braking_share", lambda law: law._braking_share, "share of the braking voltage the slew plans with"),
+    ("delay_s", lambda law: law._delay, "L / R + the braking delay"),
+    ("velocity_gain", lambda law: law._velocity_gain, "the slew's velocity loop"),
+    ("friction_rad_s2", lambda law: law._friction, "the model's friction, Q(ETV_ACC)"),
+    ("overdrive_v", lambda law: law._overdrive, "Q(ETV_V)"),
+    ("x_inverse", lambda law: law._x_inverse, "X^-1 of the handover ellipsoid: [0][0], [0][1], [1][1]"),
+    ("handover_level", lambda law: law._handover, "Q(ETV_MU)"),
+    ("hold_deadband_rad", lambda law: law._deadband, "Q(ETV_Z)"),
+    ("rest_speed_rad_s", lambda law: law._rest_speed, "Q(ETV_W)"),
+    ("breakaway_ramp_v", lambda law: law._ramp, "per period, Q(ETV_V)"),
+    ("push_limit_v", lambda law: law._push_limit, "Q(ETV_V)"),
+    ("breakaway_debounce_periods", lambda law: law._breakaway_debounce, "periods"),
+    ("fit_settle_periods", lambda law: law._fit_settle, "periods"),
+    ("excitation_v2", lambda law: law._excitation, "Q(ETV_M2)"),
+    ("effectiveness_threshold", lambda law: law._threshold, "Q(ETV_MU)"),
+    ("min_effectiveness", lambda law: law._min_effectiveness, "Q(ETV_MU)"),
+    ("explained_share", lambda law: law._explained, "corr^2 that makes a loss of effectiveness"),
+    ("unexplained_share", lambda law: law._unexplained, "corr^2 below which the fault is additive"),
+    ("fit_weight", lambda law: law.fit.weight, "Ts / window of the running means"),
+    ("per_period_hz", lambda law: law.target.per_period, "1 / Ts"),
+    ("period_s", lambda law: law.target.period, "Ts"),
+    ("step_speed_rad_s", lambda law: law.target.step_speed, "a faster target is a step, Q(ETV_W)"),
+    ("prediction_periods", lambda law: law.target.max_steps, "periods the target is extrapolated"),
+    ("contact_width_rad", lambda law: law._contact_width, "Q(ETV_Z)"),
+    ("contact_half_width_rad", lambda law: law._contact_half_width, "Q(ETV_Z)"),
+    ("small_travel_rad", lambda law: law._small_travel, "Q(ETV_Z)"),
+    ("contact_curvature", lambda law: law._contact_curvature, "1 / (2 w)"),
+    ("preload_v", lambda law: law._preload_v, "the preload as a voltage"),
+    ("upper_weight_angle", lambda law: law.upper_weight_angle, "partition of eq. 17, |z1| to mu"),
+    ("upper_weight_speed", lambda law: law.upper_weight_speed, "partition of eq. 18, |z2| to mu"),
+    ("holding_voltage", lambda law: law.holding_voltage, "voltage that holds the plate at z"),
+    ("smoothed_preload", lambda law: law.smoothed_preload, "the T-S model's smooth preload share"),
+    ("motion_voltage", lambda law: law.motion_voltage, "voltage to move at a speed"),
+    ("a", lambda law: law.a, "Ad_i of the reduced model (eq. 25)"),
+    ("b", lambda law: law.b, "Bd_i"),
+    ("f", lambda law: law.f, "controller gains F_i"),
+    ("g", lambda law: law.g, "tracking gains G_i"),
+    ("k", lambda law: law.k, "the paper observer's state gains (eq. 30)"),
+    ("l", lambda law: law.l, "the paper observer's fault gain (eq. 30)"),
+    ("ma", lambda law: law.ma, "cascade observer: mechanical A_i"),
+    ("mb", lambda law: law.mb, "mechanical B_i"),
+    ("ml", lambda law: law.ml, "mechanical gains"),
+    ("ea", lambda law: law.ea, "electrical A"),
+    ("eb", lambda law: law.eb, "electrical B"),
+    ("el", lambda law: law.el, "electrical gains"),
+)
+
+
+def _previous(law: Law, index: int) -> int:
+    return law._previous[index] if law._previous is not None else 0
+
+
+# (C expression on the state, the Python law's value): the state, in the order both expose it.
+STATE_FIELDS: tuple[tuple[str, Callable[[Law], int]], ...] = (
+    ("compensate", lambda law: int(law.compensate_faults)),
+    ("paper_observer", lambda law: int(law.observer == "paper")),
+    ("reference[0]", lambda law: law.reference[0]),
+    ("reference[1]", lambda law: law.reference[1]),
+    ("estimate[0]", lambda law: law.estimate[0]),
+    ("estimate[1]", lambda law: law.estimate[1]),
+    ("fault", lambda law: law.fault),
+    ("additive", lambda law: law.additive),
+    ("disturbance", lambda law: law.disturbance),
+    ("current", lambda law: law.current),
+    ("compensation", lambda law: law.compensation),
+    ("effectiveness", lambda law: law.effectiveness),
+    ("fault_kind", lambda law: FAULT_KINDS.index(law.fault_kind)),
+    ("residual", lambda law: law.residual),
+    ("detected", lambda law: int(law.detector.detected)),
+    ("detector_count", lambda law: law.detector._count),
+    ("stuck_periods", lambda law: law._stuck_periods),
+    ("breaking_away", lambda law: int(law._breaking_away)),
+    ("since_detection", lambda law: law._since_detection),
+    ("has_previous", lambda law: int(law._previous is not None)),
+    ("previous_current", lambda law: _previous(law, 0)),
+    ("previous_voltage", lambda law: _previous(law, 1)),
+    ("previous_speed", lambda law: _previous(law, 2)),
+    ("has_setpoint", lambda law: int(law.target.setpoint is not None)),
+    ("setpoint", lambda law: law.target.setpoint or 0),
+    ("target_speed", lambda law: law.target.speed),
+    ("target_acceleration", lambda law: law.target.acceleration),
+    ("since_frame", lambda law: law.target.since),
+    ("last_rate", lambda law: law.target._last_rate),
+    ("fit_started", lambda law: int(law.fit.started)),
+    ("mean_u", lambda law: law.fit.mean_u),
+    ("mean_f", lambda law: law.fit.mean_f),
+    ("mean_uu", lambda law: law.fit.mean_uu),
+    ("mean_uf", lambda law: law.fit.mean_uf),
+    ("mean_ff", lambda law: law.fit.mean_ff),
+)
+OUTPUT_FIELDS = (
+    "duty_raw",
+    "estimated_angle_rad",
+    "estimated_speed_rad_s",
+    "fault_v",
+    "additive_v",
+    "disturbance_v",
+    "residual_v",
+    "effectiveness",
+    "fault_detected",
+    "fault_kind",
+)
+INPUT_FIELDS = (
+    "tps1_counts",
+    "tps2_counts",
+    "current_raw",
+    "target_raw",
+    "supply_raw",
+    "target_fresh",
+    "has_applied_duty",
+    "applied_duty_raw",
+)
+
+
+class FirmwareRangeError(ValueError):
+    """The calibration leaves a range the C's 64-bit intermediates were checked for."""
+
+
+def reference_law(calibration: EcuCalibration, controller: str = "fftc") -> Law:
+    """The Python fixed-point law the C is generated from and checked against."""
+    tps1, tps2 = position_sensor_characteristics()
+    return FixedPointFftcController(
+        calibration,
+        tps1,
+        tps2,
+        compensate_faults=controller != "pdc",
+        observer="paper" if controller == "fftc-paper" else "cascade",
+    )
+
+
+def _int(value: int) -> str:
+    if not INT32_MIN <= value <= INT32_MAX:
+        raise FirmwareRangeError(f"constant {value} does not fit 32 bits")
+    # -2147483648 is not a C int literal (2147483648 is a long): write it as a difference
+    return "(-2147483647 - 1)" if value == INT32_MIN else str(value)
+
+
+def _q(c: Coefficient) -> str:
+    return f"{{{_int(c.raw)}, {c.frac}}}"
+
+
+def _array(values: list[str], per_line: int = 8) -> str:
+    rows = [", ".join(values[i : i + per_line]) for i in range(0, len(values), per_line)]
+    return "{\n    " + ",\n    ".join(rows) + "\n}"
+
+
+def _value(name: str, value: object, arrays: list[str]) -> str:
+    """The initializer of one table field; curves add their arrays to ``arrays``."""
+    if isinstance(value, bool):
+        raise TypeError(name)
+    if isinstance(value, int):
+        return _int(value)
+    if isinstance(value, Coefficient):
+        return _q(value)
+    if isinstance(value, fftc_fixed.Curve):
+        n = len(value.axis)
+        arrays.append(f"static const int32_t {name}_axis[{n}] = {_array([_int(x) for x in value.axis])};")
+        arrays.append(f"static const int32_t {name}_values[{n}] = {_array([_int(v) for v in value.values])};")
+        widths = [_q(w) for w in value.inverse_widths]
+        arrays.append(f"static const etv_q {name}_inverse_widths[{n - 1}] = {_array(widths, 4)};")
+        return (
+            f"{{{name}_axis, {name}_values, {name}_inverse_widths, {n}, {value.in_frac}, {value.out_frac}}}"
+        )
+    if isinstance(value, list | tuple) and value and isinstance(value[0], fftc_fixed._RuleEntry):
+        return "{" + ", ".join(f"{{{{{', '.join(map(_int, e.raws))}}}, {e.frac}}}" for e in value) + "}"
+    if isinstance(value, list | tuple):
+        return "{" + ", ".join(_value(name, v, arrays) for v in value) + "}"
+    raise TypeError(f"{name}: no C form for {type(value).__name__}")
+
+
+def _check_ranges(law: Law) -> None:
+    """The bounds the C's 64-bit intermediates rely on (etv_fftc.c says where)."""
+    span = max(abs(law.target_max - law.low), abs(law.high - law.target_min), abs(law.high - law.low))
+    if span >= 1 << 29:
+        raise FirmwareRangeError("the travel exceeds 32 rad: the slew's radicand would leave 64 bits")
+    if law._friction <= 0 or law._delay.raw <= 0:
+        raise FirmwareRangeError("the slew needs a positive friction and delay")
+    if len(law.a[0].raws) != 4:
+        raise FirmwareRangeError("the C is written for the four rules of eq. 26")
+
+
+def config_header(law: Law) -> str:
+    mac_frac = inspect.signature(mac).parameters["accumulator_frac"].default
+    formats = {
+        "ETV_Z": (fftc_fixed.Z, "angles (rad)"),
+        "ETV_W": (fftc_fixed.W, "speeds (rad/s)"),
+        "ETV_ACC": (fftc_fixed.ACC, "accelerations (rad/s^2)"),
+        "ETV_V": (fftc_fixed.V, "voltages and faults (V)"),
+        "ETV_I": (fftc_fixed.I, "currents (A)"),
+        "ETV_MU": (fftc_fixed.MU, "memberships, effectiveness, shares"),
+        "ETV_M2": (fftc_fixed.M2, "fit moments (V^2)"),
+        "ETV_MAC_FRAC": (mac_frac, "the 64-bit accumulator of a multiply-accumulate"),
+        "ETV_FFTC_RULES": (len(law.a[0].raws), "fuzzy rules (eq. 26)"),
+    }
+    lines = [
+        "/* Q formats of etv_hil.ecu.laws.fftc_fixed: a signal in Q(n) is the integer value * 2^n. */",
+        "/* Generated by etv-hil firmware; do not edit. */",
+        "#ifndef ETV_FFTC_CONFIG_H",
+        "#define ETV_FFTC_CONFIG_H",
+        "",
+        *(f"#define {name} {value} /* {what} */" for name, (value, what) in formats.items()),
+        "",
+        "#endif",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def calibration_source(law: Law, calibration_name: str) -> str:
+    _check_ranges(law)
+    arrays: list[str] = []
+    fields = [f"    .{name} = {_value(name, get(law), arrays)}, /* {what} */" for name, get, what in TABLE]
+    return "\n".join(
+        [
+            f"/* The calibration {calibration_name} as etv_hil.ecu.laws.fftc_fixed quantises it. */",
+            "/* Generated by etv-hil firmware; do not edit. Each etv_q is {raw, frac}: raw * 2^-frac. */",
+            '#include "etv_fftc.h"',
+            "",
+            *arrays,
+            "",
+            "const etv_fftc_calibration etv_fftc_calibration_table = {",
+            *fields,
+            "};",
+            "",
+        ]
+    )
+
+
+def host_source() -> str:
+    """The batch entry and the state vector the tests and the virtual ECU call through ctypes."""
+    state = "\n".join(f"    out[{i}] = s->{expr};" for i, (expr, _) in enumerate(STATE_FIELDS))
+    outputs = "\n".join(f"        o[{i}] = out.{name};" for i, name in enumerate(OUTPUT_FIELDS))
+    inputs = "\n".join(f"        in.{name} = v[{i}];" for i, name in enumerate(INPUT_FIELDS))
+    template = resources.files("etv_hil.ecu.firmware").joinpath("c", HOST_FILE).read_text()
+    return (
+        template.replace("@STATE_FIELDS@", str(len(STATE_FIELDS)))
+        .replace("@OUTPUT_FIELDS@", str(len(OUTPUT_FIELDS)))
+        .replace("@INPUT_FIELDS@", str(len(INPUT_FIELDS)))
+        .replace("@STATE@", state)
+        .replace("@OUTPUTS@", outputs)
+        .replace("@INPUTS@", inputs)
+    )
+
+
+def firmware_sources(calibration: EcuCalibration) -> dict[str, str]:
+    """File name to text of the control task for ``calibration`` (the firmware's files and the host
+    entry)."""
+    law = reference_law(calibration)
+    name = f"{Path(calibration.source).name} (sha256 {calibration.sha256}, for {calibration.designed_for})"
+    template = resources.files("etv_hil.ecu.firmware").joinpath("c")
+    sources = {file: template.joinpath(file).read_text() for file in TEMPLATE_FILES}
+    sources["etv_fftc_config.h"] = config_header(law)
+    sources["etv_fftc_calibration.c"] = calibration_source(law, name)
+    sources[HOST_FILE] = host_source()
+    return sources
+
+
+def sources_hash(sources: dict[str, str]) -> str:
+    digest = hashlib.sha256()
+    for name in sorted(sources):
+        digest.update(name.encode() + b"\0" + sources[name].encode() + b"\0")
+    return digest.hexdigest()

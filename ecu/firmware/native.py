@@ -1,0 +1,221 @@
+"""The generated C control task, compiled once per source into the user cache and run through ctypes.
+
+``NativeFftcController`` is a drop-in for ``FixedPointFftcController`` (``--arith c``): the same
+raw inputs go in (``fftc_fixed.raw_inputs``), the C's integers come out and become the same
+``ControlOutputs`` (``fftc_fixed.control_outputs``). The library is keyed by a hash of its sources
+and flags, so a new calibration or a changed template builds anew and nothing stale is loaded.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import shlex
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+import numpy as np
+from etv_hil.ecu.calibration import EcuCalibration
+from etv_hil.ecu.firmware.generate import (
+    FAULT_KINDS,
+    INPUT_FIELDS,
+    OUTPUT_FIELDS,
+    STATE_FIELDS,
+    VARIANTS,
+    firmware_sources,
+    reference_law,
+    sources_hash,
+)
+from etv_hil.ecu.laws import fftc_fixed
+from etv_hil.ecu.laws.fixed_point import to_fixed
+from etv_hil.ecu.laws.interface import ControlInputs, ControlOutputs
+
+STRICT_FLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic")
+LIBRARY_FLAGS = (*STRICT_FLAGS, "-O2", "-fPIC", "-shared")
+COMPILERS = ("cc", "gcc", "clang")
+
+
+class CompilerMissingError(RuntimeError):
+    """No C compiler to build the control task with."""
+
+
+class FirmwareBuildError(RuntimeError):
+    """The compiler rejected the generated sources."""
+
+
+def c_compiler() -> str:
+    """``$CC``, else the first of cc, gcc, clang on the PATH."""
+    configured = os.environ.get("CC")
+    if configured:
+        if shutil.which(shlex.split(configured)[0]) is None:
+            raise CompilerMissingError(f"--arith c: the C compiler $CC={configured!r} is not found")
+        return configured
+    for name in COMPILERS:
+        if shutil.which(name):
+            return name
+    raise CompilerMissingError("--arith c needs a C compiler (cc, gcc or clang on the PATH, or $CC)")
+
+
+def cache_dir() -> Path:
+    try:
+        from platformdirs import user_cache_dir
+    except ImportError:  # platformdirs is a dependency; a stripped install still gets a cache
+        return Path.home() / ".cache" / "etv-hil" / "firmware"
+    return Path(user_cache_dir("etv-hil")) / "firmware"
+
+
+def write_sources(sources: dict[str, str], folder: Path) -> None:
+    folder.mkdir(parents=True, exist_ok=True)
+    for name, text in sources.items():
+        (folder / name).write_text(text)
+
+
+def compile_library(
+    sources: dict[str, str], folder: Path, compiler: str, extra_flags: tuple[str, ...] = ()
+) -> Path:
+    """Build the shared library of ``sources`` in ``folder`` (written there first)."""
+    write_sources(sources, folder)
+    library = folder / "libetv_fftc.so"
+    # compile beside and rename: a second process never loads a half-written library
+    with tempfile.NamedTemporaryFile(dir=folder, suffix=".so", delete=False) as partial:
+        partial_path = Path(partial.name)
+    units = [str(folder / name) for name in sources if name.endswith(".c")]
+    command = [*shlex.split(compiler), *LIBRARY_FLAGS, *extra_flags, "-o", str(partial_path), *units]
+    result = subprocess.run(command, capture_output=True, text=True, check=False)
+    if result.returncode != 0:
+        partial_path.unlink(missing_ok=True)
+        first = (result.stderr.strip().splitlines() or ["no output"])[0]
+        raise FirmwareBuildError(f"--arith c: {compiler} failed on the generated control task: {first}")
+    os.replace(partial_path, library)
+    return library
+
+
+def library_for(calibration: EcuCalibration) -> Path:
+    """The compiled control task for ``calibration``, built at first use."""
+    sources = firmware_sources(calibration)
+    compiler = c_compiler()
+    key = sources_hash({**sources, "flags": " ".join((compiler, *LIBRARY_FLAGS))})[:16]
+    folder = cache_dir() / key
+    library = folder / "libetv_fftc.so"
+    if library.exists():
+        return library
+    return compile_library(sources, folder, compiler)
+
+
+class _Library:
+    """The ctypes view of one loaded library."""
+
+    def __init__(self, path: Path) -> None:
+        lib = ctypes.CDLL(str(path))
+        self.state_size = lib.etv_fftc_state_size
+        self.state_size.restype = ctypes.c_size_t
+        if lib.etv_fftc_state_fields() != len(STATE_FIELDS):
+            raise FirmwareBuildError(f"{path}: the library's state does not match this etv-hil")
+        self.reset = lib.etv_fftc_reset
+        self.reset.argtypes = (ctypes.c_void_p, ctypes.c_int, ctypes.c_int32)
+        self.reset.restype = None
+        self.run = lib.etv_fftc_run
+        self.run.argtypes = (
+            ctypes.c_void_p,
+            ctypes.c_void_p,
+            ctypes.c_size_t,
+            ctypes.c_void_p,
+            ctypes.c_void_p,
+        )
+        self.run.restype = None
+        self.state_vector = lib.etv_fftc_state_vector
+        self.state_vector.argtypes = (ctypes.c_void_p, ctypes.c_void_p)
+        self.state_vector.restype = None
+
+
+_LOADED: dict[Path, _Library] = {}
+
+
+def load(path: Path) -> _Library:
+    if path not in _LOADED:
+        _LOADED[path] = _Library(path)
+    return _LOADED[path]
+
+
+class NativeFftcController:
+    """The generated C task behind the control-task interface (``ecu.laws.interface``)."""
+
+    def __init__(
+        self, calibration: EcuCalibration, controller: str = "fftc", library: Path | None = None
+    ) -> None:
+        law = reference_law(calibration, controller)
+        self.controller_type = law.controller_type
+        self.period_s = calibration.period_s
+        self._variant = VARIANTS[controller]
+        self._lib = load(library or library_for(calibration))
+        self._state = ctypes.create_string_buffer(self._lib.state_size())
+        self._inputs = np.zeros(len(INPUT_FIELDS), dtype=np.int32)
+        self._outputs = np.zeros(len(OUTPUT_FIELDS), dtype=np.int64)
+        self._inputs_pointer = self._inputs.ctypes.data
+        self._outputs_pointer = self._outputs.ctypes.data
+        self.reset(calibration.fftc.model.theta0_rad)
+
+    def reset(self, angle_rad: float) -> None:
+        self._lib.reset(self._state, self._variant, to_fixed(angle_rad, fftc_fixed.Z))
+
+    def run(self, inputs: np.ndarray, with_states: bool = False) -> tuple[np.ndarray, np.ndarray | None]:
+        """``len(inputs)`` periods in one call: rows of ``INPUT_FIELDS`` in, rows of
+        ``OUTPUT_FIELDS`` (and of ``STATE_FIELDS`` after each period) out."""
+        rows = np.ascontiguousarray(inputs, dtype=np.int32).reshape(-1, len(INPUT_FIELDS))
+        outputs = np.zeros((len(rows), len(OUTPUT_FIELDS)), dtype=np.int64)
+        states = np.zeros((len(rows), len(STATE_FIELDS)), dtype=np.int64) if with_states else None
+        self._lib.run(
+            self._state,
+            rows.ctypes.data,
+            len(rows),
+            outputs.ctypes.data,
+            None if states is None else states.ctypes.data,
+        )
+        return outputs, states
+
+    def state(self) -> np.ndarray:
+        vector = np.zeros(len(STATE_FIELDS), dtype=np.int64)
+        self._lib.state_vector(self._state, vector.ctypes.data)
+        return vector
+
+    def step(self, inputs: ControlInputs) -> ControlOutputs:
+        self._inputs[:] = input_row(*fftc_fixed.raw_inputs(inputs))
+        self._lib.run(self._state, self._inputs_pointer, 1, self._outputs_pointer, None)
+        o = self._outputs.tolist()
+        return fftc_fixed.control_outputs(
+            duty_raw=o[0],
+            angle_raw=o[1],
+            speed_raw=o[2],
+            fault_raw=o[3],
+            additive_raw=o[4],
+            disturbance_raw=o[5],
+            residual_raw=o[6],
+            effectiveness_raw=o[7],
+            detected=bool(o[8]),
+            kind=FAULT_KINDS[o[9]],
+        )
+
+
+def input_row(
+    tps1_counts: int,
+    tps2_counts: int,
+    current_raw: int,
+    target_raw: int,
+    supply_raw: int,
+    target_fresh: bool,
+    applied_duty_raw: int | None,
+) -> tuple[int, ...]:
+    """One period's inputs in the order of ``INPUT_FIELDS``."""
+    replay = applied_duty_raw is not None
+    return (
+        tps1_counts,
+        tps2_counts,
+        current_raw,
+        target_raw,
+        supply_raw,
+        int(target_fresh),
+        int(replay),
+        applied_duty_raw if replay else 0,
+    )
