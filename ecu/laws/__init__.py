@@ -21,8 +21,9 @@ from etv_hil.ecu.laws.fftc_fixed import FixedPointFftcController
 from etv_hil.ecu.laws.interface import ControlLaw
 from etv_hil.ecu.laws.pid import PidController
 
-ARITHMETIC = ("fixed", "float")
-"""FFTC and PDC run in fixed point (the ECU default) or as the float reference; the PID is float."""
+ARITHMETIC = ("fixed", "float", "c")
+"""FFTC and PDC run in fixed point (the ECU default), as the float reference, or as the C generated
+from the fixed-point law (``ecu.firmware``, compiled at first use); the PID is float."""
 
 
 def _fftc_law(
@@ -30,6 +31,12 @@ def _fftc_law(
 ) -> ControlLaw:
     if arith == "float":
         return FftcController(calibration, compensate, observer)
+    if arith == "c":
+        # imported here: ecu.firmware builds on this package's laws
+        from etv_hil.ecu.firmware.native import NativeFftcController
+
+        controller = "pdc" if not compensate else "fftc-paper" if observer == "paper" else "fftc"
+        return NativeFftcController(calibration, controller)
     tps1, tps2 = position_sensor_characteristics()
     return FixedPointFftcController(calibration, tps1, tps2, compensate, observer)
 

@@ -14,8 +14,9 @@ from collections.abc import Sequence
 
 from etv_hil.dbc import ContractError
 from etv_hil.ecu.calibration import CalibrationError
+from etv_hil.ecu.firmware.native import CompilerMissingError, FirmwareBuildError
 from etv_hil.plant_emulator.profiles import ProfileError
-from etv_hil.tools.cli import bench, compare, demo, design, ecu, hub, plant, run, soak
+from etv_hil.tools.cli import bench, compare, demo, design, ecu, firmware, hub, plant, run, soak
 from etv_hil.tools.cli.common import EXIT_FAILURE, EXIT_USAGE, Parser, UsageError
 from etv_hil.tools.design.store import CalibrationDesignError
 from etv_hil.tools.runs.folder import RunError
@@ -23,8 +24,16 @@ from etv_hil.tools.runtime.bus import BusOpenError, BusSettingsError
 from etv_hil.tools.runtime.interruption import RunInterruptedError, handling_signals
 from etv_hil.tools.testbench.scenario import ScenarioError
 
-SUBCOMMANDS = (demo, run, compare, ecu, plant, hub, design, soak, bench)
-BAD_INPUT = (ScenarioError, ProfileError, ContractError, CalibrationError, UsageError, BusSettingsError)
+SUBCOMMANDS = (demo, run, compare, ecu, plant, hub, design, firmware, soak, bench)
+BAD_INPUT = (
+    ScenarioError,
+    ProfileError,
+    ContractError,
+    CalibrationError,
+    UsageError,
+    BusSettingsError,
+    CompilerMissingError,
+)
 """What a user's file or option can be wrong with: one line, exit status 2."""
 
 
@@ -50,7 +59,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except BAD_INPUT as exc:
         print(f"etv-hil: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    except (BusOpenError, RunError, CalibrationDesignError) as exc:
+    except (BusOpenError, RunError, CalibrationDesignError, FirmwareBuildError) as exc:
         print(f"etv-hil: error: {exc}", file=sys.stderr)
         return EXIT_FAILURE
 

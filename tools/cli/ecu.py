@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import math
 
-from etv_hil.ecu.calibration import load_calibration
+from etv_hil.ecu.calibration import EcuCalibration, load_calibration
 from etv_hil.ecu.laws import ARITHMETIC, CONTROLLERS
 from etv_hil.plant_emulator.profiles import DEFAULT_PROFILE, PROFILES
 from etv_hil.tools.cli.common import UsageError, control_period, log
@@ -23,24 +23,45 @@ def add_node_options(command: argparse.ArgumentParser, default_mode: str) -> Non
     add_bus_arguments(command)
 
 
+def add_calibration_options(command: argparse.ArgumentParser) -> None:
+    """--profile and --period of a shipped (or designed once) calibration, or --calibration FILE."""
+    command.add_argument(
+        "--profile",
+        choices=tuple(PROFILES),
+        default=DEFAULT_PROFILE,
+        help="run the nominal calibration of this throttle (shipped, or designed once into the cache)",
+    )
+    command.add_argument(
+        "--period",
+        type=control_period,
+        help=f"control period in s (default {DEFAULT_PERIOD_S:g}, or the file's)",
+    )
+    command.add_argument(
+        "--calibration", help="calibration file to run instead (from `etv-hil design --out`)"
+    )
+
+
+def calibration_from_args(args: argparse.Namespace) -> EcuCalibration:
+    """The calibration the options of ``add_calibration_options`` name."""
+    if args.calibration:
+        calibration = load_calibration(args.calibration)
+        if args.period is not None and not math.isclose(args.period, calibration.period_s, rel_tol=1e-9):
+            raise UsageError(
+                f"--period {args.period:g}: the calibration {args.calibration} "
+                f"is for {calibration.period_s:g} s"
+            )
+        return calibration
+    period = DEFAULT_PERIOD_S if args.period is None else args.period
+    return load_calibration(calibration_for(args.profile, period, log))
+
+
 def register(commands: argparse._SubParsersAction) -> None:
     ecu = commands.add_parser("ecu", help="run the virtual ECU alone on a bus until SIGINT/SIGTERM")
     ecu.add_argument("--controller", choices=tuple(CONTROLLERS), default="pid")
     ecu.add_argument(
         "--arith", choices=ARITHMETIC, default="fixed", help="FFTC/PDC arithmetic (default fixed)"
     )
-    ecu.add_argument(
-        "--profile",
-        choices=tuple(PROFILES),
-        default=DEFAULT_PROFILE,
-        help="run the nominal calibration of this throttle (shipped, or designed once into the cache)",
-    )
-    ecu.add_argument(
-        "--period",
-        type=control_period,
-        help=f"control period in s (default {DEFAULT_PERIOD_S:g}, or the file's)",
-    )
-    ecu.add_argument("--calibration", help="calibration file to run instead (from `etv-hil design --out`)")
+    add_calibration_options(ecu)
     ecu.add_argument(
         "--lock-to-sensor",
         action="store_true",
@@ -57,16 +78,7 @@ def register(commands: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     bus = settings_from_args(args)
-    if args.calibration:
-        calibration = load_calibration(args.calibration)
-        if args.period is not None and not math.isclose(args.period, calibration.period_s, rel_tol=1e-9):
-            raise UsageError(
-                f"--period {args.period:g}: the calibration {args.calibration} "
-                f"is for {calibration.period_s:g} s"
-            )
-    else:
-        period = DEFAULT_PERIOD_S if args.period is None else args.period
-        calibration = load_calibration(calibration_for(args.profile, period, log))
+    calibration = calibration_from_args(args)
     # The setpoint barrier belongs to lockstep; in real time the latest setpoint is used.
     barrier = args.mode == "lockstep" and not args.no_setpoint_barrier
     node = build_ecu(calibration, args.controller, args.arith, wait_for_setpoint=barrier)

@@ -1,0 +1,28 @@
+"""``etv-hil firmware``: the fixed-point control task as C99 sources to build into an ECU."""
+
+from __future__ import annotations
+
+import argparse
+
+from etv_hil.tools.cli.common import output_folder
+from etv_hil.tools.cli.ecu import add_calibration_options, calibration_from_args
+
+
+def register(commands: argparse._SubParsersAction) -> None:
+    firmware = commands.add_parser(
+        "firmware", help="write the fixed-point FFTC control task as C99 sources (and how to build them)"
+    )
+    firmware.add_argument("--out", required=True, help="folder to write the sources and README.md into")
+    add_calibration_options(firmware)
+    firmware.set_defaults(handler=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from etv_hil.ecu.firmware.generate import write_firmware
+
+    out = output_folder(args.out, "--out")
+    assert out is not None
+    calibration = calibration_from_args(args)
+    files = write_firmware(calibration, out)
+    print(f"etv-hil firmware: {len(files)} files in {out} for {calibration.source} (see {out}/README.md)")
+    return 0
