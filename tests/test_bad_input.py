@@ -45,6 +45,8 @@ class Case:
     says: str
     """A fragment the one line must contain (the file, key or option at fault)."""
     files: dict[str, str | bytes] = field(default_factory=dict)
+    env: dict[str, str] = field(default_factory=dict)
+    """Environment variables of the case (a missing C compiler)."""
 
 
 def run_case(*argv: str, says: str, **files: str | bytes) -> Case:
@@ -334,6 +336,19 @@ CASES = {
     "soak seed negative": run_case("soak", "--seed", "-1", says="--seed"),
     "bench out is a file": run_case("bench", "--out", "{d}/f", says="--out", f="x"),
     "bench json in a missing directory": run_case("bench", "--json", "{d}/no/b.json", says="--json"),
+    "firmware out missing": run_case("firmware", says="--out"),
+    "firmware out is a file": run_case("firmware", "--out", "{d}/f", says="--out", f="x"),
+    "firmware calibration missing": run_case(
+        "firmware", "--out", "{d}/fw", "--calibration", "{d}/nope.json", says="nope.json"
+    ),
+    "firmware period not the calibration's": run_case(
+        "firmware", "--out", "{d}/fw", "--calibration", "@default", "--period", "0.002", says="--period"
+    ),
+    "run arith c without a compiler": Case(
+        ("run", "{d}/s.toml", "--in-process", "--arith", "c"), "--arith", {"s.toml": BASE}, {"CC": "/no/cc"}
+    ),
+    "ecu arith c without a compiler": Case(("ecu", "--arith", "c"), "--arith", {}, {"CC": "/no/cc"}),
+    "ecu arith unknown": run_case("ecu", "--arith", "double", says="--arith"),
     "no command": run_case(says="COMMAND"),
     "unknown command": run_case("fly", says="fly"),
 }
@@ -354,6 +369,7 @@ RUNNERS = (
     "etv_hil.tools.checks.soak.flood_deadlines",
     "etv_hil.tools.checks.benchmark.run_benchmark",
     "etv_hil.tools.design.synthesis.design_fftc",
+    "etv_hil.ecu.firmware.generate.write_firmware",
 )
 
 
@@ -376,6 +392,8 @@ def test_bad_input_gets_one_line_naming_it_and_exit_status_2(name, tmp_path, mon
         path.write_bytes(content if isinstance(content, bytes) else content.encode())
     for runner in RUNNERS:
         monkeypatch.setattr(runner, _trap(runner))
+    for variable, value in case.env.items():
+        monkeypatch.setenv(variable, value)
     argv = [
         part.replace("{d}", str(tmp_path)).replace("@default", str(default_calibration_path()))
         for part in case.argv

@@ -55,7 +55,7 @@ def c_compiler() -> str:
     for name in COMPILERS:
         if shutil.which(name):
             return name
-    raise CompilerMissingError("--arith c needs a C compiler (cc, gcc or clang on the PATH, or $CC)")
+    raise CompilerMissingError("--arith c: no C compiler found (cc, gcc or clang on the PATH, or $CC)")
 
 
 def cache_dir() -> Path:

@@ -132,13 +132,32 @@ def port(text: str) -> int:
     return value
 
 
+ARITHMETIC_METAVAR = "{" + ",".join(ARITHMETIC) + "}"
+
+
+def arithmetic(text: str) -> str:
+    """An ``--arith`` value; ``c`` needs a C compiler, checked here before anything runs."""
+    if text not in ARITHMETIC:
+        raise argparse.ArgumentTypeError(f"invalid choice: {text!r} (choose from {', '.join(ARITHMETIC)})")
+    if text == "c":
+        from etv_hil.ecu.firmware.native import CompilerMissingError, c_compiler
+
+        try:
+            c_compiler()
+        except CompilerMissingError as exc:
+            raise argparse.ArgumentTypeError(str(exc).removeprefix("--arith c: ")) from None
+    return text
+
+
 def add_run_options(command: argparse.ArgumentParser) -> None:
     """The options of the commands that run a scenario (``run``, ``demo``)."""
     command.add_argument("--mode", choices=MODES, default="lockstep", help="lockstep (default) or realtime")
     command.add_argument(
         "--controller", choices=tuple(CONTROLLERS), help="override the scenario's controller"
     )
-    command.add_argument("--arith", choices=ARITHMETIC, help="override the scenario's FFTC arithmetic")
+    command.add_argument(
+        "--arith", type=arithmetic, metavar=ARITHMETIC_METAVAR, help="override the scenario's FFTC arithmetic"
+    )
     command.add_argument(
         "--calibration", help="ECU calibration file to run (default: the scenario's [ecu], else the plant's)"
     )

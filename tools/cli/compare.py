@@ -6,8 +6,8 @@ import argparse
 from datetime import datetime
 from pathlib import Path
 
-from etv_hil.ecu.laws import ARITHMETIC, CONTROLLERS
-from etv_hil.tools.cli.common import UsageError, log, output_folder
+from etv_hil.ecu.laws import CONTROLLERS
+from etv_hil.tools.cli.common import ARITHMETIC_METAVAR, UsageError, arithmetic, log, output_folder
 from etv_hil.tools.runs.suite import default_workers, resolve_scenario, run_suite, suite_names
 
 
@@ -24,7 +24,11 @@ def register(commands: argparse._SubParsersAction) -> None:
         help=f"comma-separated, from {', '.join(CONTROLLERS)} (default: all)",
     )
     compare.add_argument(
-        "--arith", choices=ARITHMETIC, default="fixed", help="the FFTC family's arithmetic (the PID is float)"
+        "--arith",
+        type=arithmetic,
+        metavar=ARITHMETIC_METAVAR,
+        default="fixed",
+        help="the FFTC family's arithmetic (the PID is float)",
     )
     compare.add_argument("--out", help="output folder (default runs/<time>-compare)")
     # A string, checked by the handler: a bad value is one line like every other bad input here.

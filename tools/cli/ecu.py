@@ -6,9 +6,9 @@ import argparse
 import math
 
 from etv_hil.ecu.calibration import EcuCalibration, load_calibration
-from etv_hil.ecu.laws import ARITHMETIC, CONTROLLERS
+from etv_hil.ecu.laws import CONTROLLERS
 from etv_hil.plant_emulator.profiles import DEFAULT_PROFILE, PROFILES
-from etv_hil.tools.cli.common import UsageError, control_period, log
+from etv_hil.tools.cli.common import ARITHMETIC_METAVAR, UsageError, arithmetic, control_period, log
 from etv_hil.tools.design.store import calibration_for
 from etv_hil.tools.runtime.assembly import MODES, build_ecu, serve
 from etv_hil.tools.runtime.bus import add_bus_arguments, settings_from_args
@@ -59,7 +59,11 @@ def register(commands: argparse._SubParsersAction) -> None:
     ecu = commands.add_parser("ecu", help="run the virtual ECU alone on a bus until SIGINT/SIGTERM")
     ecu.add_argument("--controller", choices=tuple(CONTROLLERS), default="pid")
     ecu.add_argument(
-        "--arith", choices=ARITHMETIC, default="fixed", help="FFTC/PDC arithmetic (default fixed)"
+        "--arith",
+        type=arithmetic,
+        metavar=ARITHMETIC_METAVAR,
+        default="fixed",
+        help="FFTC/PDC arithmetic (default fixed)",
     )
     add_calibration_options(ecu)
     ecu.add_argument(
