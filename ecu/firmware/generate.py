@@ -29,6 +29,8 @@ VARIANTS = {"fftc": 0, "pdc": 1, "fftc-paper": 2}
 """The C's ``etv_variant`` for each controller name of ``ecu.laws.CONTROLLERS``."""
 TEMPLATE_FILES = ("etv_fftc.h", "etv_fftc.c")
 HOST_FILE = "etv_fftc_host.c"
+HARNESS_FILE = "etv_fftc_harness.c"
+"""A standalone runner of vectors from a file (the sanitizer test); not part of the library."""
 FIRMWARE_FILES = (*TEMPLATE_FILES, "etv_fftc_config.h", "etv_fftc_calibration.c")
 """What goes into an MCU build; ``etv_fftc_host.c`` adds the batch entry of the tests and the HIL."""
 

@@ -1,0 +1,257 @@
+"""The generated C control task against the Python fixed-point law, back to back, bit for bit.
+
+ISO 26262-6's back-to-back comparison of model and code: the same raw inputs into the Python law
+(the reference) and into the C (stepped in one call through its batch entry), and every output and
+every state variable compared after every period. The inputs are the paper run's (recorded at the
+law during a lockstep run) and seeded random vectors: uniform over the DBC's raw ranges, their
+boundaries, and plausible trajectories that drive the plate into the stops and the detector on.
+"""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+from etv_hil.dbc import position_sensor_characteristics
+from etv_hil.ecu.firmware import generate
+from etv_hil.ecu.firmware.generate import (
+    FAULT_KINDS,
+    OUTPUT_FIELDS,
+    STATE_FIELDS,
+    firmware_sources,
+    reference_law,
+)
+from etv_hil.ecu.firmware.native import STRICT_FLAGS, NativeFftcController, compile_library
+from etv_hil.ecu.laws import fftc_fixed
+from etv_hil.ecu.laws.fftc_fixed import FixedPointFftcController
+from etv_hil.tools.cli import main
+from etv_hil.tools.testbench.scenario import parse_scenario
+
+from .conftest import default_calibration
+
+COMPILER = shutil.which("cc") or shutil.which("gcc")
+needs_compiler = pytest.mark.skipif(COMPILER is None, reason="no C compiler")
+SCENARIOS = Path(generate.__file__).parents[2] / "tools" / "testbench" / "scenarios"
+
+# The DBC's raw ranges of the inputs (TPS 12 bit, MotorCurrent 14 bit signed, TargetAngle 16 bit,
+# SupplyVoltage 12 bit, DutyCycle -100..100 % in 0.01 %).
+RANGES = {
+    "tps1_counts": (0, 4095),
+    "tps2_counts": (0, 4095),
+    "current_raw": (-8192, 8191),
+    "target_raw": (0, 65535),
+    "supply_raw": (0, 4095),
+    "target_fresh": (0, 1),
+    "has_applied_duty": (0, 1),
+    "applied_duty_raw": (-10000, 10000),
+}
+VECTORS_PER_VARIANT = 34_000
+"""Three variants: 102,000 vectors."""
+CHUNK = 2_000
+
+
+def python_trace(law: FixedPointFftcController, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The Python law stepped on ``rows``: its outputs and its state after every period."""
+    outputs = np.zeros((len(rows), len(OUTPUT_FIELDS)), dtype=np.int64)
+    states = np.zeros((len(rows), len(STATE_FIELDS)), dtype=np.int64)
+    getters = [get for _, get in STATE_FIELDS]
+    for k, (tps1, tps2, current, target, supply, fresh, replay, applied) in enumerate(rows.tolist()):
+        angle, speed = law.estimate[0] + law.theta0, law.estimate[1]
+        duty = law.step_raw(tps1, tps2, current, target, supply, bool(fresh), applied if replay else None)
+        outputs[k] = (
+            duty,
+            angle,
+            speed,
+            law.fault,
+            law.additive,
+            law.disturbance,
+            law.residual,
+            law.effectiveness,
+            int(law.fault_detected),
+            FAULT_KINDS.index(law.fault_kind),
+        )
+        states[k] = [get(law) for get in getters]
+    return outputs, states
+
+
+def mismatches(chunks: list[np.ndarray], controller: str) -> tuple[int, np.ndarray]:
+    """Periods in which any output or state differs between the C and the Python, each chunk
+    stepped from a reset; the Python states of all periods."""
+    calibration = default_calibration()
+    count, all_states = 0, []
+    for rows in chunks:
+        c_outputs, c_states = NativeFftcController(calibration, controller).run(rows, with_states=True)
+        py_outputs, py_states = python_trace(reference_law(calibration, controller), rows)
+        assert c_states is not None
+        differ = np.any(c_outputs != py_outputs, axis=1) | np.any(c_states != py_states, axis=1)
+        if differ.any():
+            first = int(np.argmax(differ))
+            names = [
+                n
+                for (n, _), a, b in zip(STATE_FIELDS, c_states[first], py_states[first], strict=True)
+                if a != b
+            ]
+            names += [
+                n
+                for n, a, b in zip(OUTPUT_FIELDS, c_outputs[first], py_outputs[first], strict=True)
+                if a != b
+            ]
+            print(f"first mismatch at period {first}, inputs {rows[first].tolist()}: {names}")
+        count += int(differ.sum())
+        all_states.append(py_states)
+    return count, np.concatenate(all_states)
+
+
+def random_vectors(seed: int, count: int) -> list[np.ndarray]:
+    """Chunks of ``CHUNK`` periods, each stepped from a reset: uniform over the raw ranges, on
+    their boundaries, a plausible trajectory (sensors that agree on an angle swept from stop to
+    stop, a current at rest or carrying a fault), or such a trajectory ending in boundary values."""
+    rng = np.random.default_rng(seed)
+    low = np.array([r[0] for r in RANGES.values()])
+    high = np.array([r[1] for r in RANGES.values()])
+    tps1, tps2 = position_sensor_characteristics()
+    n = CHUNK
+
+    def boundaries(periods: int) -> np.ndarray:
+        choices = np.stack([low, low + 1, (low + high) // 2, high - 1, high])
+        return choices[rng.integers(0, 5, size=(periods, len(RANGES))), np.arange(len(RANGES))]
+
+    chunks = []
+    for chunk in range(-(-count // n)):
+        kind = chunk % 4
+        if kind == 0:
+            rows = rng.integers(low, high + 1, size=(n, len(RANGES)))
+        elif kind == 1:
+            rows = boundaries(n)
+        else:
+            angle = 0.8 + 0.85 * np.sin(np.cumsum(rng.uniform(0.0, 0.02, n)))
+            rows = np.column_stack(
+                [
+                    np.round(tps1.counts_at_closed + tps1.counts_per_rad * angle + rng.normal(0, 1, n)),
+                    np.round(tps2.counts_at_closed + tps2.counts_per_rad * angle + rng.normal(0, 1, n)),
+                    np.round(rng.normal(0, 5, n) + rng.choice([0, 0, 300, 1500])),
+                    np.round(np.clip(angle + rng.normal(0, 0.3), 0, 1.6) / 1e-4) * np.ones(n),
+                    np.full(n, rng.integers(900, 1500)),
+                    (np.arange(n) % 10 == 0),
+                    np.zeros(n),
+                    np.zeros(n),
+                ]
+            )
+            if kind == 3:
+                rows[-n // 5 :] = boundaries(n // 5)
+        chunks.append(np.clip(rows, low, high).astype(np.int32))
+    return chunks
+
+
+@needs_compiler
+def test_generated_c_builds_clean_with_strict_c99_flags(tmp_path: Path) -> None:
+    sources = firmware_sources(default_calibration())
+    for name, text in sources.items():
+        (tmp_path / name).write_text(text)
+    units = [str(tmp_path / name) for name in sources if name.endswith(".c")]
+    result = subprocess.run(
+        [COMPILER, *STRICT_FLAGS, "-O2", "-c", *units], cwd=tmp_path, capture_output=True, text=True
+    )
+    assert result.returncode == 0 and result.stderr == "", result.stderr
+
+
+@needs_compiler
+@pytest.mark.parametrize("controller", ["fftc", "pdc", "fftc-paper"])
+def test_c_equals_python_bit_for_bit_on_random_and_boundary_vectors(controller: str) -> None:
+    chunks = random_vectors(seed=len(controller), count=VECTORS_PER_VARIANT)
+    assert sum(len(rows) for rows in chunks) >= VECTORS_PER_VARIANT
+    count, states = mismatches(chunks, controller)
+    assert count == 0
+    # the vectors reached the paths that matter: the stops, saturation, the detector
+    fields = [name for name, _ in STATE_FIELDS]
+    estimate = states[:, fields.index("estimate[0]")]
+    law = reference_law(default_calibration(), controller)
+    assert (estimate == law.low).any() and (estimate == law.high).any()
+    assert (states[:, fields.index("detected")] == 1).any()
+    assert (np.abs(states[:, fields.index("fault")]) == 2**31 - 1).any() or controller != "fftc-paper"
+
+
+@needs_compiler
+def test_c_equals_python_bit_for_bit_on_the_paper_runs_inputs(tmp_path: Path, monkeypatch) -> None:
+    """The paper scenario (its first 3 s: the fault f1 comes at 1 s, the first step at 2.5 s) run in
+    lockstep with the Python law, whose raw inputs are recorded, then replayed into the C."""
+    recorded: list[tuple[int, ...]] = []
+
+    class Recording(FixedPointFftcController):
+        def step_raw(self, *inputs):  # type: ignore[no-untyped-def]
+            recorded.append(inputs)
+            return super().step_raw(*inputs)
+
+    monkeypatch.setattr("etv_hil.ecu.laws.FixedPointFftcController", Recording)
+    from etv_hil.tools.runs.in_process import run_in_process
+
+    text = (SCENARIOS / "paper.toml").read_text().replace("duration_s = 25.0", "duration_s = 3.0")
+    scenario = parse_scenario(text, "paper.toml", SCENARIOS)
+    run_in_process(
+        scenario, tmp_path / "run", figures=False, arith="fixed", calibration=default_calibration()
+    )
+    rows = np.array(
+        [(t1, t2, i, target, supply, int(fresh), 0, 0) for t1, t2, i, target, supply, fresh, _ in recorded],
+        dtype=np.int32,
+    )
+    assert len(rows) >= 2900
+    count, states = mismatches([rows], "fftc")
+    assert count == 0
+    assert (states[:, [n for n, _ in STATE_FIELDS].index("detected")] == 1).any()
+
+
+@needs_compiler
+def test_firmware_command_writes_sources_that_build_and_a_readme(tmp_path: Path) -> None:
+    assert main(["firmware", "--out", str(tmp_path)]) == 0
+    written = {p.name for p in tmp_path.iterdir()}
+    assert {*generate.FIRMWARE_FILES, "README.md"} <= written
+    assert "etv_fftc_step" in (tmp_path / "README.md").read_text()
+    library = compile_library(
+        {n: (tmp_path / n).read_text() for n in written - {"README.md"}}, tmp_path, COMPILER
+    )
+    assert library.is_file()
+
+
+@needs_compiler
+def test_vectors_run_clean_under_address_and_undefined_behaviour_sanitizers(tmp_path: Path) -> None:
+    """The harness built with ASan and UBSan (any report aborts) steps the random vectors of all
+    variants from a file and writes what the library computes."""
+    sources = firmware_sources(default_calibration())
+    for name, text in sources.items():
+        (tmp_path / name).write_text(text)
+    harness = Path(generate.__file__).parent / "c" / generate.HARNESS_FILE
+    units = [str(tmp_path / n) for n in sources if n.endswith(".c")] + [str(harness)]
+    sanitize = ["-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-g", "-O1"]
+    build = subprocess.run(
+        [COMPILER, *STRICT_FLAGS, *sanitize, "-I", str(tmp_path), "-o", str(tmp_path / "harness"), *units],
+        capture_output=True,
+        text=True,
+    )
+    if build.returncode != 0 and "sanitize" in build.stderr:
+        pytest.skip(f"the compiler has no sanitizers: {build.stderr.splitlines()[0]}")
+    assert build.returncode == 0, build.stderr
+    calibration = default_calibration()
+    for variant, controller in enumerate(generate.VARIANTS):
+        rows = np.concatenate(random_vectors(seed=variant + 10, count=8_000))
+        rows.tofile(tmp_path / "in.bin")
+        law = NativeFftcController(calibration, controller)
+        angle = fftc_fixed.to_fixed(calibration.fftc.model.theta0_rad, fftc_fixed.Z)
+        run = subprocess.run(
+            [
+                str(tmp_path / "harness"),
+                str(variant),
+                str(angle),
+                str(tmp_path / "in.bin"),
+                str(tmp_path / "out.bin"),
+            ],
+            capture_output=True,
+            text=True,
+        )
+        assert run.returncode == 0 and run.stderr == "", run.stderr
+        written = np.fromfile(tmp_path / "out.bin", dtype=np.int64)
+        outputs, states = law.run(rows, with_states=True)
+        assert states is not None
+        assert np.array_equal(written, np.concatenate([outputs.ravel(), states.ravel()]))
