@@ -25,5 +25,8 @@ def test_the_quick_benchmark_reports_every_documented_key(tmp_path):
         assert isinstance(report[key], float) and report[key] >= 0, key
     for law in ("fftc_float", "fftc_fixed", "pid"):
         assert report["control_task"][law]["p99_s"] >= report["control_task"][law]["median_s"] > 0
+    # the generated C's row is there whenever a compiler is (None without one)
+    c_fraction = report["ecu_step_fraction_of_period_c"]
+    assert c_fraction is None or (isinstance(c_fraction, float) and c_fraction > 0)
     assert set(report["realtime"]["cpu_fraction_of_core"]) == {"hub", "ECU", "plant"}
     assert "goals:" in result.stdout

@@ -77,14 +77,21 @@ def python_trace(law: FixedPointFftcController, rows: np.ndarray) -> tuple[np.nd
     return outputs, states
 
 
-def mismatches(chunks: list[np.ndarray], controller: str) -> tuple[int, np.ndarray]:
+def mismatches(
+    chunks: list[np.ndarray], controller: str, start_angle_rad: float | None = None
+) -> tuple[int, np.ndarray, np.ndarray]:
     """Periods in which any output or state differs between the C and the Python, each chunk
-    stepped from a reset; the Python states of all periods."""
+    stepped from a reset (at ``start_angle_rad``, else at the model's rest angle); the Python's
+    outputs and states of all periods."""
     calibration = default_calibration()
-    count, all_states = 0, []
+    count, all_outputs, all_states = 0, [], []
     for rows in chunks:
-        c_outputs, c_states = NativeFftcController(calibration, controller).run(rows, with_states=True)
-        py_outputs, py_states = python_trace(reference_law(calibration, controller), rows)
+        native, law = NativeFftcController(calibration, controller), reference_law(calibration, controller)
+        if start_angle_rad is not None:
+            native.reset(start_angle_rad)
+            law.reset(start_angle_rad)
+        c_outputs, c_states = native.run(rows, with_states=True)
+        py_outputs, py_states = python_trace(law, rows)
         assert c_states is not None
         differ = np.any(c_outputs != py_outputs, axis=1) | np.any(c_states != py_states, axis=1)
         if differ.any():
@@ -101,8 +108,9 @@ def mismatches(chunks: list[np.ndarray], controller: str) -> tuple[int, np.ndarr
             ]
             print(f"first mismatch at period {first}, inputs {rows[first].tolist()}: {names}")
         count += int(differ.sum())
+        all_outputs.append(py_outputs)
         all_states.append(py_states)
-    return count, np.concatenate(all_states)
+    return count, np.concatenate(all_outputs), np.concatenate(all_states)
 
 
 def random_vectors(seed: int, count: int) -> list[np.ndarray]:
@@ -163,7 +171,7 @@ def test_generated_c_builds_clean_with_strict_c99_flags(tmp_path: Path) -> None:
 def test_c_equals_python_bit_for_bit_on_random_and_boundary_vectors(controller: str) -> None:
     chunks = random_vectors(seed=len(controller), count=VECTORS_PER_VARIANT)
     assert sum(len(rows) for rows in chunks) >= VECTORS_PER_VARIANT
-    count, states = mismatches(chunks, controller)
+    count, _, states = mismatches(chunks, controller)
     assert count == 0
     # the vectors reached the paths that matter: the stops, saturation, the detector
     fields = [name for name, _ in STATE_FIELDS]
@@ -177,13 +185,21 @@ def test_c_equals_python_bit_for_bit_on_random_and_boundary_vectors(controller: 
 @needs_compiler
 def test_c_equals_python_bit_for_bit_on_the_paper_runs_inputs(tmp_path: Path, monkeypatch) -> None:
     """The paper scenario (its first 3 s: the fault f1 comes at 1 s, the first step at 2.5 s) run in
-    lockstep with the Python law, whose raw inputs are recorded, then replayed into the C."""
+    lockstep with the Python law, whose reset and raw inputs are recorded, then replayed into the C
+    and into a fresh Python law (which must redo the run's duties: the replay is the run)."""
+    resets: list[float] = []
     recorded: list[tuple[int, ...]] = []
+    duties: list[int] = []
 
     class Recording(FixedPointFftcController):
+        def reset(self, angle_rad: float) -> None:
+            resets.append(angle_rad)
+            super().reset(angle_rad)
+
         def step_raw(self, *inputs):  # type: ignore[no-untyped-def]
             recorded.append(inputs)
-            return super().step_raw(*inputs)
+            duties.append(super().step_raw(*inputs))
+            return duties[-1]
 
     monkeypatch.setattr("etv_hil.ecu.laws.FixedPointFftcController", Recording)
     from etv_hil.tools.runs.in_process import run_in_process
@@ -198,9 +214,13 @@ def test_c_equals_python_bit_for_bit_on_the_paper_runs_inputs(tmp_path: Path, mo
         dtype=np.int32,
     )
     assert len(rows) >= 2900
-    count, states = mismatches([rows], "fftc")
+    # the construction resets at the rest angle, the ECU once more at the measured angle
+    assert len(resets) == 2
+    count, outputs, states = mismatches([rows], "fftc", start_angle_rad=resets[-1])
     assert count == 0
-    assert (states[:, [n for n, _ in STATE_FIELDS].index("detected")] == 1).any()
+    assert outputs[:, 0].tolist() == duties
+    detected = states[:, [n for n, _ in STATE_FIELDS].index("detected")]
+    assert detected[: len(rows) // 3].sum() == 0 and detected.any()
 
 
 @needs_compiler

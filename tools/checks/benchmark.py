@@ -20,6 +20,7 @@ import numpy as np
 from etv_hil.dbc import position_sensor_characteristics
 from etv_hil.ecu.application import EcuInputs, PositionSample, build_control_task
 from etv_hil.ecu.calibration import EcuCalibration, load_calibration
+from etv_hil.ecu.firmware.native import CompilerMissingError, c_compiler
 from etv_hil.plant_emulator.emulator import ThrottleEmulator
 from etv_hil.plant_emulator.profiles import DEFAULT_PROFILE, get_profile
 from etv_hil.tools.design.store import calibration_for
@@ -41,6 +42,7 @@ GOALS = {
     "realtime_deadline_miss_pct": ("<", 0.1),
     "ecu_loop_latency_p99_s": ("<", 0.0002),
     "ecu_step_fraction_of_period_fixed": ("<", 0.02),
+    "ecu_step_fraction_of_period_c": ("<", 0.005),
 }
 
 
@@ -79,11 +81,13 @@ def control_task_costs(steps: int) -> dict[str, dict[str, float]]:
         for k, a in enumerate(angles)
     ]
     results = {}
-    for label, controller, arith in (
-        ("fftc_float", "fftc", "float"),
-        ("fftc_fixed", "fftc", "fixed"),
-        ("pid", "pid", "float"),
-    ):
+    laws = [("fftc_float", "fftc", "float"), ("fftc_fixed", "fftc", "fixed"), ("pid", "pid", "float")]
+    try:
+        c_compiler()
+        laws.append(("fftc_c", "fftc", "c"))
+    except CompilerMissingError:
+        pass  # no compiler, no C row: the report says None
+    for label, controller, arith in laws:
         task = build_control_task(_calibration(), controller, arith)
         results[label] = _time_steps(lambda k, task=task: task.step(inputs[k]), steps)
     return results
@@ -239,6 +243,9 @@ def run_benchmark(quick: bool, folder: Path) -> dict[str, object]:
     costs = control_task_costs(steps)
     report["control_task"] = costs
     report["ecu_step_fraction_of_period_fixed"] = costs["fftc_fixed"]["fraction_of_period"]
+    report["ecu_step_fraction_of_period_c"] = (
+        costs["fftc_c"]["fraction_of_period"] if "fftc_c" in costs else None
+    )
     report["plant"] = plant_cost(steps)
 
     scenario = _scenario(lockstep_s)
@@ -333,6 +340,7 @@ def format_report(report: dict[str, object]) -> str:
         f"{'quantity':<46} {'median':>11} {'p99':>11}",
         step("control step, FFTC float", c["fftc_float"]),
         step("control step, FFTC fixed", c["fftc_fixed"]),
+        *([step("control step, FFTC generated C (with the call)", c["fftc_c"])] if "fftc_c" in c else []),
         step("control step, PID", c["pid"]),
         step("plant period with its sub-steps", report["plant"]),
         ratio(
