@@ -151,10 +151,9 @@ class NativeFftcController:
         self._variant = VARIANTS[controller]
         self._lib = load(library or library_for(calibration))
         self._state = ctypes.create_string_buffer(self._lib.state_size())
-        self._inputs = np.zeros(len(INPUT_FIELDS), dtype=np.int32)
-        self._outputs = np.zeros(len(OUTPUT_FIELDS), dtype=np.int64)
-        self._inputs_pointer = self._inputs.ctypes.data
-        self._outputs_pointer = self._outputs.ctypes.data
+        # ctypes arrays, not numpy: a period's slice assignment and read-back cost less
+        self._inputs = (ctypes.c_int32 * len(INPUT_FIELDS))()
+        self._outputs = (ctypes.c_int64 * len(OUTPUT_FIELDS))()
         self.reset(calibration.fftc.model.theta0_rad)
 
     def reset(self, angle_rad: float) -> None:
@@ -182,8 +181,8 @@ class NativeFftcController:
 
     def step(self, inputs: ControlInputs) -> ControlOutputs:
         self._inputs[:] = input_row(*fftc_fixed.raw_inputs(inputs))
-        self._lib.run(self._state, self._inputs_pointer, 1, self._outputs_pointer, None)
-        o = self._outputs.tolist()
+        self._lib.run(self._state, self._inputs, 1, self._outputs, None)
+        o = self._outputs[:]
         return fftc_fixed.control_outputs(
             duty_raw=o[0],
             angle_raw=o[1],
