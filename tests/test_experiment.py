@@ -29,6 +29,13 @@ def test_the_experiment_writes_figures_2_to_7_the_comparison_and_the_fault_metri
     comparison = (tmp_path / "comparison.md").read_text()
     for label in ("FFTC (fixed)", "FFTC (float)", "PDC (fixed)", "PID"):
         assert f"| {label} |" in comparison
+    # the generated C's row, when a compiler is there, repeats the fixed-point row: the same run
+    if "| FFTC (c) |" in comparison:
+        assert "identical to the fixed-point law's" in comparison
+        rows = {
+            line.split("|")[1].strip(): line.split("|")[2:] for line in comparison.splitlines() if "|" in line
+        }
+        assert rows["FFTC (c)"] == rows["FFTC (fixed)"]
     metrics = json.loads((tmp_path / "metrics.json").read_text())
     for key in (
         "fault_estimate_error_v_max",

@@ -3,7 +3,9 @@
 ``run_experiment`` runs the FFTC in fixed point (across processes, as ``etv-hil demo`` does, or in
 one process), the same scenario with the float FFTC, the PDC without fault compensation and the
 PID (in one process on the virtual bus: lockstep gives the same signals there, as a test shows),
-replays the fixed-point run's recorded inputs through both arithmetics, and writes the paper's
+and, when there is a C compiler, the generated C of the fixed-point law (``ecu.firmware``: its row
+repeats the fixed-point one), replays the fixed-point run's recorded inputs through both
+arithmetics, and writes the paper's
 Figures 2-7, ``comparison.md`` and the extra keys of ``metrics.json``.
 """
 
@@ -17,6 +19,7 @@ from pathlib import Path
 import numpy as np
 from etv_hil.ecu.application import EcuInputs, PositionSample, build_control_task
 from etv_hil.ecu.calibration import EcuCalibration
+from etv_hil.ecu.firmware.native import CompilerMissingError, c_compiler
 from etv_hil.tools.analysis.comparison import (
     LABEL_COLUMN,
     PAPER_COLUMNS,
@@ -33,6 +36,17 @@ from etv_hil.tools.runs.processes import run_processes
 from etv_hil.tools.testbench.scenario import Scenario
 
 BASELINES = (("fftc", "float"), ("pdc", "fixed"), ("fftc-paper", "fixed"), ("pid", "float"))
+C_BASELINE = ("fftc", "c")
+"""The generated C of the fixed-point law (``ecu.firmware``): its row must equal the fixed one."""
+
+
+def baseline_runs() -> tuple[tuple[str, str], ...]:
+    """``BASELINES``, and the C task's run when there is a compiler to build it."""
+    try:
+        c_compiler()
+    except CompilerMissingError:
+        return BASELINES
+    return (*BASELINES, C_BASELINE)
 
 
 @dataclass
@@ -42,6 +56,15 @@ class ExperimentResult:
     baselines: dict[str, RunResult]
     comparison: list[dict[str, object]]
     fixed_vs_float_max_duty_diff_pct: float
+
+
+def _c_sentence(main: RunResult, c_run: RunResult | None) -> str:
+    """Whether the generated C drove the plate exactly as the Python fixed-point law did."""
+    if c_run is None:
+        return " (No C compiler: no run of the generated C task.)"
+    same = np.array_equal(main.table["duty_pct"], c_run.table["duty_pct"], equal_nan=True)
+    verdict = "identical to" if same else "DIFFERENT from"
+    return f" The generated C task's duty is {verdict} the fixed-point law's, period by period."
 
 
 def replay_duty_difference_pct(
@@ -101,7 +124,7 @@ def run_experiment(
             scenario, mode, out, "fftc", progress, arith="fixed", calibration_path=calibration_path
         )
     baselines: dict[str, RunResult] = {}
-    for controller, arith in BASELINES:
+    for controller, arith in baseline_runs():
         log(f"baseline {controller_label(controller, arith)} (in one process, lockstep) ...")
         baselines[controller_label(controller, arith)] = run_in_process(
             scenario,
@@ -117,7 +140,9 @@ def run_experiment(
     rows = [comparison_row(run.metrics) for run in (main, *baselines.values())]
     (out / "comparison.md").write_text(
         f"# {scenario.name}: FFTC against its baselines\n\nSame scenario, same plant, same seed; "
-        f"fixed vs float duty on the same recorded inputs: {difference:.3f} % at most.\n\n"
+        f"fixed vs float duty on the same recorded inputs: {difference:.3f} % at most."
+        + _c_sentence(main, baselines.get(controller_label(*C_BASELINE)))
+        + "\n\n"
         + comparison_markdown(rows, DEMO_COLUMNS)
     )
     write_paper_figures(
