@@ -27,6 +27,7 @@ from etv_hil.ecu.firmware.generate import (
 from etv_hil.ecu.firmware.native import STRICT_FLAGS, NativeFftcController, compile_library
 from etv_hil.ecu.laws import fftc_fixed
 from etv_hil.ecu.laws.fftc_fixed import FixedPointFftcController
+from etv_hil.tools.checks.firmware_size import cortex_m4_size, worst_stack_bytes
 from etv_hil.tools.cli import main
 from etv_hil.tools.testbench.scenario import parse_scenario
 
@@ -275,3 +276,27 @@ def test_vectors_run_clean_under_address_and_undefined_behaviour_sanitizers(tmp_
         outputs, states = law.run(rows, with_states=True)
         assert states is not None
         assert np.array_equal(written, np.concatenate([outputs.ravel(), states.ravel()]))
+
+
+def test_worst_stack_is_the_deepest_sum_of_frames_in_the_call_graph() -> None:
+    graph = "\n".join(
+        [
+            'node: { title: "step" label: "step\\na.c:1:1\\n100 bytes (static)" }',
+            'node: { title: "a.c:small" label: "small\\na.c:2:1\\n8 bytes (static)" }',
+            'node: { title: "a.c:big" label: "big\\na.c:3:1\\n40 bytes (static)" }',
+            'node: { title: "a.c:leaf" label: "leaf\\na.c:4:1\\n16 bytes (static)" }',
+            'edge: { sourcename: "step" targetname: "a.c:small" label: "a.c:1:2" }',
+            'edge: { sourcename: "step" targetname: "a.c:big" label: "a.c:1:3" }',
+            'edge: { sourcename: "a.c:small" targetname: "a.c:leaf" label: "a.c:2:2" }',
+            'edge: { sourcename: "a.c:big" targetname: "__aeabi_ldivmod" label: "a.c:3:2" }',
+        ]
+    )
+    assert worst_stack_bytes(graph, "step") == 140
+
+
+@pytest.mark.skipif(shutil.which("arm-none-eabi-gcc") is None, reason="no arm-none-eabi-gcc")
+def test_cortex_m4_build_has_no_data_or_bss_and_reports_its_stack() -> None:
+    size = cortex_m4_size(default_calibration())
+    assert size is not None
+    assert size["code_data_bytes"] == size["code_bss_bytes"] == size["table_data_bytes"] == 0
+    assert size["code_text_bytes"] > 0 and size["table_text_bytes"] > 0 and size["step_stack_bytes"] > 0

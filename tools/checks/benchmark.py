@@ -23,6 +23,7 @@ from etv_hil.ecu.calibration import EcuCalibration, load_calibration
 from etv_hil.ecu.firmware.native import CompilerMissingError, c_compiler
 from etv_hil.plant_emulator.emulator import ThrottleEmulator
 from etv_hil.plant_emulator.profiles import DEFAULT_PROFILE, get_profile
+from etv_hil.tools.checks.firmware_size import cortex_m4_size
 from etv_hil.tools.design.store import calibration_for
 from etv_hil.tools.runs.in_process import run_in_process
 from etv_hil.tools.runs.processes import NodeProcess, run_processes
@@ -247,6 +248,7 @@ def run_benchmark(quick: bool, folder: Path) -> dict[str, object]:
         costs["fftc_c"]["fraction_of_period"] if "fftc_c" in costs else None
     )
     report["plant"] = plant_cost(steps)
+    report["firmware_cortex_m4"] = cortex_m4_size(_calibration())
 
     scenario = _scenario(lockstep_s)
     virtual_rate = _steady_rate(
@@ -364,6 +366,7 @@ def format_report(report: dict[str, object]) -> str:
         step("locked to the sensor frame: end-to-end latency", locked["end_to_end_latency"]),
         f"{'real time: CPU per process (share of a core)':<46} {cpu}",
         f"{'LMI synthesis of the default calibration':<46} {report['design_time_s']:9.2f} s",
+        _firmware_size_line(report["firmware_cortex_m4"]),
         "",
         f"where a lockstep step goes (cProfile, own time; full listing in {PROFILE_FILE}):",
         *(
@@ -374,9 +377,23 @@ def format_report(report: dict[str, object]) -> str:
         "goals:",
     ]
     for key, goal in report["goals"].items():
+        if goal["measured"] is None:
+            lines.append(f"  {key:<36} {goal['goal']:>8}  not measured")
+            continue
         verdict = "met" if goal["met"] else "NOT met"
         lines.append(f"  {key:<36} {goal['goal']:>8}  measured {goal['measured']:.4g}  {verdict}")
     return "\n".join(lines)
+
+
+def _firmware_size_line(size: dict[str, int] | None) -> str:
+    label = "C task on a Cortex-M4 (arm-none-eabi-gcc -O2)"
+    if size is None:
+        return f"{label:<46} not measured: no arm-none-eabi-gcc"
+    return (
+        f"{label:<46} .text {size['code_text_bytes']} B + table {size['table_text_bytes']} B, "
+        f".data {size['code_data_bytes'] + size['table_data_bytes']} B, "
+        f".bss {size['code_bss_bytes'] + size['table_bss_bytes']} B, stack {size['step_stack_bytes']} B"
+    )
 
 
 def _us(value: object) -> str:
