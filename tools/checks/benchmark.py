@@ -21,6 +21,8 @@ from etv_hil.dbc import position_sensor_characteristics
 from etv_hil.ecu.application import EcuInputs, PositionSample, build_control_task
 from etv_hil.ecu.calibration import EcuCalibration, load_calibration
 from etv_hil.ecu.firmware.native import CompilerMissingError, c_compiler
+from etv_hil.ecu.laws import build_law
+from etv_hil.ecu.laws.interface import ControlInputs
 from etv_hil.plant_emulator.emulator import ThrottleEmulator
 from etv_hil.plant_emulator.profiles import DEFAULT_PROFILE, get_profile
 from etv_hil.tools.checks.firmware_size import cortex_m4_size
@@ -91,7 +93,28 @@ def control_task_costs(steps: int) -> dict[str, dict[str, float]]:
     for label, controller, arith in laws:
         task = build_control_task(_calibration(), controller, arith)
         results[label] = _time_steps(lambda k, task=task: task.step(inputs[k]), steps)
+    if "fftc_c" in results:
+        # the C law alone, with its ctypes call: what the generated code costs the ECU beyond the
+        # task's own checks (which every law pays, see the PID's row)
+        law = build_law("fftc", _calibration(), "c")
+        law_inputs = [
+            ControlInputs(
+                i.setpoint_rad or 0.0,
+                0.0,
+                i.position.tps1_counts,
+                i.position.tps2_counts,
+                i.position.motor_current_a,
+                i.position.supply_voltage_v,
+            )
+            for i in inputs
+            if i.position is not None
+        ]
+        results["fftc_c_law"] = _time_steps(lambda k: law.step(law_inputs[k]), steps)
     return results
+
+
+def _fraction(costs: dict[str, dict[str, float]], label: str) -> float | None:
+    return costs[label]["fraction_of_period"] if label in costs else None
 
 
 def plant_cost(steps: int) -> dict[str, float]:
@@ -244,9 +267,8 @@ def run_benchmark(quick: bool, folder: Path) -> dict[str, object]:
     costs = control_task_costs(steps)
     report["control_task"] = costs
     report["ecu_step_fraction_of_period_fixed"] = costs["fftc_fixed"]["fraction_of_period"]
-    report["ecu_step_fraction_of_period_c"] = (
-        costs["fftc_c"]["fraction_of_period"] if "fftc_c" in costs else None
-    )
+    report["ecu_step_fraction_of_period_c"] = _fraction(costs, "fftc_c")
+    report["c_law_call_fraction_of_period"] = _fraction(costs, "fftc_c_law")
     report["plant"] = plant_cost(steps)
     report["firmware_cortex_m4"] = cortex_m4_size(_calibration())
 
@@ -343,6 +365,11 @@ def format_report(report: dict[str, object]) -> str:
         step("control step, FFTC float", c["fftc_float"]),
         step("control step, FFTC fixed", c["fftc_fixed"]),
         *([step("control step, FFTC generated C (with the call)", c["fftc_c"])] if "fftc_c" in c else []),
+        *(
+            [step("  the C law alone, its ctypes call included", c["fftc_c_law"])]
+            if "fftc_c_law" in c
+            else []
+        ),
         step("control step, PID", c["pid"]),
         step("plant period with its sub-steps", report["plant"]),
         ratio(

@@ -161,9 +161,26 @@ static int32_t mac(const term *terms, int n, int32_t out_frac, int32_t accumulat
     int64_t total = 0;
     int i;
     for (i = 0; i < n; ++i) {
-        const wide p = wide_shift_round(wide_mul(terms[i].a, terms[i].b),
-                                        terms[i].a_frac + terms[i].b_frac - accumulator_frac);
-        total = wide_saturate64(wide_add(wide_of(total), p));
+        const int32_t shift = terms[i].a_frac + terms[i].b_frac - accumulator_frac;
+        const uint64_t x = magnitude(terms[i].a), y = magnitude(terms[i].b);
+        if (x < ((uint64_t)1 << 31) && y <= ((uint64_t)1 << 31) && shift > 0 && shift < 63) {
+            /* the common case: |a b| <= 2^62 is exact in 64 bits, the sum saturates */
+            const uint64_t m = (x * y + ((uint64_t)1 << (shift - 1))) >> shift;
+            const int64_t p = ((terms[i].a < 0) != (terms[i].b < 0)) ? -(int64_t)m : (int64_t)m;
+            if (p > 0 && total > ETV_INT64_MAX - p) {
+                total = ETV_INT64_MAX;
+            } else if (p < 0 && total < -ETV_INT64_MAX - 1 - p) {
+                total = -ETV_INT64_MAX - 1;
+            } else {
+                total += p;
+            }
+        } else {
+            const wide p = wide_shift_round(wide_mul(terms[i].a, terms[i].b), shift);
+            total = wide_saturate64(wide_add(wide_of(total), p));
+        }
+    }
+    if (accumulator_frac > out_frac) {
+        return saturate32(shift_round64(total, accumulator_frac - out_frac));
     }
     return wide_saturate32(wide_shift_round(wide_of(total), accumulator_frac - out_frac));
 }
