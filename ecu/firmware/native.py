@@ -125,6 +125,10 @@ class _Library:
             ctypes.c_void_p,
         )
         self.run.restype = None
+        # The per-period call: the same entry without argtypes (its arguments are ctypes objects
+        # already), which saves their conversion, a third of the call's cost.
+        self.run_unchecked = lib["etv_fftc_run"]
+        self.run_unchecked.restype = None
         self.state_vector = lib.etv_fftc_state_vector
         self.state_vector.argtypes = (ctypes.c_void_p, ctypes.c_void_p)
         self.state_vector.restype = None
@@ -154,6 +158,7 @@ class NativeFftcController:
         # ctypes arrays, not numpy: a period's slice assignment and read-back cost less
         self._inputs = (ctypes.c_int32 * len(INPUT_FIELDS))()
         self._outputs = (ctypes.c_int64 * len(OUTPUT_FIELDS))()
+        self._one_period = ctypes.c_size_t(1)
         self.reset(calibration.fftc.model.theta0_rad)
 
     def reset(self, angle_rad: float) -> None:
@@ -181,7 +186,7 @@ class NativeFftcController:
 
     def step(self, inputs: ControlInputs) -> ControlOutputs:
         self._inputs[:] = input_row(*fftc_fixed.raw_inputs(inputs))
-        self._lib.run(self._state, self._inputs, 1, self._outputs, None)
+        self._lib.run_unchecked(self._state, self._inputs, self._one_period, self._outputs, None)
         o = self._outputs[:]
         return fftc_fixed.control_outputs(
             duty_raw=o[0],
