@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from etv_hil.dbc import position_sensor_characteristics
-from etv_hil.ecu.firmware import generate
+from etv_hil.ecu.firmware import generate, native
 from etv_hil.ecu.firmware.generate import (
     FAULT_KINDS,
     OUTPUT_FIELDS,
@@ -29,9 +29,10 @@ from etv_hil.ecu.laws import fftc_fixed
 from etv_hil.ecu.laws.fftc_fixed import FixedPointFftcController
 from etv_hil.tools.checks.firmware_size import cortex_m4_size, worst_stack_bytes
 from etv_hil.tools.cli import main
+from etv_hil.tools.design import store
 from etv_hil.tools.testbench.scenario import parse_scenario
 
-from .conftest import default_calibration
+from .conftest import default_calibration, step_scenario
 
 COMPILER = shutil.which("cc") or shutil.which("gcc")
 needs_compiler = pytest.mark.skipif(COMPILER is None, reason="no C compiler")
@@ -300,3 +301,26 @@ def test_cortex_m4_build_has_no_data_or_bss_and_reports_its_stack() -> None:
     assert size is not None
     assert size["code_data_bytes"] == size["code_bss_bytes"] == size["table_data_bytes"] == 0
     assert size["code_text_bytes"] > 0 and size["table_text_bytes"] > 0 and size["step_stack_bytes"] > 0
+
+
+@needs_compiler
+def test_the_library_is_built_once_per_source_in_the_cache_and_reused(tmp_path: Path, monkeypatch) -> None:
+    monkeypatch.setenv(native.CACHE_ENVIRONMENT, str(tmp_path))
+    assert native.CACHE_ENVIRONMENT == store.CACHE_ENVIRONMENT
+    first = native.library_for(default_calibration())
+    built = first.stat().st_mtime_ns
+    assert first.parent.parent == tmp_path / "firmware"
+    assert native.library_for(default_calibration()) == first and first.stat().st_mtime_ns == built
+    # another calibration is other sources: another library
+    assert native.library_for(default_calibration("loh2013", 0.002)) != first
+
+
+@needs_compiler
+def test_a_run_on_the_c_task_records_the_same_signals_as_on_the_fixed_point_law(tmp_path: Path) -> None:
+    extra = '[controller]\nname = "fftc"\n[[faults]]\nkind = "actuator_voltage"\nstart_s = 0.2\nvalue = 2.0\n'
+    scenario = step_scenario(final_rad=1.2, duration_s=0.5, extra=extra)
+    from etv_hil.tools.runs.in_process import run_in_process
+
+    for arith in ("c", "fixed"):
+        run_in_process(scenario, tmp_path / arith, figures=False, arith=arith)
+    assert (tmp_path / "c" / "signals.csv").read_bytes() == (tmp_path / "fixed" / "signals.csv").read_bytes()

@@ -35,6 +35,9 @@ from etv_hil.ecu.laws.interface import ControlInputs, ControlOutputs
 STRICT_FLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic")
 LIBRARY_FLAGS = (*STRICT_FLAGS, "-O2", "-fPIC", "-shared")
 COMPILERS = ("cc", "gcc", "clang")
+LIBRARY_NAME = "libetv_fftc.so"
+CACHE_ENVIRONMENT = "ETV_HIL_CACHE_DIR"
+"""The cache override of ``tools.design.store`` (ecu/ does not import tools/; a test ties the two)."""
 
 
 class CompilerMissingError(RuntimeError):
@@ -59,11 +62,16 @@ def c_compiler() -> str:
 
 
 def cache_dir() -> Path:
+    """Where the libraries go: ``$ETV_HIL_CACHE_DIR`` (the calibrations' override too), else the
+    user cache of platformdirs, else ~/.cache/etv-hil."""
+    override = os.environ.get(CACHE_ENVIRONMENT)
+    if override:
+        return Path(override) / "firmware"
     try:
         from platformdirs import user_cache_dir
     except ImportError:  # platformdirs is a dependency; a stripped install still gets a cache
         return Path.home() / ".cache" / "etv-hil" / "firmware"
-    return Path(user_cache_dir("etv-hil")) / "firmware"
+    return Path(user_cache_dir("etv-hil", appauthor=False)) / "firmware"
 
 
 def write_sources(sources: dict[str, str], folder: Path) -> None:
@@ -77,18 +85,13 @@ def compile_library(
 ) -> Path:
     """Build the shared library of ``sources`` in ``folder`` (written there first)."""
     write_sources(sources, folder)
-    library = folder / "libetv_fftc.so"
-    # compile beside and rename: a second process never loads a half-written library
-    with tempfile.NamedTemporaryFile(dir=folder, suffix=".so", delete=False) as partial:
-        partial_path = Path(partial.name)
+    library = folder / LIBRARY_NAME
     units = [str(folder / name) for name in sources if name.endswith(".c")]
-    command = [*shlex.split(compiler), *LIBRARY_FLAGS, *extra_flags, "-o", str(partial_path), *units]
+    command = [*shlex.split(compiler), *LIBRARY_FLAGS, *extra_flags, "-o", str(library), *units]
     result = subprocess.run(command, capture_output=True, text=True, check=False)
     if result.returncode != 0:
-        partial_path.unlink(missing_ok=True)
         first = (result.stderr.strip().splitlines() or ["no output"])[0]
         raise FirmwareBuildError(f"--arith c: {compiler} failed on the generated control task: {first}")
-    os.replace(partial_path, library)
     return library
 
 
@@ -98,10 +101,15 @@ def library_for(calibration: EcuCalibration) -> Path:
     compiler = c_compiler()
     key = sources_hash({**sources, "flags": " ".join((compiler, *LIBRARY_FLAGS))})[:16]
     folder = cache_dir() / key
-    library = folder / "libetv_fftc.so"
+    library = folder / LIBRARY_NAME
     if library.exists():
         return library
-    return compile_library(sources, folder, compiler)
+    folder.mkdir(parents=True, exist_ok=True)
+    # each process builds in a folder of its own and renames the result into place: processes
+    # starting together (compare --workers) never read sources or a library another is writing
+    with tempfile.TemporaryDirectory(dir=folder) as build:
+        os.replace(compile_library(sources, Path(build), compiler), library)
+    return library
 
 
 class _Library:
