@@ -355,8 +355,12 @@ Period {period_ms:g} ms. Integer arithmetic only: no heap, no floating point, no
 
     cc -std=c99 -Wall -Wextra -Werror -pedantic -O2 -c etv_fftc.c etv_fftc_calibration.c
 
-e.g. for a Cortex-M4: `arm-none-eabi-gcc -mcpu=cortex-m4 -mthumb -O2 -std=c99 -c ...`. Link the two
-objects (the table goes to flash: it is `const`); leave `etv_fftc_host.c` out.
+e.g. for a Cortex-M4: `arm-none-eabi-gcc -mcpu=cortex-m4 -mthumb -O2 -std=c99 -ffreestanding -c ...`.
+Link the two objects (the table goes to flash: it is `const`; there is no `.data` or `.bss`);
+leave `etv_fftc_host.c` out. Besides `<stdint.h>` and `<stddef.h>` the objects need what a
+freestanding GCC build always may: `memset` (the reset zeroes the state) and, on a 32-bit core,
+libgcc's 64-bit division (`__aeabi_ldivmod`, `__aeabi_uldivmod`). `etv-hil bench` reports the
+Cortex-M4 `.text` and the worst-case stack of `etv_fftc_step` when `arm-none-eabi-gcc` is installed.
 
 ## Call it every {period_ms:g} ms
 
