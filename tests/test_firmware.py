@@ -9,6 +9,7 @@ boundaries, and plausible trajectories that drive the plate into the stops and t
 
 from __future__ import annotations
 
+import functools
 import shutil
 import subprocess
 from pathlib import Path
@@ -31,6 +32,8 @@ from etv_hil.tools.checks.firmware_size import cortex_m4_size, worst_stack_bytes
 from etv_hil.tools.cli import main
 from etv_hil.tools.design import store
 from etv_hil.tools.testbench.scenario import parse_scenario
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from .conftest import default_calibration, step_scenario
 
@@ -79,19 +82,25 @@ def python_trace(law: FixedPointFftcController, rows: np.ndarray) -> tuple[np.nd
     return outputs, states
 
 
+@functools.cache
+def _laws(controller: str) -> tuple[NativeFftcController, FixedPointFftcController]:
+    """Both laws on the default calibration, built once (a reset forgets all their state)."""
+    calibration = default_calibration()
+    return NativeFftcController(calibration, controller), reference_law(calibration, controller)
+
+
 def mismatches(
     chunks: list[np.ndarray], controller: str, start_angle_rad: float | None = None
 ) -> tuple[int, np.ndarray, np.ndarray]:
     """Periods in which any output or state differs between the C and the Python, each chunk
     stepped from a reset (at ``start_angle_rad``, else at the model's rest angle); the Python's
     outputs and states of all periods."""
-    calibration = default_calibration()
     count, all_outputs, all_states = 0, [], []
+    native, law = _laws(controller)
     for rows in chunks:
-        native, law = NativeFftcController(calibration, controller), reference_law(calibration, controller)
-        if start_angle_rad is not None:
-            native.reset(start_angle_rad)
-            law.reset(start_angle_rad)
+        angle = default_calibration().fftc.model.theta0_rad if start_angle_rad is None else start_angle_rad
+        native.reset(angle)
+        law.reset(angle)
         c_outputs, c_states = native.run(rows, with_states=True)
         py_outputs, py_states = python_trace(law, rows)
         assert c_states is not None
@@ -324,3 +333,17 @@ def test_a_run_on_the_c_task_records_the_same_signals_as_on_the_fixed_point_law(
     for arith in ("c", "fixed"):
         run_in_process(scenario, tmp_path / arith, figures=False, arith=arith)
     assert (tmp_path / "c" / "signals.csv").read_bytes() == (tmp_path / "fixed" / "signals.csv").read_bytes()
+
+
+@needs_compiler
+@settings(max_examples=150, deadline=None, derandomize=True)
+@given(
+    controller=st.sampled_from(tuple(generate.VARIANTS)),
+    periods=st.lists(
+        st.tuples(*(st.integers(low, high) for low, high in RANGES.values())), min_size=1, max_size=60
+    ),
+)
+def test_c_equals_python_on_any_short_sequence_hypothesis_finds(controller: str, periods: list) -> None:
+    """Hypothesis leans to the ranges' ends and shrinks a difference to its shortest sequence."""
+    count, _, _ = mismatches([np.array(periods, dtype=np.int32)], controller)
+    assert count == 0
