@@ -18,7 +18,7 @@ from importlib import resources
 from pathlib import Path
 
 from etv_hil.dbc import position_sensor_characteristics
-from etv_hil.ecu.calibration import EcuCalibration
+from etv_hil.ecu.calibration import CalibrationError, EcuCalibration
 from etv_hil.ecu.laws import fftc_fixed
 from etv_hil.ecu.laws.fftc_fixed import FixedPointFftcController
 from etv_hil.ecu.laws.fixed_point import INT32_MAX, INT32_MIN, Coefficient, mac
@@ -179,7 +179,7 @@ INPUT_FIELDS = (
 )
 
 
-class FirmwareRangeError(ValueError):
+class FirmwareRangeError(CalibrationError):
     """The calibration leaves a range the C's 64-bit intermediates were checked for."""
 
 
@@ -323,7 +323,10 @@ def firmware_sources(calibration: EcuCalibration) -> dict[str, str]:
     template = resources.files("etv_hil.ecu.firmware").joinpath("c")
     sources = {file: template.joinpath(file).read_text() for file in TEMPLATE_FILES}
     sources["etv_fftc_config.h"] = config_header(law)
-    sources["etv_fftc_calibration.c"] = calibration_source(law, name)
+    try:
+        sources["etv_fftc_calibration.c"] = calibration_source(law, name)
+    except FirmwareRangeError as exc:
+        raise FirmwareRangeError(f"{calibration.source}: {exc}") from None
     sources[HOST_FILE] = host_source()
     return sources
 

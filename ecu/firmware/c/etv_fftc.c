@@ -199,6 +199,11 @@ static int64_t divide(int64_t numerator, int64_t denominator) {
     return ((numerator >= 0) == (denominator > 0)) ? (int64_t)q : -(int64_t)q;
 }
 
+/* A period counter. Python's integers never overflow; a 32-bit counter would after 2^31 periods
+ * (24.8 days at 1 kHz), so it stops there (and only there differs from the Python): the counters
+ * are compared with debounce lengths and divide a step of the target, to the same effect there. */
+static int32_t count_up(int32_t periods) { return periods < ETV_INT32_MAX ? periods + 1 : periods; }
+
 static int64_t abs64(int64_t v) { return v < 0 ? -v : v; }
 static int64_t min64(int64_t a, int64_t b) { return a < b ? a : b; }
 static int64_t max64(int64_t a, int64_t b) { return a > b ? a : b; }
@@ -322,7 +327,7 @@ static void predict_target(etv_fftc_state *s, int64_t z_setpoint, int fresh, int
         s->since_frame = 0;
     }
     ahead = min64(s->since_frame, cal->prediction_periods);
-    s->since_frame += 1;
+    s->since_frame = count_up(s->since_frame);
     position = saturate32(s->setpoint + ahead * product_q(s->target_speed, ETV_W, cal->period_s, ETV_Z));
     out[0] = position;
     out[1] = ahead >= cal->prediction_periods ? 0 : s->target_speed;
@@ -563,7 +568,7 @@ static void friction_compensation(etv_fftc_state *s, int64_t z_t, int64_t v_t) {
         return;
     }
     error = z_t - z1;
-    s->stuck_periods = abs64(error) > cal->hold_deadband_rad ? s->stuck_periods + 1 : 0;
+    s->stuck_periods = abs64(error) > cal->hold_deadband_rad ? count_up(s->stuck_periods) : 0;
     if (s->stuck_periods >= cal->breakaway_debounce_periods) {
         s->breaking_away = 1;
     } else if (2 * abs64(error) < cal->hold_deadband_rad) {
@@ -593,7 +598,7 @@ static void classify_fault(etv_fftc_state *s, int detected, int32_t demand) {
         s->fault_kind = ETV_FAULT_UNDETERMINED;
         s->since_detection = 0;
     }
-    s->since_detection += 1;
+    s->since_detection = count_up(s->since_detection);
     if (s->since_detection <= cal->fit_settle_periods) {
         return;
     }
