@@ -276,7 +276,12 @@ def config_header(law: Law) -> str:
 def calibration_source(law: Law, calibration_name: str) -> str:
     _check_ranges(law)
     arrays: list[str] = []
-    fields = [f"    .{name} = {_value(name, get(law), arrays)}, /* {what} */" for name, get, what in TABLE]
+    fields = []
+    for name, get, what in TABLE:
+        value = get(law)
+        # a constant's real value beside its integers, for the reader of the table
+        real = f" = {value.value:.9g}" if isinstance(value, Coefficient) else ""
+        fields.append(f"    .{name} = {_value(name, value, arrays)}, /* {what}{real} */")
     return "\n".join(
         [
             f"/* The calibration {calibration_name} as etv_hil.ecu.laws.fftc_fixed quantises it. */",
