@@ -35,7 +35,7 @@ Example (the paper's experiment, ``tools/testbench/scenarios/paper.toml``)::
 
     [controller]
     name = "pid"             # pid | fftc | pdc
-    arith = "fixed"          # fftc and pdc: fixed (the ECU's) | float (the reference)
+    arith = "fixed"          # fftc and pdc: fixed (the ECU's) | float (the reference) | c (fixed, in C)
 
     [metrics]
     settle_window_s = 0.3
