@@ -347,6 +347,12 @@ CASES = {
     "run arith c without a compiler": Case(
         ("run", "{d}/s.toml", "--in-process", "--arith", "c"), "--arith", {"s.toml": BASE}, {"CC": "/no/cc"}
     ),
+    "scenario arith c without a compiler": Case(
+        ("run", "{d}/s.toml", "--in-process"),
+        "controller.arith",
+        {"s.toml": scenario(extra='[controller]\nname = "fftc"\narith = "c"')},
+        {"CC": "/no/cc"},
+    ),
     "ecu arith c without a compiler": Case(("ecu", "--arith", "c"), "--arith", {}, {"CC": "/no/cc"}),
     "ecu arith unknown": run_case("ecu", "--arith", "double", says="--arith"),
     "no command": run_case(says="COMMAND"),

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from etv_hil.ecu.firmware.native import CompilerMissingError, c_compiler
 from etv_hil.tools.cli.common import (
     Progress,
     UsageError,
@@ -29,6 +30,13 @@ def register(commands: argparse._SubParsersAction) -> None:
 def run_scenario(args: argparse.Namespace, scenario: Scenario) -> int:
     if args.in_process and args.mode != "lockstep":
         raise UsageError("--in-process runs in lockstep only")
+    if args.arith is None and scenario.arith == "c":
+        # the scenario's own arith = "c" needs a compiler as much as --arith c, checked as early
+        try:
+            c_compiler()
+        except CompilerMissingError as exc:
+            reason = str(exc).removeprefix("--arith c: ")
+            raise UsageError(f'{scenario.source}: controller.arith = "c": {reason}') from None
     override = Path(args.calibration) if args.calibration else None
     calibration_path, calibration = scenario_calibration(scenario, override, log)
     out = output_folder(args.out, "--out")
