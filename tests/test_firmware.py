@@ -13,6 +13,7 @@ import functools
 import shutil
 import subprocess
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -194,7 +195,9 @@ def test_c_equals_python_bit_for_bit_on_random_and_boundary_vectors(controller: 
 
 
 @needs_compiler
-def test_c_equals_python_bit_for_bit_on_the_paper_runs_inputs(tmp_path: Path, monkeypatch) -> None:
+def test_c_equals_python_bit_for_bit_on_the_paper_runs_inputs(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     """The paper scenario (its first 3 s: the fault f1 comes at 1 s, the first step at 2.5 s) run in
     lockstep with the Python law, whose reset and raw inputs are recorded, then replayed into the C
     and into a fresh Python law (which must redo the run's duties: the replay is the run)."""
@@ -207,7 +210,7 @@ def test_c_equals_python_bit_for_bit_on_the_paper_runs_inputs(tmp_path: Path, mo
             resets.append(angle_rad)
             super().reset(angle_rad)
 
-        def step_raw(self, *inputs):  # type: ignore[no-untyped-def]
+        def step_raw(self, *inputs: Any) -> int:
             recorded.append(inputs)
             duties.append(super().step_raw(*inputs))
             return duties[-1]
@@ -313,7 +316,9 @@ def test_cortex_m4_build_has_no_data_or_bss_and_reports_its_stack() -> None:
 
 
 @needs_compiler
-def test_the_library_is_built_once_per_source_in_the_cache_and_reused(tmp_path: Path, monkeypatch) -> None:
+def test_the_library_is_built_once_per_source_in_the_cache_and_reused(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     monkeypatch.setenv(native.CACHE_ENVIRONMENT, str(tmp_path))
     assert native.CACHE_ENVIRONMENT == store.CACHE_ENVIRONMENT
     first = native.library_for(default_calibration())
@@ -343,7 +348,9 @@ def test_a_run_on_the_c_task_records_the_same_signals_as_on_the_fixed_point_law(
         st.tuples(*(st.integers(low, high) for low, high in RANGES.values())), min_size=1, max_size=60
     ),
 )
-def test_c_equals_python_on_any_short_sequence_hypothesis_finds(controller: str, periods: list) -> None:
+def test_c_equals_python_on_any_short_sequence_hypothesis_finds(
+    controller: str, periods: list[tuple[int, ...]]
+) -> None:
     """Hypothesis leans to the ranges' ends and shrinks a difference to its shortest sequence."""
     count, _, _ = mismatches([np.array(periods, dtype=np.int32)], controller)
     assert count == 0
