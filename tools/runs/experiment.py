@@ -64,7 +64,7 @@ def _c_sentence(main: RunResult, c_run: RunResult | None) -> str:
         return " (No C compiler: no run of the generated C task.)"
     same = np.array_equal(main.table["duty_pct"], c_run.table["duty_pct"], equal_nan=True)
     verdict = "identical to" if same else "DIFFERENT from"
-    return f" The generated C task's duty is {verdict} the fixed-point law's, period by period."
+    return f" The generated C task's duty is {verdict} the fixed-point law's in every recorded period."
 
 
 def replay_duty_difference_pct(
