@@ -20,8 +20,12 @@ import numpy as np
 from etv_hil.dbc import position_sensor_characteristics
 from etv_hil.ecu.application import EcuInputs, PositionSample, build_control_task
 from etv_hil.ecu.calibration import EcuCalibration, load_calibration
+from etv_hil.ecu.firmware.native import CompilerMissingError, c_compiler
+from etv_hil.ecu.laws import build_law
+from etv_hil.ecu.laws.interface import ControlInputs
 from etv_hil.plant_emulator.emulator import ThrottleEmulator
 from etv_hil.plant_emulator.profiles import DEFAULT_PROFILE, get_profile
+from etv_hil.tools.checks.firmware_size import cortex_m4_size
 from etv_hil.tools.design.store import calibration_for
 from etv_hil.tools.runs.in_process import run_in_process
 from etv_hil.tools.runs.processes import NodeProcess, run_processes
@@ -41,6 +45,7 @@ GOALS = {
     "realtime_deadline_miss_pct": ("<", 0.1),
     "ecu_loop_latency_p99_s": ("<", 0.0002),
     "ecu_step_fraction_of_period_fixed": ("<", 0.02),
+    "ecu_step_fraction_of_period_c": ("<", 0.005),
 }
 
 
@@ -79,14 +84,37 @@ def control_task_costs(steps: int) -> dict[str, dict[str, float]]:
         for k, a in enumerate(angles)
     ]
     results = {}
-    for label, controller, arith in (
-        ("fftc_float", "fftc", "float"),
-        ("fftc_fixed", "fftc", "fixed"),
-        ("pid", "pid", "float"),
-    ):
+    laws = [("fftc_float", "fftc", "float"), ("fftc_fixed", "fftc", "fixed"), ("pid", "pid", "float")]
+    try:
+        c_compiler()
+        laws.append(("fftc_c", "fftc", "c"))
+    except CompilerMissingError:
+        pass  # no compiler, no C row: the report says None
+    for label, controller, arith in laws:
         task = build_control_task(_calibration(), controller, arith)
         results[label] = _time_steps(lambda k, task=task: task.step(inputs[k]), steps)
+    if "fftc_c" in results:
+        # the C law alone, with its ctypes call: what the generated code costs the ECU beyond the
+        # task's own checks (which every law pays, see the PID's row)
+        law = build_law("fftc", _calibration(), "c")
+        law_inputs = [
+            ControlInputs(
+                i.setpoint_rad or 0.0,
+                0.0,
+                i.position.tps1_counts,
+                i.position.tps2_counts,
+                i.position.motor_current_a,
+                i.position.supply_voltage_v,
+            )
+            for i in inputs
+            if i.position is not None
+        ]
+        results["fftc_c_law"] = _time_steps(lambda k: law.step(law_inputs[k]), steps)
     return results
+
+
+def _fraction(costs: dict[str, dict[str, float]], label: str) -> float | None:
+    return costs[label]["fraction_of_period"] if label in costs else None
 
 
 def plant_cost(steps: int) -> dict[str, float]:
@@ -239,7 +267,10 @@ def run_benchmark(quick: bool, folder: Path) -> dict[str, object]:
     costs = control_task_costs(steps)
     report["control_task"] = costs
     report["ecu_step_fraction_of_period_fixed"] = costs["fftc_fixed"]["fraction_of_period"]
+    report["ecu_step_fraction_of_period_c"] = _fraction(costs, "fftc_c")
+    report["c_law_call_fraction_of_period"] = _fraction(costs, "fftc_c_law")
     report["plant"] = plant_cost(steps)
+    report["firmware_cortex_m4"] = cortex_m4_size(_calibration())
 
     scenario = _scenario(lockstep_s)
     virtual_rate = _steady_rate(
@@ -333,6 +364,12 @@ def format_report(report: dict[str, object]) -> str:
         f"{'quantity':<46} {'median':>11} {'p99':>11}",
         step("control step, FFTC float", c["fftc_float"]),
         step("control step, FFTC fixed", c["fftc_fixed"]),
+        *([step("control step, FFTC generated C (with the call)", c["fftc_c"])] if "fftc_c" in c else []),
+        *(
+            [step("  the C law alone, its ctypes call included", c["fftc_c_law"])]
+            if "fftc_c_law" in c
+            else []
+        ),
         step("control step, PID", c["pid"]),
         step("plant period with its sub-steps", report["plant"]),
         ratio(
@@ -356,6 +393,7 @@ def format_report(report: dict[str, object]) -> str:
         step("locked to the sensor frame: end-to-end latency", locked["end_to_end_latency"]),
         f"{'real time: CPU per process (share of a core)':<46} {cpu}",
         f"{'LMI synthesis of the default calibration':<46} {report['design_time_s']:9.2f} s",
+        _firmware_size_line(report["firmware_cortex_m4"]),
         "",
         f"where a lockstep step goes (cProfile, own time; full listing in {PROFILE_FILE}):",
         *(
@@ -366,9 +404,23 @@ def format_report(report: dict[str, object]) -> str:
         "goals:",
     ]
     for key, goal in report["goals"].items():
+        if goal["measured"] is None:
+            lines.append(f"  {key:<36} {goal['goal']:>8}  not measured")
+            continue
         verdict = "met" if goal["met"] else "NOT met"
         lines.append(f"  {key:<36} {goal['goal']:>8}  measured {goal['measured']:.4g}  {verdict}")
     return "\n".join(lines)
+
+
+def _firmware_size_line(size: dict[str, int] | None) -> str:
+    label = "C task on a Cortex-M4 (arm-none-eabi-gcc -O2)"
+    if size is None:
+        return f"{label:<46} not measured: no arm-none-eabi-gcc"
+    return (
+        f"{label:<46} .text {size['code_text_bytes']} B + table {size['table_text_bytes']} B, "
+        f".data {size['code_data_bytes'] + size['table_data_bytes']} B, "
+        f".bss {size['code_bss_bytes'] + size['table_bss_bytes']} B, stack {size['step_stack_bytes']} B"
+    )
 
 
 def _us(value: object) -> str:
