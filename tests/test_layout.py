@@ -115,3 +115,14 @@ def test_a_run_gives_the_same_signals_as_before_the_layout_change(tmp_path, cont
     write_csv({column: result.table[column] for column in kept}, tmp_path / "before.csv")
     digest = hashlib.sha256((tmp_path / "before.csv").read_bytes()).hexdigest()
     assert digest == SIGNALS_BEFORE_THE_LAYOUT_CHANGE[(controller, arith)]
+
+
+def test_etv_hil_version_names_the_installed_distribution(capsys):
+    from importlib import metadata
+
+    from etv_hil.tools.cli import main
+
+    with pytest.raises(SystemExit) as caught:
+        main(["--version"])
+    assert caught.value.code == 0
+    assert capsys.readouterr().out.strip() == f"etv-hil {metadata.version('etv-hil')}"

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
+from importlib import metadata
 
 from etv_hil.dbc import ContractError
 from etv_hil.ecu.calibration import CalibrationError
@@ -42,6 +43,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="etv-hil",
         description="CAN-bus hardware-in-the-loop emulator of an electronic throttle, with a virtual ECU.",
     )
+    parser.add_argument("--version", action="version", version=f"etv-hil {metadata.version('etv-hil')}")
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for module in SUBCOMMANDS:
         module.register(commands)

@@ -146,33 +146,45 @@ def run_lockstep(
     return stats
 
 
+class InProcessLockstep:
+    """Several lockstep nodes in one thread on in-process buses (python-can ``virtual``), run in
+    slices: ``run_until`` may be called again and the nodes go on where they stood (a test that
+    advances simulated time step by step).
+
+    Frames sent on a virtual bus are queued at the others at once, so if a full round delivers no
+    frame and runs no step while ``until`` is still false, the nodes are deadlocked.
+    """
+
+    def __init__(self, pairs: Sequence[tuple[Node, can.BusABC]]) -> None:
+        self.pairs = pairs
+        for node, bus in pairs:
+            _send_all(bus, node.start())
+
+    def run_until(self, until: Callable[[], bool], on_step: Callable[[Node], None] | None = None) -> None:
+        while not until():
+            progressed = False
+            for node, bus in self.pairs:
+                while (frame := bus.recv(timeout=0)) is not None:
+                    node.on_frame(frame)
+                    progressed = True
+                while node.ready() and not node.finished:
+                    _send_all(bus, node.step())
+                    progressed = True
+                    if on_step is not None:
+                        on_step(node)
+            if not progressed:
+                raise DeadlockError(
+                    "lockstep nodes are all waiting: " + ", ".join(type(n).__name__ for n, _ in self.pairs)
+                )
+
+
 def run_lockstep_in_process(
     pairs: Sequence[tuple[Node, can.BusABC]],
     until: Callable[[], bool],
     on_step: Callable[[Node], None] | None = None,
 ) -> None:
-    """Run several lockstep nodes in one thread on in-process buses (python-can ``virtual``).
-
-    Frames sent on a virtual bus are queued at the others at once, so if a full round delivers no
-    frame and runs no step while ``until`` is still false, the nodes are deadlocked.
-    """
-    for node, bus in pairs:
-        _send_all(bus, node.start())
-    while not until():
-        progressed = False
-        for node, bus in pairs:
-            while (frame := bus.recv(timeout=0)) is not None:
-                node.on_frame(frame)
-                progressed = True
-            while node.ready() and not node.finished:
-                _send_all(bus, node.step())
-                progressed = True
-                if on_step is not None:
-                    on_step(node)
-        if not progressed:
-            raise DeadlockError(
-                "lockstep nodes are all waiting: " + ", ".join(type(n).__name__ for n, _ in pairs)
-            )
+    """Run several lockstep nodes in one thread on in-process buses until ``until``."""
+    InProcessLockstep(pairs).run_until(until, on_step)
 
 
 class PeriodicTimer:

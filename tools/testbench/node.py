@@ -32,15 +32,19 @@ class TestBench:
         lockstep: bool = True,
         com: Com | None = None,
         target_limits_rad: tuple[float, float] | None = None,
+        open_ended: bool = False,
     ) -> None:
         """``target_limits_rad``: the ECU's target clamp, for the table's ``requested_rad``
-        (``tools.testbench.recorder``)."""
+        (``tools.testbench.recorder``). ``open_ended``: ``total_steps`` moves as a test advances
+        the loop (``tools.testing``), so every step is recorded, whatever it is now."""
         self.com = com or Com(NODE_NAME, period_s)
         self.reference = reference
         self.period_s = period_s
         self.total_steps = total_steps
         self.lockstep = lockstep
-        self.recorder = Recorder(self.com, blf_path, lockstep, total_steps, reference, target_limits_rad)
+        self.recorder = Recorder(
+            self.com, blf_path, lockstep, None if open_ended else total_steps, reference, target_limits_rad
+        )
         self.step_index = 0
         setpoint = self.com.database.get_message_by_name("Bench_Setpoint")
         self._setpoint_every = steps_per_transmission(setpoint, period_s)
@@ -56,7 +60,7 @@ class TestBench:
         stops on simulated time, the same step in every run."""
         if not self.lockstep:
             return self.step_index >= self.total_steps
-        return self.recorder.complete_steps() >= self.total_steps
+        return self.step_index > self.total_steps and self.recorder.complete_steps() >= self.total_steps
 
     def start(self) -> list[can.Message]:
         return []

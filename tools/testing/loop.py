@@ -1,0 +1,300 @@
+"""The HIL loop as a test drives it: set the target, inject faults, advance simulated time, look.
+
+``HilLoop`` brings up the plant emulator, the virtual ECU and the test bench in one process on
+python-can's virtual bus, in lockstep, and steps them only when the test asks: ``advance`` runs a
+span of simulated time, ``wait_for`` runs until a condition holds or a timeout (in simulated time)
+passes. Everything goes over CAN as in any run: targets are ``Bench_Setpoint`` frames, faults
+``Bench_FaultInject`` frames (they act from the plant's next period), the state is read from the
+frames the bench received (``signal``, ``mode``, ``limp_home_cause``...). The run is recorded to
+a folder (``can.blf``, ``signals.csv``) that the pytest plugin keeps when a test fails.
+
+Timing: step ``k`` of the loop is ``k * period_s``; the time a condition took is a whole number of
+periods, as a lockstep run measures it.
+"""
+
+from __future__ import annotations
+
+import math
+import uuid
+from collections.abc import Callable
+from pathlib import Path
+
+import can
+from etv_hil.dbc import choice_names
+from etv_hil.ecu.calibration import load_calibration
+from etv_hil.plant_emulator.node import PlantNode
+from etv_hil.tools.design.store import scenario_calibration
+from etv_hil.tools.runtime.assembly import build_ecu, build_plant
+from etv_hil.tools.runtime.schedulers import InProcessLockstep
+from etv_hil.tools.testbench.node import TestBench
+from etv_hil.tools.testbench.recorder import SignalsCsv
+from etv_hil.tools.testbench.scenario import Scenario, load_scenario, parse_scenario
+
+DEFAULT_SCENARIO = """
+name = "hil-test"
+duration_s = 1.0
+control_period_s = {period_s!r}
+seed = {seed}
+
+[reference]
+kind = "step"
+initial_rad = {initial_rad!r}
+final_rad = {initial_rad!r}
+
+[plant]
+profile = "{profile}"
+initial_angle_rad = {initial_rad!r}
+
+[controller]
+name = "fftc"
+arith = "fixed"
+"""
+
+
+class _PausedPlant:
+    """The plant node, held at the step the test has advanced to: without it the plant and the ECU
+    would run ahead of the bench between two setpoint cycles (the ECU waits only for those)."""
+
+    def __init__(self, plant: PlantNode, bench: TestBench) -> None:
+        self.plant = plant
+        self.bench = bench
+
+    @property
+    def step_index(self) -> int:
+        return self.plant.step_index
+
+    @property
+    def finished(self) -> bool:
+        return False
+
+    def start(self) -> list[can.Message]:
+        return self.plant.start()
+
+    def on_frame(self, frame: can.Message) -> bool:
+        return self.plant.on_frame(frame)
+
+    def ready(self) -> bool:
+        return self.plant.step_index < self.bench.total_steps and self.plant.ready()
+
+    def step(self) -> list[can.Message]:
+        return self.plant.step()
+
+    def skip(self, periods: int) -> None:
+        self.plant.skip(periods)
+
+
+class ConditionTimeoutError(AssertionError):
+    """``wait_for``'s condition did not hold within its timeout (a failed expectation)."""
+
+
+class HilLoop:
+    """Plant, virtual ECU and bench in lockstep in this process, stepped by the test.
+
+    ``scenario``: a scenario file, a ``Scenario``, or None for the ``profile`` at ``period_s`` with
+    the plate at ``initial_rad`` and the fixed-point FFTC; its plant settings (profile, overrides,
+    friction, noise, seed, its scheduled faults) and its ECU (``[ecu]``, controller, arith) are
+    used, its reference is not: the test sets the target. ``controller``, ``arith`` and
+    ``calibration`` (a file) override the scenario's. ``folder``: where the run is recorded
+    (default: not recorded)."""
+
+    def __init__(
+        self,
+        scenario: Scenario | str | Path | None = None,
+        *,
+        profile: str = "loh2013",
+        period_s: float = 0.001,
+        initial_rad: float = 0.3,
+        seed: int = 1,
+        controller: str | None = None,
+        arith: str | None = None,
+        calibration: str | Path | None = None,
+        folder: Path | None = None,
+    ) -> None:
+        if scenario is None:
+            text = DEFAULT_SCENARIO.format(
+                period_s=period_s, seed=seed, initial_rad=initial_rad, profile=profile
+            )
+            scenario = parse_scenario(text, "<HilLoop>")
+        elif not isinstance(scenario, Scenario):
+            scenario = load_scenario(scenario)
+        self.scenario = scenario
+        self.period_s = scenario.control_period_s
+        ecu_calibration = (
+            load_calibration(Path(calibration))
+            if calibration is not None
+            else scenario_calibration(scenario)[1]
+        )
+        self.calibration = ecu_calibration
+        self.folder = folder
+        self._target_rad = scenario.initial_angle_rad
+        blf = None
+        if folder is not None:
+            folder.mkdir(parents=True, exist_ok=True)
+            blf = folder / "can.blf"
+        limits = (ecu_calibration.safety.target_min_rad, ecu_calibration.safety.target_max_rad)
+        self.bench = TestBench(
+            lambda _t: self._target_rad,
+            self.period_s,
+            0,
+            blf,
+            lockstep=True,
+            target_limits_rad=limits,
+            open_ended=True,
+        )
+        self._signals: SignalsCsv | None = None
+        if folder is not None:
+            self._signals = SignalsCsv(folder / "signals.csv")
+            self.bench.recorder.sinks.append(self._signals)
+        self.plant = build_plant(scenario)
+        self.ecu = build_ecu(ecu_calibration, controller or scenario.controller, arith or scenario.arith)
+        channel = f"etv-hil-test-{uuid.uuid4().hex}"
+        self._buses = [can.Bus(interface="virtual", channel=channel) for _ in range(3)]
+        self._loop = InProcessLockstep(
+            [
+                (_PausedPlant(self.plant, self.bench), self._buses[0]),
+                (self.ecu, self._buses[1]),
+                (self.bench, self._buses[2]),
+            ]
+        )
+        database = self.bench.com.database
+        self._fault_kinds = choice_names(database, "Bench_FaultInject", "FaultKind")
+        self._names = {
+            signal: {value: name for name, value in choice_names(database, "ECU_Status", signal).items()}
+            for signal in ("OperatingMode", "LimpHomeCause", "ActuatorFaultKind")
+        }
+        self._closed = False
+
+    # --- what the test does -------------------------------------------------------------------
+
+    @property
+    def time_s(self) -> float:
+        """Simulated time: the steps the loop has completed times the period."""
+        return self.bench.total_steps * self.period_s
+
+    def set_target(self, angle_rad: float) -> None:
+        """The target the bench sends from now on (``Bench_SetPoint.TargetAngle``, rad)."""
+        if not math.isfinite(angle_rad):
+            raise ValueError(f"target {angle_rad!r}: expected a finite angle in rad")
+        self._target_rad = float(angle_rad)
+
+    def inject_fault(self, kind: str, value: float = 0.0) -> None:
+        """Apply a plant fault by its DBC ``FaultKind`` name (``ActuatorVoltage`` in V,
+        ``ActuatorEffectiveness`` as a loss 0-1, ``StuckPlate``, ``TPS1Offset`` in V, ...)."""
+        self._send(self.bench.fault_injection(self._kind(kind), True, value))
+
+    def remove_fault(self, kind: str) -> None:
+        self._send(self.bench.fault_injection(self._kind(kind), False))
+
+    def clear_faults(self) -> None:
+        """Remove every plant fault (``FaultKind`` ``Clear``)."""
+        self._send(self.bench.fault_injection("Clear", False))
+
+    def clear_latched_faults(self) -> None:
+        """The tester's ``ClearLatchedFaults`` request: the ECU leaves limp-home if it can."""
+        self._send(self.bench.clear_faults_request())
+
+    def advance(self, seconds: float) -> None:
+        """Run the loop for ``seconds`` of simulated time (rounded to whole periods)."""
+        self._run(self.bench.total_steps + max(0, round(seconds / self.period_s)))
+
+    def wait_for(self, condition: Callable[[HilLoop], bool], timeout_s: float, what: str = "") -> float:
+        """Step until ``condition(loop)`` holds; the simulated time it took. A condition that does
+        not hold within ``timeout_s`` fails the test (``ConditionTimeoutError``) with the state."""
+        started = self.bench.total_steps
+        deadline = started + max(1, round(timeout_s / self.period_s))
+        while not self._holds(condition):
+            if self.bench.total_steps >= deadline:
+                raise ConditionTimeoutError(
+                    f"{what or getattr(condition, '__name__', 'condition')} did not hold within "
+                    f"{timeout_s:g} s (at t = {self.time_s:.3f} s: {self.describe()})"
+                )
+            self._run(self.bench.total_steps + 1)
+        return (self.bench.total_steps - started) * self.period_s
+
+    def _holds(self, condition: Callable[[HilLoop], bool]) -> bool:
+        try:
+            return bool(condition(self))
+        except LookupError:  # a signal not received yet: the condition does not hold yet
+            return False
+
+    # --- what the test reads ------------------------------------------------------------------
+
+    def signal(self, message: str, signal: str) -> float:
+        """The latest value of a signal the bench received (physical units, as the DBC scales it)."""
+        channel = self.bench.com.rx.get(message)
+        if channel is None:
+            raise KeyError(f"{message}: not a message the test bench receives")
+        if channel.signals is None:
+            raise LookupError(f"{message}: no frame received yet (advance the loop first)")
+        return float(channel.signals[signal])
+
+    def _status(self, signal: str) -> str:
+        return self._names[signal][int(self.signal("ECU_Status", signal))]
+
+    @property
+    def mode(self) -> str:
+        """``ECU_Status.OperatingMode``: Init, Nominal, FaultAccommodated or LimpHome."""
+        return self._status("OperatingMode")
+
+    @property
+    def limp_home_cause(self) -> str:
+        return self._status("LimpHomeCause")
+
+    @property
+    def actuator_fault_kind(self) -> str:
+        return self._status("ActuatorFaultKind")
+
+    @property
+    def angle_rad(self) -> float:
+        """The plate's true angle (``TB_Truth``: the plant's truth, which the ECU never reads)."""
+        return self.signal("TB_Truth", "TrueAngle")
+
+    @property
+    def estimated_fault_v(self) -> float:
+        return self.signal("ECU_Estimates", "EstFault")
+
+    def describe(self) -> str:
+        parts = []
+        for label, read in (
+            ("mode", lambda: self.mode),
+            ("angle", lambda: f"{self.angle_rad:.4f} rad"),
+            ("target", lambda: f"{self._target_rad:.4f} rad"),
+        ):
+            try:
+                parts.append(f"{label} {read()}")
+            except LookupError:
+                parts.append(f"{label} unknown")
+        return ", ".join(parts)
+
+    def close(self) -> None:
+        """Stop the loop and finish the recording (``can.blf`` and ``signals.csv`` in ``folder``)."""
+        if self._closed:
+            return
+        self._closed = True
+        self.bench.recorder.close()
+        if self._signals is not None:
+            self._signals.close()
+        for bus in self._buses:
+            bus.shutdown()
+
+    def __enter__(self) -> HilLoop:
+        return self
+
+    def __exit__(self, *_: object) -> None:
+        self.close()
+
+    # --- inside -------------------------------------------------------------------------------
+
+    def _kind(self, kind: str) -> str:
+        if kind not in self._fault_kinds:
+            raise ValueError(f"fault kind {kind!r}: expected one of {', '.join(self._fault_kinds)}")
+        return kind
+
+    def _send(self, frame: can.Message) -> None:
+        self._buses[2].send(frame)
+
+    def _run(self, steps: int) -> None:
+        if self._closed:
+            raise RuntimeError("the loop is closed")
+        self.bench.total_steps = steps
+        self._loop.run_until(lambda: self.bench.finished)
