@@ -7,7 +7,9 @@ import shutil
 import subprocess
 import sys
 
+import can
 import pytest
+from etv_hil.dbc import load_database
 from etv_hil.tools.runs.in_process import run_in_process
 from etv_hil.tools.runs.processes import run_processes
 from etv_hil.tools.runtime.bus import BusSettings
@@ -79,3 +81,43 @@ def test_a_run_over_udp_multicast_in_a_private_namespace_writes_the_files_of_the
     metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
     assert metrics["transport"] == "udp_multicast 239.74.163.2"
     _same_files(tmp_path / "run", reference_run)
+
+
+def _start(*arguments: str) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "etv_hil.tools", *arguments],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+    )
+
+
+def test_a_run_with_an_external_ecu_tests_an_ecu_started_by_hand(tmp_path):
+    """The bench and the plant emulator here, the ECU a separate node on the bus (a real ECU's
+    place): the bench sends the scenario's faults as frames; real time, so the tracking on this
+    shared host is not judged here, only that the run is recorded and measured from the frames."""
+    hub = _start("hub", "--port", "0", "--announce")
+    ecu = None
+    try:
+        channel = json.loads(hub.stdout.readline())["channel"]
+        ecu = _start("ecu", "--interface", "etvhub", "--channel", channel, "--announce")
+        assert '"ready"' in ecu.stdout.readline()
+        scenario = step_scenario(
+            duration_s=0.5, extra='[[faults]]\nkind = "actuator_voltage"\nstart_s = 0.2\nvalue = 1.0\n'
+        )
+        bus = BusSettings(interface="etvhub", channel=channel)
+        result = run_processes(scenario, "realtime", tmp_path, bus=bus, external=frozenset({"ecu"}))
+    finally:
+        for process in (ecu, hub):
+            if process is not None:
+                process.terminate()
+                process.wait(timeout=10)
+    metrics = result.metrics
+    assert metrics["external"] == ["ecu"] and set(metrics["exit_status"]) == {"plant"}
+    assert metrics["angle_source"] == "TB_Truth.TrueAngle" and metrics["rms_error_rad"] is not None
+    with can.BLFReader(str(tmp_path / "can.blf")) as log:
+        frames = list(log)
+    database = load_database()
+    ids = {database.get_message_by_name(name).frame_id: name for name in ("Bench_FaultInject", "ECU_Command")}
+    sent = [ids[f.arbitration_id] for f in frames if f.arbitration_id in ids]
+    assert sent.count("Bench_FaultInject") == 1 and sent.count("ECU_Command") > 100

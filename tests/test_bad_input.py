@@ -273,6 +273,24 @@ CASES = {
     "run unknown option": run_case("run", "{d}/s.toml", "--fast", says="--fast", **{"s.toml": BASE}),
     "demo out is a file": run_case("demo", "--out", "{d}/f", says="--out", f="x"),
     "demo mode unknown": run_case("demo", "--mode", "fast", says="--mode"),
+    "run external in lockstep": run_case(
+        "run", "{d}/s.toml", "--external", "ecu", "--mode", "lockstep", says="--external", **{"s.toml": BASE}
+    ),
+    "run external in process": run_case(
+        "run", "{d}/s.toml", "--external", "ecu", "--in-process", says="--in-process", **{"s.toml": BASE}
+    ),
+    "run external node unknown": run_case(
+        "run", "{d}/s.toml", "--external", "hub", says="--external", **{"s.toml": BASE}
+    ),
+    "run external plant with faults": run_case(
+        "run",
+        "{d}/s.toml",
+        "--external",
+        "plant",
+        says="faults: a real throttle rig takes no Bench_FaultInject",
+        **{"s.toml": scenario(extra='[[faults]]\nkind = "actuator_voltage"\nstart_s = 0.1\nvalue = 1.0')},
+    ),
+    "testbench scenario missing": run_case("testbench", "{d}/nope.toml", says="nope.toml"),
     "demo in process on a bus": run_case(
         "demo", "--in-process", "--interface", "virtual", says="--in-process"
     ),

@@ -121,8 +121,11 @@ class RunMetrics:
         settle_window_s: float,
         accommodated_mode: int,
         step_threshold_rad: float = STEP_THRESHOLD_RAD,
+        angle_column: str = "true_angle_rad",
     ) -> None:
         self.settle_window_s = settle_window_s
+        self.angle_column = angle_column
+        """The plate angle judged: the plant's truth, or the first TPS against a real rig."""
         self.accommodated_mode = accommodated_mode
         self.step_threshold_rad = step_threshold_rad
         self._started = False
@@ -214,7 +217,7 @@ class RunMetrics:
         time_s = table["time_s"]
         if not time_s.size:
             return
-        angle = table["true_angle_rad"]
+        angle = table[self.angle_column]
         target = _target(table)
         masks = self._masks(table)
         self._update_steps(time_s, target, angle, masks["previous_target"])

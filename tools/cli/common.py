@@ -152,7 +152,9 @@ def arithmetic(text: str) -> str:
 
 def add_run_options(command: argparse.ArgumentParser) -> None:
     """The options of the commands that run a scenario (``run``, ``demo``)."""
-    command.add_argument("--mode", choices=MODES, default="lockstep", help="lockstep (default) or realtime")
+    command.add_argument(
+        "--mode", choices=MODES, help="lockstep (default) or realtime (the default with --external)"
+    )
     command.add_argument(
         "--controller", choices=tuple(CONTROLLERS), help="override the scenario's controller"
     )

@@ -33,12 +33,13 @@ def run(args: argparse.Namespace) -> int:
     scenario = builtin_scenario("paper")
     if args.controller or args.arith:
         return run_scenario(args, scenario)
-    if args.in_process and args.mode != "lockstep":
+    mode = args.mode or "lockstep"
+    if args.in_process and mode != "lockstep":
         raise UsageError("--in-process runs in lockstep only")
     bus = run_bus(args)
     calibration = input_file(args.calibration, "--calibration")
     out = output_folder(args.out, "--out") or default_run_folder(scenario)
-    result = run_experiment(scenario, out, args.mode, args.in_process, Progress(), log, calibration, bus)
+    result = run_experiment(scenario, out, mode, args.in_process, Progress(), log, calibration, bus)
     print_summary(result.main)
     main = result.main.metrics
     print(f"\nthe FFTC ran {main['mode']} on {main['transport']}; the baselines in one process, lockstep")

@@ -18,6 +18,11 @@ def register(commands: argparse._SubParsersAction) -> None:
         "plant", help="run the throttle body emulator alone on a bus until SIGINT/SIGTERM"
     )
     plant.add_argument("--scenario", help="scenario file for the plant profile, faults, noise and seed")
+    plant.add_argument(
+        "--no-fault-schedule",
+        action="store_true",
+        help="ignore the scenario's faults: a test bench applies them by Bench_FaultInject frames",
+    )
     plant.add_argument("--profile", choices=tuple(PROFILES), default=DEFAULT_PROFILE)
     plant.add_argument("--period", type=control_period, help="control period in s (default: the scenario's)")
     add_node_options(plant, "realtime")
@@ -38,6 +43,8 @@ def run(args: argparse.Namespace) -> int:
         scenario = scenario_from_data(defaults, "<etv-hil plant defaults>", None)  # type: ignore[arg-type]
     if args.period is not None:
         scenario = dataclasses.replace(scenario, control_period_s=args.period)
+    if args.no_fault_schedule:
+        scenario = dataclasses.replace(scenario, faults=())
     serve(
         "plant",
         build_plant(scenario),

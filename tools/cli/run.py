@@ -20,17 +20,47 @@ from etv_hil.tools.runs.in_process import run_in_process
 from etv_hil.tools.runs.processes import run_processes
 from etv_hil.tools.testbench.scenario import Scenario, load_scenario
 
+EXTERNAL_NODES = ("ecu", "plant")
+
 
 def register(commands: argparse._SubParsersAction) -> None:
     run = commands.add_parser("run", help="run a scenario file")
     run.add_argument("scenario", help="scenario TOML file")
     add_run_options(run)
+    run.add_argument(
+        "--external",
+        action="append",
+        choices=EXTERNAL_NODES,
+        default=[],
+        help="a node already on the bus, real or started by hand (not started here; repeatable): "
+        "ecu = test a real ECU with the emulated throttle, plant = the virtual ECU on a real rig",
+    )
     run.set_defaults(handler=lambda args: run_scenario(args, load_scenario(args.scenario)))
 
 
+def _check_external(args: argparse.Namespace, scenario: Scenario, mode: str) -> frozenset[str]:
+    """What ``--external`` asks is possible: real time, over processes, faults a rig can take."""
+    external = frozenset(args.external)
+    if not external:
+        return external
+    if mode != "realtime":
+        raise UsageError("--external: a run with a real node runs in real time (--mode realtime)")
+    if args.in_process:
+        raise UsageError("--external: the nodes meet on a bus, not in one process (drop --in-process)")
+    if "plant" in external and scenario.faults:
+        raise UsageError(
+            f"{scenario.source}: faults: a real throttle rig takes no Bench_FaultInject frames; "
+            "remove the [[faults]] for --external plant"
+        )
+    return external
+
+
 def run_scenario(args: argparse.Namespace, scenario: Scenario) -> int:
-    if args.in_process and args.mode != "lockstep":
+    external_requested = bool(getattr(args, "external", []))
+    mode = args.mode or ("realtime" if external_requested else "lockstep")
+    if args.in_process and mode != "lockstep":
         raise UsageError("--in-process runs in lockstep only")
+    external = _check_external(args, scenario, mode)
     if args.arith is None and scenario.arith == "c":
         # the scenario's own arith = "c" needs a compiler as much as --arith c, checked as early
         try:
@@ -49,13 +79,14 @@ def run_scenario(args: argparse.Namespace, scenario: Scenario) -> int:
     else:
         result = run_processes(
             scenario,
-            args.mode,
+            mode,
             out,
             args.controller,
             Progress(),
             arith=args.arith,
             calibration_path=calibration_path,
             bus=bus,
+            external=external,
         )
     print_summary(result)
     return 0

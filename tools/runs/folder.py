@@ -19,10 +19,12 @@ from etv_hil.ecu.calibration import EcuCalibration
 from etv_hil.tools.analysis.figures import write_figures
 from etv_hil.tools.analysis.metrics import RunMetrics, evaluate
 from etv_hil.tools.testbench.node import TestBench
-from etv_hil.tools.testbench.recorder import SignalsCsv
+from etv_hil.tools.testbench.recorder import BASE_MESSAGE, SignalsCsv
 from etv_hil.tools.testbench.scenario import Scenario
 
 Progress = Callable[[int, int, TestBench], None]
+ANGLE_SOURCES = {"true_angle_rad": "TB_Truth.TrueAngle", "tps1_angle_rad": "TB_Sensors.TPS1_Raw"}
+"""What the metrics judge as the plate's angle: the emulator's truth, or a real rig's first TPS."""
 
 
 class RunError(RuntimeError):
@@ -47,10 +49,19 @@ class Recording:
 
 
 def recording_bench(
-    scenario: Scenario, calibration: EcuCalibration, folder: Path, lockstep: bool
+    scenario: Scenario,
+    calibration: EcuCalibration,
+    folder: Path,
+    lockstep: bool,
+    external: frozenset[str] = frozenset(),
 ) -> tuple[TestBench, Recording]:
     """The bench of a run that writes ``folder``: its rows stream to ``signals.csv`` and to the
-    metrics, so that a run of any length records in constant memory."""
+    metrics, so that a run of any length records in constant memory.
+
+    With an ``external`` node (``"ecu"``, ``"plant"``: a real one on the bus) the bench applies the
+    scenario's faults by ``Bench_FaultInject`` frames; against a real plant the rows follow its
+    ``TB_Sensors`` and the metrics judge the first TPS's angle (a rig sends no ground truth)."""
+    real_plant = "plant" in external
     bench = TestBench(
         scenario.reference,
         scenario.control_period_s,
@@ -58,11 +69,16 @@ def recording_bench(
         folder / "can.blf",
         lockstep=lockstep,
         target_limits_rad=target_limits(calibration),
+        fault_frames=scenario.faults if external else (),
+        base_message="TB_Sensors" if real_plant else BASE_MESSAGE,
     )
     accommodated = choice_names(bench.com.database, "ECU_Status", "OperatingMode")["FaultAccommodated"]
-    recording = Recording(
-        SignalsCsv(folder / "signals.csv"), RunMetrics(scenario.settle_window_s, accommodated)
+    metrics = RunMetrics(
+        scenario.settle_window_s,
+        accommodated,
+        angle_column="tps1_angle_rad" if real_plant else "true_angle_rad",
     )
+    recording = Recording(SignalsCsv(folder / "signals.csv"), metrics)
     bench.recorder.sinks += [recording.signals, recording.metrics.update]
     return bench, recording
 
@@ -168,6 +184,7 @@ def finish(
         "interrupted": interrupted,
         "steps_recorded": bench.recorder.rows_emitted,
         "table_decimation": bench.recorder.decimation,
+        "angle_source": ANGLE_SOURCES[recording.metrics.angle_column],
         **evaluate(recording.metrics, scenario, calibration.safety.duty_limit_pct),
         "deadline_misses": int(ecu_stats.get("deadline_misses", 0)),  # type: ignore[arg-type]
         "frames_rx": int(ecu_stats.get("frames_rx", 0)),  # type: ignore[arg-type]

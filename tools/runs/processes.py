@@ -132,11 +132,16 @@ def run_processes(
     lock_to_sensor: bool = False,
     calibration_path: Path | None = None,
     bus: BusSettings | None = None,
+    external: frozenset[str] = frozenset(),
 ) -> RunResult:
     """Hub, ECU and plant processes, the bench here; the ECU and plant talk only over CAN.
 
     ``bus`` puts the nodes on a bus of the user's (any python-can interface) instead of a hub of
-    ``transport`` started here.
+    ``transport`` started here. ``external`` names the nodes that are already on that bus, real
+    or started by hand (``"ecu"``, ``"plant"``, both for a bench alone): they are not started, no
+    hub is (without ``bus`` the nodes meet on the default etvhub channel), the run is real time and
+    the bench applies the scenario's faults by ``Bench_FaultInject`` frames
+    (``tools.runs.folder.recording_bench``).
 
     The ECU process runs ``calibration_path`` (default: the scenario's calibration, see
     ``tools.design.store.scenario_calibration``), resolved here once so that a calibration designed on
@@ -152,7 +157,11 @@ def run_processes(
     folder = prepare_folder(out_dir or default_run_folder(scenario), scenario)
     scenario_path = Path(scenario.source) if Path(scenario.source).is_file() else folder / "scenario.toml"
     lockstep = mode == "lockstep"
-    bench, recording = recording_bench(scenario, calibration, folder, lockstep)
+    if external and lockstep:
+        raise RunError("a run with an external node runs in real time (--mode realtime)")
+    if external and bus is None:
+        bus = BusSettings()
+    bench, recording = recording_bench(scenario, calibration, folder, lockstep, external)
     children: list[NodeProcess] = []
     stop = threading.Event()
     failure: list[str] = []
@@ -197,31 +206,19 @@ def run_processes(
                 *node_arguments(bus),
                 "--announce",
             ]
-            children.append(
-                NodeProcess(
-                    "ECU",
-                    [
-                        "ecu",
-                        "--controller",
-                        controller,
-                        "--arith",
-                        arith,
-                        "--calibration",
-                        str(calibration_path),
-                    ]
-                    + common
-                    + (["--lock-to-sensor"] if lock_to_sensor else []),
-                    folder / "ecu.log",
-                )
-            )
-            children[-1].wait_ready(START_TIMEOUT_S)
+            if "ecu" not in external:
+                ecu_arguments = ["ecu", "--controller", controller, "--arith", arith]
+                ecu_arguments += ["--calibration", str(calibration_path), *common]
+                ecu_arguments += ["--lock-to-sensor"] if lock_to_sensor else []
+                children.append(NodeProcess("ECU", ecu_arguments, folder / "ecu.log"))
+                children[-1].wait_ready(START_TIMEOUT_S)
             bench_bus = open_bus(bus)
-            children.append(
-                NodeProcess(
-                    "plant", ["plant", "--scenario", str(scenario_path), *common], folder / "plant.log"
-                )
-            )
-            children[-1].wait_ready(START_TIMEOUT_S)
+            if "plant" not in external:
+                # With an external ECU the bench applies the faults by frames, not the plant's clock.
+                plant_arguments = ["plant", "--scenario", str(scenario_path), *common]
+                plant_arguments += ["--no-fault-schedule"] if external else []
+                children.append(NodeProcess("plant", plant_arguments, folder / "plant.log"))
+                children[-1].wait_ready(START_TIMEOUT_S)
             watcher = threading.Thread(target=watch, daemon=True)
             watcher.start()
             if on_started is not None:
@@ -260,8 +257,8 @@ def run_processes(
     if bad and signal_name is None:
         raise RunError(f"processes exited abnormally: {bad}; logs in {folder}")
     nodes = {child.name: child for child in children}
-    ecu_stats = (nodes["ECU"].stopped or {}).get("statistics", {})
-    plant_stats = (nodes["plant"].stopped or {}).get("statistics", {})
+    ecu_stats = (nodes["ECU"].stopped or {}).get("statistics", {}) if "ECU" in nodes else {}
+    plant_stats = (nodes["plant"].stopped or {}).get("statistics", {}) if "plant" in nodes else {}
     result = finish(
         scenario,
         calibration,
@@ -282,6 +279,7 @@ def run_processes(
         child.name: (child.stopped or {}).get("statistics") for child in children
     }
     result.metrics["exit_status"] = statuses
+    result.metrics["external"] = sorted(external)
     (folder / "metrics.json").write_text(json.dumps(result.metrics, indent=2) + "\n")
     interruption.raise_if_requested(
         f"the run up to {bench.step_index * scenario.control_period_s:.3f} s is in {folder}"

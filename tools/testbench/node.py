@@ -8,14 +8,16 @@ the last step have been recorded (``finished``).
 
 from __future__ import annotations
 
+import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import can
 from etv_hil.dbc import choice_names, steps_per_transmission
 from etv_hil.dbc.com import Com
-from etv_hil.tools.testbench.recorder import Recorder
+from etv_hil.plant_emulator.faults import ScheduledFault
+from etv_hil.tools.testbench.recorder import BASE_MESSAGE, Recorder
 
 NODE_NAME = "TestBench"
 
@@ -33,18 +35,39 @@ class TestBench:
         com: Com | None = None,
         target_limits_rad: tuple[float, float] | None = None,
         open_ended: bool = False,
+        fault_frames: Sequence[ScheduledFault] = (),
+        base_message: str = BASE_MESSAGE,
     ) -> None:
         """``target_limits_rad``: the ECU's target clamp, for the table's ``requested_rad``
         (``tools.testbench.recorder``). ``open_ended``: ``total_steps`` moves as a test advances
-        the loop (``tools.testing``), so every step is recorded, whatever it is now."""
+        the loop (``tools.testing``), so every step is recorded, whatever it is now.
+        ``fault_frames``: scheduled faults the bench applies by ``Bench_FaultInject`` frames at
+        their start and end (when the plant is not the emulator run with the scenario, or is
+        not this bench's). ``base_message``: the plant's frame the table's rows follow
+        (``TB_Sensors`` for a real rig, which sends no ``TB_Truth``)."""
         self.com = com or Com(NODE_NAME, period_s)
         self.reference = reference
         self.period_s = period_s
         self.total_steps = total_steps
         self.lockstep = lockstep
         self.recorder = Recorder(
-            self.com, blf_path, lockstep, None if open_ended else total_steps, reference, target_limits_rad
+            self.com,
+            blf_path,
+            lockstep,
+            None if open_ended else total_steps,
+            reference,
+            target_limits_rad,
+            base_message,
         )
+        self.base_message = base_message
+        # (step, order, kind, active, value): sent at their step, or at the first step after it
+        # that a real-time bench runs (a deadline miss skips steps, never a fault edge).
+        edges = []
+        for order, fault in enumerate(fault_frames):
+            edges.append((round(fault.start_s / period_s), order, fault.kind, True, fault.value))
+            if math.isfinite(fault.end_s):
+                edges.append((round(fault.end_s / period_s), order, fault.kind, False, 0.0))
+        self._fault_edges = sorted(edges)
         self.step_index = 0
         setpoint = self.com.database.get_message_by_name("Bench_Setpoint")
         self._setpoint_every = steps_per_transmission(setpoint, period_s)
@@ -75,21 +98,24 @@ class TestBench:
             assert signals is not None
             step = self.recorder.add(name, frame.timestamp, signals)
         self.recorder.log_frame(frame, step)
-        return name == "TB_Truth"
+        return name == self.base_message
 
     def ready(self) -> bool:
         # Lockstep runs one step more than the scenario's (sending the setpoint the ECU may wait
         # for), so that the ECU reaches the step after the last; that step is not recorded.
         last = self.total_steps + 1 if self.lockstep else self.total_steps
-        return self.step_index < last and self.com.is_fresh("TB_Truth")
+        return self.step_index < last and self.com.is_fresh(self.base_message)
 
     def step(self) -> list[can.Message]:
-        self.com.take_fresh("TB_Truth")
+        self.com.take_fresh(self.base_message)
         frames = []
         if self.com.scheduled("Bench_Setpoint", self.step_index):
             low, high = self._target_limits
             target = min(max(self.reference(self.step_index * self.period_s), low), high)
             frames.append(self._sent("Bench_Setpoint", {"TargetAngle": target}))
+        while self._fault_edges and self._fault_edges[0][0] <= self.step_index:
+            _, _, kind, active, value = self._fault_edges.pop(0)
+            frames.append(self.fault_injection(kind, active, value))
         self.step_index += 1
         return frames
 

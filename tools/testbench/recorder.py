@@ -92,7 +92,8 @@ class Recorder:
     (``tools.testbench.can_log``); ``max_steps`` rows at most; ``reference`` (the bench's reference,
     a function of time) limited to ``target_limits_rad`` (the ECU's target clamp, where the run
     knows its calibration) is the ``requested_rad`` column, what the plate should follow (without
-    limits: the target the ECU reports)."""
+    limits: the target the ECU reports). Rows follow ``base_message``: the plant emulator's ground
+    truth, or ``TB_Sensors`` against a real rig (which sends no ``TB_Truth``)."""
 
     def __init__(
         self,
@@ -102,8 +103,10 @@ class Recorder:
         max_steps: int | None = None,
         reference: Callable[[float], float] | None = None,
         target_limits_rad: tuple[float, float] | None = None,
+        base_message: str = BASE_MESSAGE,
     ) -> None:
         self.com = com
+        self.base_message = base_message
         self.lockstep = lockstep
         self.max_steps = max_steps
         self.reference = reference
@@ -145,7 +148,7 @@ class Recorder:
         Returns the step (the table row) the frame belongs to."""
         self._counts[name] += 1
         if not self.lockstep:
-            step = self._counts[BASE_MESSAGE] - 1
+            step = self._counts[self.base_message] - 1
         elif step is None:
             sender = self._sender.get(name, "")
             if self._leading.get(sender) == name:
@@ -166,7 +169,7 @@ class Recorder:
         return self._complete(final=True)
 
     def _complete(self, final: bool) -> int:
-        steps = self._counts[BASE_MESSAGE]
+        steps = self._counts[self.base_message]
         if self.lockstep:
             steps = min(steps, self._counts[COMMAND_MESSAGE] - 1)
         elif not final:
