@@ -290,6 +290,7 @@ CASES = {
         says="faults: a real throttle rig takes no Bench_FaultInject",
         **{"s.toml": scenario(extra='[[faults]]\nkind = "actuator_voltage"\nstart_s = 0.1\nvalue = 1.0')},
     ),
+    "run log format unknown": run_case("run", "{d}/s.toml", "--log", "mp3", says="--log", **{"s.toml": BASE}),
     "testbench scenario missing": run_case("testbench", "{d}/nope.toml", says="nope.toml"),
     "demo in process on a bus": run_case(
         "demo", "--in-process", "--interface", "virtual", says="--in-process"

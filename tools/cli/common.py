@@ -9,11 +9,13 @@ import sys
 from pathlib import Path
 from typing import NoReturn
 
+from etv_hil.dbc import DBC_PATH
 from etv_hil.ecu.laws import ARITHMETIC, CONTROLLERS
 from etv_hil.tools.runs.folder import RunResult
 from etv_hil.tools.runtime.assembly import MODES
 from etv_hil.tools.runtime.bus import BusSettings, add_bus_arguments, names_a_bus, settings_from_args
 from etv_hil.tools.runtime.timing import MAX_CONTROL_PERIOD_S, MIN_CONTROL_PERIOD_S
+from etv_hil.tools.testbench.can_log import Mf4UnavailableError, check_mf4, write_mf4
 from etv_hil.tools.testbench.node import TestBench
 
 EXIT_USAGE = 2
@@ -168,7 +170,30 @@ def add_run_options(command: argparse.ArgumentParser) -> None:
     command.add_argument(
         "--in-process", action="store_true", help="all nodes in this process on the python-can virtual bus"
     )
+    command.add_argument(
+        "--log",
+        choices=("mf4",),
+        action="append",
+        default=[],
+        help="also write can.mf4 (ASAM MDF 4, the DBC attached; needs the mf4 extra)",
+    )
     add_bus_arguments(command)
+
+
+def check_logs(args: argparse.Namespace) -> None:
+    """The extra log formats asked for can be written (before the run)."""
+    if "mf4" in args.log:
+        try:
+            check_mf4()
+        except Mf4UnavailableError as exc:
+            raise UsageError(str(exc)) from None
+
+
+def write_logs(args: argparse.Namespace, result: RunResult) -> None:
+    """The extra log formats of a finished run, from its can.blf."""
+    if "mf4" in args.log:
+        folder = result.folder
+        write_mf4(folder / "can.blf", folder / "can.mf4", DBC_PATH, result.metrics["mode"] == "lockstep")
 
 
 def run_bus(args: argparse.Namespace) -> BusSettings | None:

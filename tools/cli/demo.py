@@ -9,11 +9,13 @@ from etv_hil.tools.cli.common import (
     Progress,
     UsageError,
     add_run_options,
+    check_logs,
     input_file,
     log,
     output_folder,
     print_summary,
     run_bus,
+    write_logs,
 )
 from etv_hil.tools.cli.run import run_scenario
 from etv_hil.tools.runs.experiment import DEMO_COLUMNS, run_experiment
@@ -37,9 +39,11 @@ def run(args: argparse.Namespace) -> int:
     if args.in_process and mode != "lockstep":
         raise UsageError("--in-process runs in lockstep only")
     bus = run_bus(args)
+    check_logs(args)
     calibration = input_file(args.calibration, "--calibration")
     out = output_folder(args.out, "--out") or default_run_folder(scenario)
     result = run_experiment(scenario, out, mode, args.in_process, Progress(), log, calibration, bus)
+    write_logs(args, result.main)
     print_summary(result.main)
     main = result.main.metrics
     print(f"\nthe FFTC ran {main['mode']} on {main['transport']}; the baselines in one process, lockstep")

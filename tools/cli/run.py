@@ -10,10 +10,12 @@ from etv_hil.tools.cli.common import (
     Progress,
     UsageError,
     add_run_options,
+    check_logs,
     log,
     output_folder,
     print_summary,
     run_bus,
+    write_logs,
 )
 from etv_hil.tools.design.store import scenario_calibration
 from etv_hil.tools.runs.in_process import run_in_process
@@ -61,6 +63,7 @@ def run_scenario(args: argparse.Namespace, scenario: Scenario) -> int:
     if args.in_process and mode != "lockstep":
         raise UsageError("--in-process runs in lockstep only")
     external = _check_external(args, scenario, mode)
+    check_logs(args)
     if args.arith is None and scenario.arith == "c":
         # the scenario's own arith = "c" needs a compiler as much as --arith c, checked as early
         try:
@@ -88,5 +91,6 @@ def run_scenario(args: argparse.Namespace, scenario: Scenario) -> int:
             bus=bus,
             external=external,
         )
+    write_logs(args, result)
     print_summary(result)
     return 0

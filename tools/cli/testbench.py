@@ -28,4 +28,5 @@ def register(commands: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     args.external = list(EXTERNAL_NODES)
     args.mode, args.in_process, args.controller, args.arith = "realtime", False, None, None
+    args.log = []
     return run_scenario(args, load_scenario(args.scenario))

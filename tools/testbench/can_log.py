@@ -9,6 +9,9 @@ no longer get another frame (two steps later, by lockstep causality), so the log
 couple of steps, whatever the run's length. In real time the stamps are the wall clock's.
 
 Frames the bench sent are marked Tx (``is_rx`` False), the others Rx.
+
+``write_mf4`` copies the log into ASAM MDF 4 (``can.mf4``, python-can's writer on asammdf, an
+optional extra) with the DBC attached, so that asammdf decodes the signals.
 """
 
 from __future__ import annotations
@@ -73,3 +76,29 @@ class CanLog:
                 self._write_step(step)
         self._pending.clear()
         self._writer.stop()
+
+
+class Mf4UnavailableError(RuntimeError):
+    """asammdf, which python-can's MF4 writer needs, is not installed."""
+
+
+def check_mf4() -> None:
+    """Raise ``Mf4UnavailableError`` unless an MF4 log can be written."""
+    try:
+        import asammdf  # noqa: F401
+    except ImportError:
+        raise Mf4UnavailableError("--log mf4: needs asammdf (pip install 'etv-hil[mf4]')") from None
+
+
+def write_mf4(blf_path: Path, mf4_path: Path, database_path: Path, simulated_time: bool) -> None:
+    """``can.blf`` as ASAM MDF 4 with the DBC attached. On simulated time the MDF's time axis
+    starts at 0 as the BLF's does: python-can's writer counts from its own start (its
+    ``_start_time``), which is therefore set to the log's origin."""
+    from can.io.mf4 import MF4Writer
+
+    with can.BLFReader(str(blf_path)) as log, MF4Writer(str(mf4_path), database=str(database_path)) as mdf:
+        if simulated_time and hasattr(mdf, "_start_time"):
+            mdf._start_time = 0.0
+            mdf.last_timestamp = 0.0
+        for frame in log:
+            mdf.on_message_received(frame)

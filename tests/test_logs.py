@@ -1,0 +1,89 @@
+"""Logs a CAN engineer can trust: MF4 with the DBC attached, a BLF that replays into the ECU."""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+
+import can
+import numpy as np
+import pytest
+from etv_hil.dbc import DBC_PATH, load_database
+from etv_hil.tools.cli import main
+
+from .conftest import STEP_SCENARIO
+
+SCENARIO = STEP_SCENARIO.format(duration=0.3, final=0.8)
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("logs")
+    (folder / "step.toml").write_text(SCENARIO)
+    assert (
+        main(["run", str(folder / "step.toml"), "--in-process", "--log", "mf4", "--out", str(folder / "run")])
+        == 0
+    )
+    return folder / "run"
+
+
+def test_the_mf4_log_decodes_with_its_attached_dbc_on_simulated_time(recorded):
+    asammdf = pytest.importorskip("asammdf")
+    mdf = asammdf.MDF(str(recorded / "can.mf4"))
+    assert [attachment.file_name for attachment in mdf.attachments] == ["etv.dbc"]
+    decoded = mdf.extract_bus_logging({"CAN": [(str(DBC_PATH), 0)]})
+    duty = decoded.get("CAN0.ECU_Command.DutyCycle")
+    assert len(duty.samples) == 300
+    assert duty.timestamps[0] < 1e-4 and np.median(np.diff(duty.timestamps)) == pytest.approx(0.001)
+    with (recorded / "signals.csv").open() as handle:
+        recorded_duty = [float(row["duty_pct"]) for row in csv.DictReader(handle)]
+    assert np.allclose(duty.samples, recorded_duty, atol=0.01)
+
+
+def test_a_replay_of_the_blf_inputs_into_the_ecu_reproduces_its_commands(recorded, tmp_path):
+    """``python -m can.player`` of the run's inputs (plant and bench frames) into ``etv-hil ecu`` in
+    lockstep: the ECU answers with the commands it sent in the run."""
+    database = load_database()
+    ecu_ids = {m.frame_id for m in database.messages if "ECU" in m.senders}
+    command_id = database.get_message_by_name("ECU_Command").frame_id
+    with can.BLFReader(str(recorded / "can.blf")) as log:
+        frames = list(log)
+    inputs = tmp_path / "inputs.blf"
+    with can.BLFWriter(str(inputs)) as writer:
+        for frame in frames:
+            if frame.arbitration_id not in ecu_ids:
+                writer.on_message_received(frame)
+    expected = [bytes(f.data) for f in frames if f.arbitration_id == command_id]
+
+    def start(*arguments: str) -> subprocess.Popen:
+        return subprocess.Popen(
+            [sys.executable, "-m", "etv_hil.tools", *arguments, "--announce"],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.DEVNULL,
+            text=True,
+        )
+
+    hub = start("hub", "--port", "0")
+    ecu = None
+    try:
+        channel = json.loads(hub.stdout.readline())["channel"]
+        listener = can.Bus(interface="etvhub", channel=channel)
+        ecu = start(
+            "ecu", "--controller", "pid", "--mode", "lockstep", "--interface", "etvhub", "--channel", channel
+        )
+        assert '"ready"' in ecu.stdout.readline()
+        player = [sys.executable, "-m", "can.player", "-i", "etvhub", "-c", channel, str(inputs)]
+        subprocess.run(player, check=True, capture_output=True, timeout=120)
+        commands = []
+        while (frame := listener.recv(timeout=2.0)) is not None:
+            if frame.arbitration_id == command_id:
+                commands.append(bytes(frame.data))
+        listener.shutdown()
+    finally:
+        for process in (ecu, hub):
+            if process is not None:
+                process.terminate()
+                process.wait(timeout=10)
+    assert commands[: len(expected)] == expected
