@@ -3,119 +3,474 @@
 python-can-remote relays frames as JSON-framed websocket messages through two threads per client;
 measured here, its ping-pong floor is about 2200 round trips a second and the hub takes 60 % of a
 core in a 1 kHz loop. This hub is one single-threaded ``selectors`` loop on 127.0.0.1 that relays
-fixed 22-byte records (timestamp, ID, flags, DLC, 8 data bytes) from each client to all the others,
-and the client is a small ``can.BusABC``, registered as the python-can interface ``etvhub``
-(``interface="etvhub", channel="127.0.0.1:PORT"``), so every node can use it unchanged.
+records from each client to all the others, and the client is a ``can.BusABC``, registered as the
+python-can interface ``etvhub`` (``interface="etvhub", channel="127.0.0.1:PORT"``).
+
+The wire protocol (version 2), both ways, is a stream of records: a 14-byte header (timestamp in s,
+arbitration ID, flags, DLC) and 8 data bytes, or 64 for a CAN FD frame (flag ``FD``), so a classic
+frame is the 22-byte record of version 1. A record with the flag ``CONTROL`` is no frame: its
+arbitration ID names what it is (``HELLO`` from a client, ``WELCOME`` from the hub, the client's
+``FILTERS``). A client says hello first (its options: its own frames back, its protocol version);
+the hub welcomes it once it relays to it, so a client misses no frame sent after its constructor
+returns.
+
+The hub is built so that no client can kill or stall it, as a CAN controller cannot stall the bus:
+client sockets are non-blocking, every client has a bounded send queue, and a client that falls
+further behind than the bound is dropped with one log line (it goes bus-off) while the others never
+wait for it. A client that breaks the protocol is dropped too; connections that never say hello are
+dropped after a timeout; resets and accept errors are counted, not raised; the number of clients is
+limited.
 """
 
 from __future__ import annotations
 
+import contextlib
+import errno
+import ipaddress
 import select
 import selectors
 import socket
 import struct
+import sys
 import threading
 import time
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
 
 import can
-from etv_hil.tools.runtime.transports import LOOPBACK_HOST
+from etv_hil.tools.runtime.transports import LOOPBACK_HOST, parse_hub_channel
 from etv_hil.tools.runtime.transports.server import BackgroundServer
 
+PROTOCOL_VERSION = 2
+HEADER = struct.Struct("<dIBB")
+"""timestamp (s), arbitration ID, flags, DLC (the data length in bytes, for FD frames too)."""
 RECORD = struct.Struct("<dIBB8s")
-"""timestamp (s), arbitration ID, flags, DLC, data."""
-EXTENDED, REMOTE, ERROR = 1, 2, 4
-WELCOME = 0x80
-"""Flag of the record the hub sends a new client once it relays to it: a client that has it
-misses no frame sent after its constructor returns."""
+"""A classic frame or a control record: the header and 8 data bytes (22 bytes, as in version 1)."""
+FD_RECORD = struct.Struct("<dIBB64s")
+"""A CAN FD frame: the header and 64 data bytes."""
+FLAGS_OFFSET, DLC_OFFSET = 12, 13
+EXTENDED, REMOTE, ERROR, FD, BRS, ESI, OWN, CONTROL = 1, 2, 4, 8, 16, 32, 64, 128
+"""``OWN``: set by the hub on a frame it returns to its sender (``receive_own_messages``)."""
+WELCOME, HELLO, FILTERS, FILTERS_MORE = 0, 1, 2, 3
+"""Kinds of control records (their arbitration ID). ``FILTERS`` (an FD-sized record, DLC = number
+of filters, each an ID and a mask of 4 bytes) replaces the client's filters with those it has been
+sent since its last ``FILTERS``, ``FILTERS_MORE`` adds to that list first (more than 8 filters)."""
+OPTION_OWN = 1
+"""HELLO option: relay the client's own frames back to it as well."""
+FILTER_EXTENDED = 1 << 31
+"""In a filter's ID and mask: the ``extended`` key of python-can's filter (the mask bit says it is
+given, the ID bit says its value)."""
+FILTERS_PER_RECORD = 8
+STANDARD_MASK = 0x1FFFFFFF
+
+# The plain classic flags and DLCs, as byte values to delete: what remains after deleting them
+# from the flags bytes of a chunk of records is what needs a look record by record.
+_PLAIN_FLAGS = bytes(range(EXTENDED | REMOTE | ERROR + 1))
+_CLASSIC_DLCS = bytes(range(9))
+
+DEFAULT_MAX_CLIENTS = 64
+DEFAULT_MAX_QUEUE_BYTES = 256 * 1024
+"""A client further behind than this (about 12000 classic frames, seconds of a 1 kHz loop's
+traffic) is not coming back in time for any control loop: it goes bus-off."""
+DEFAULT_HELLO_TIMEOUT_S = 2.0
+MAX_PENDING = 32
+"""Connections that have not said hello yet; beyond this the oldest is dropped, so that a flood of
+idle connections cannot lock out a real client."""
+ACCEPT_BURST = 16
+"""Connections accepted per round of the loop: the frames of the connected clients come first."""
+ACCEPT_PAUSE_S = 0.1
+"""Out of file descriptors: stop accepting for this long instead of spinning on the listener."""
+RECV_BYTES = 65536
 
 
-def pack(frame: can.Message) -> bytes:
-    flags = (EXTENDED if frame.is_extended_id else 0) | (REMOTE if frame.is_remote_frame else 0)
+def pack(frame: can.Message, flags: int = 0) -> bytes:
+    flags |= (EXTENDED if frame.is_extended_id else 0) | (REMOTE if frame.is_remote_frame else 0)
     flags |= ERROR if frame.is_error_frame else 0
     timestamp = frame.timestamp or time.time()
+    if frame.is_fd:
+        flags |= FD | (BRS if frame.bitrate_switch else 0) | (ESI if frame.error_state_indicator else 0)
+        return FD_RECORD.pack(timestamp, frame.arbitration_id, flags, len(frame.data), bytes(frame.data))
     return RECORD.pack(timestamp, frame.arbitration_id, flags, frame.dlc, bytes(frame.data[:8]))
 
 
-def unpack(record: bytes, channel: str) -> can.Message:
-    timestamp, arbitration_id, flags, dlc, data = RECORD.unpack(record)
+def record_size(flags: int) -> int:
+    return FD_RECORD.size if flags & FD else RECORD.size
+
+
+def unpack(record: bytes | bytearray | memoryview, channel: str) -> can.Message:
+    flags = record[FLAGS_OFFSET]
+    timestamp, arbitration_id, flags, dlc, data = (FD_RECORD if flags & FD else RECORD).unpack(record)
+    remote = bool(flags & REMOTE)
     return can.Message(
         timestamp=timestamp,
         arbitration_id=arbitration_id,
         is_extended_id=bool(flags & EXTENDED),
-        is_remote_frame=bool(flags & REMOTE),
+        is_remote_frame=remote,
         is_error_frame=bool(flags & ERROR),
+        is_fd=bool(flags & FD),
+        bitrate_switch=bool(flags & BRS),
+        error_state_indicator=bool(flags & ESI),
         dlc=dlc,
-        data=data[: min(dlc, 8)] if not flags & REMOTE else b"",
+        data=b"" if remote else data[:dlc],
         channel=channel,
-        is_rx=True,
+        is_rx=not flags & OWN,
     )
 
 
-class EtvHub(BackgroundServer):
-    """Relays every record a client sends to every other client."""
+def data_record_problem(flags: int, dlc: int) -> str | None:
+    """Why a frame record from a client is no frame (None if it is one)."""
+    if flags & OWN:
+        return "a frame marked as the hub's echo"
+    if flags & FD:
+        if dlc > 64 or flags & REMOTE:
+            return f"an FD frame with DLC {dlc}" if dlc > 64 else "a remote FD frame"
+    elif dlc > 8 or flags & (BRS | ESI):
+        return f"a classic frame with DLC {dlc}" if dlc > 8 else "BRS or ESI on a classic frame"
+    return None
 
-    def __init__(self, host: str = LOOPBACK_HOST, port: int = 0) -> None:
-        self._listener = socket.create_server((host, port))
+
+def encode_filters(filters: Sequence[dict[str, object]] | None) -> list[bytes]:
+    """python-can filters as FILTERS records (none: all frames). The hub keeps a superset of what
+    python-can's own check passes (IDs and masks cut to 29 bits); the client checks again."""
+    entries = []
+    for item in filters or ():
+        can_id = int(item["can_id"]) & STANDARD_MASK  # type: ignore[call-overload]
+        mask = int(item["can_mask"]) & STANDARD_MASK  # type: ignore[call-overload]
+        if "extended" in item:
+            mask |= FILTER_EXTENDED
+            can_id |= FILTER_EXTENDED if item["extended"] else 0
+        entries.append(struct.pack("<II", can_id & mask, mask))
+    chunks = [entries[k : k + FILTERS_PER_RECORD] for k in range(0, len(entries), FILTERS_PER_RECORD)]
+    chunks = chunks or [[]]
+    return [
+        FD_RECORD.pack(
+            0.0, FILTERS if n == len(chunks) - 1 else FILTERS_MORE, CONTROL | FD, len(c), b"".join(c)
+        )
+        for n, c in enumerate(chunks)
+    ]
+
+
+def _records(data: bytes | bytearray) -> Iterator[tuple[int, int]]:
+    """Offsets and sizes of the whole records in ``data`` (already checked by the hub)."""
+    offset = 0
+    while offset < len(data):
+        size = record_size(data[offset + FLAGS_OFFSET])
+        yield offset, size
+        offset += size
+
+
+def _matches(key: int, filters: tuple[tuple[int, int], ...]) -> bool:
+    return any((key ^ can_id) & mask == 0 for can_id, mask in filters)
+
+
+def _select(records: bytes, filters: tuple[tuple[int, int], ...] | None, own: bool) -> bytes:
+    """The records a client gets: those its filters pass, marked ``OWN`` if they are its own."""
+    if filters is None and not own:
+        return records
+    out = bytearray()
+    for offset, size in _records(records):
+        if filters is not None:
+            arbitration_id = int.from_bytes(records[offset + 8 : offset + 12], "little")
+            extended = FILTER_EXTENDED if records[offset + FLAGS_OFFSET] & EXTENDED else 0
+            if not _matches(arbitration_id | extended, filters):
+                continue
+        start = len(out)
+        out += records[offset : offset + size]
+        if own:
+            out[start + FLAGS_OFFSET] |= OWN
+    return bytes(out)
+
+
+@dataclass(eq=False)
+class _Client:
+    sock: socket.socket
+    name: str
+    connected_at_s: float
+    received: bytearray = field(default_factory=bytearray)
+    outgoing: bytearray = field(default_factory=bytearray)
+    active: bool = False
+    own: bool = False
+    filters: tuple[tuple[int, int], ...] | None = None
+    staged_filters: list[tuple[int, int]] = field(default_factory=list)
+    writing: bool = False
+    open: bool = True
+
+
+def _stderr(line: str) -> None:
+    print(line, file=sys.stderr, flush=True)
+
+
+def bind_family(host: str) -> socket.AddressFamily:
+    """The address family of a host given as an IP address (IPv6 literals may be in brackets)."""
+    address = ipaddress.ip_address(host.strip("[]"))
+    return socket.AF_INET6 if address.version == 6 else socket.AF_INET
+
+
+class EtvHub(BackgroundServer):
+    """Relays every frame a client sends to every other client (and back to it, if it asked)."""
+
+    def __init__(
+        self,
+        host: str = LOOPBACK_HOST,
+        port: int = 0,
+        *,
+        max_clients: int = DEFAULT_MAX_CLIENTS,
+        max_queue_bytes: int = DEFAULT_MAX_QUEUE_BYTES,
+        hello_timeout_s: float = DEFAULT_HELLO_TIMEOUT_S,
+        log: Callable[[str], None] = _stderr,
+    ) -> None:
+        self._listener = socket.create_server((host.strip("[]"), port), family=bind_family(host))
         self._listener.setblocking(False)
         self.host, self.port = self._listener.getsockname()[:2]
+        self.max_clients, self.max_queue_bytes = max_clients, max_queue_bytes
+        self.hello_timeout_s = hello_timeout_s
+        self._log = log
         self._selector = selectors.DefaultSelector()
         self._selector.register(self._listener, selectors.EVENT_READ)
-        self._clients: dict[socket.socket, bytearray] = {}
+        self._listening = True
+        self._resume_accept_s = 0.0
+        self._pending: dict[socket.socket, _Client] = {}
+        """Connected, not yet said hello; insertion order is age order."""
+        self._active: list[_Client] = []
         self._stop = threading.Event()
+        self._refusal_logged_s = -1e9
+        self.counts = dict.fromkeys(
+            (
+                "connections",
+                "clients",
+                "closed",
+                "resets",
+                "dropped_slow",
+                "dropped_protocol",
+                "dropped_no_hello",
+                "refused_full",
+                "accept_errors",
+            ),
+            0,
+        )
+        """What the hub has seen: connections accepted, clients that said hello, closes and resets
+        by the peer, clients dropped (slow, protocol, no hello), connections refused, accept errors."""
 
     @property
     def channel(self) -> str:
-        return f"{self.host}:{self.port}"
+        host = f"[{self.host}]" if ":" in self.host else self.host
+        return f"{host}:{self.port}"
+
+    @property
+    def clients(self) -> int:
+        return len(self._active)
 
     def serve_forever(self) -> None:
-        while not self._stop.is_set():
-            for key, _ in self._selector.select(timeout=0.05):
-                if key.fileobj is self._listener:
-                    self._accept()
-                elif key.fileobj in self._clients:
-                    self._relay(key.fileobj)  # type: ignore[arg-type]
-        for client in list(self._clients):
-            self._drop(client)
-        self._selector.close()
-        self._listener.close()
-
-    def _accept(self) -> None:
-        client, _ = self._listener.accept()
-        client.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        client.setblocking(True)
-        self._clients[client] = bytearray()
-        self._selector.register(client, selectors.EVENT_READ)
-        client.sendall(RECORD.pack(0.0, 0, WELCOME, 0, bytes(8)))
-
-    def _drop(self, client: socket.socket) -> None:
-        # A client can fail twice in one round of events (a relay to it fails, then its own read
-        # event comes up): the second time it is already gone.
-        if self._clients.pop(client, None) is None:
-            return
-        self._selector.unregister(client)
-        client.close()
-
-    def _relay(self, client: socket.socket) -> None:
         try:
-            chunk = client.recv(65536)
+            while not self._stop.is_set():
+                accept = False
+                for key, mask in self._selector.select(timeout=0.05):
+                    client = key.data
+                    if client is None:
+                        accept = True
+                        continue
+                    if mask & selectors.EVENT_WRITE and client.open:
+                        self._flush(client)
+                    if mask & selectors.EVENT_READ and client.open:
+                        self._read(client)
+                now = time.monotonic()
+                if accept:
+                    self._accept(now)
+                elif not self._listening and now >= self._resume_accept_s:
+                    self._selector.register(self._listener, selectors.EVENT_READ)
+                    self._listening = True
+                self._expire_pending(now)
+        finally:
+            for client in [*self._pending.values(), *self._active]:
+                self._close(client)
+            self._selector.close()
+            self._listener.close()
+
+    def _accept(self, now: float) -> None:
+        for _ in range(ACCEPT_BURST):
+            try:
+                sock, address = self._listener.accept()
+            except BlockingIOError:
+                return
+            except OSError as exc:
+                self.counts["accept_errors"] += 1
+                if exc.errno in (errno.EMFILE, errno.ENFILE, errno.ENOBUFS, errno.ENOMEM):
+                    # The listener stays readable while the kernel has no descriptor for us: pause.
+                    self._selector.unregister(self._listener)
+                    self._listening = False
+                    self._resume_accept_s = now + ACCEPT_PAUSE_S
+                    return
+                continue  # ECONNABORTED and the like: that connection is gone, the next may not be
+            self.counts["connections"] += 1
+            try:
+                sock.setblocking(False)
+                sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            except OSError:
+                sock.close()
+                self.counts["resets"] += 1
+                continue
+            if len(self._pending) >= MAX_PENDING:
+                oldest = next(iter(self._pending.values()))
+                self.counts["dropped_no_hello"] += 1
+                self._close(oldest)
+            client = _Client(sock, f"{address[0]}:{address[1]}", now)
+            self._pending[sock] = client
+            self._selector.register(sock, selectors.EVENT_READ, client)
+
+    def _expire_pending(self, now: float) -> None:
+        while self._pending:
+            oldest = next(iter(self._pending.values()))
+            if now - oldest.connected_at_s < self.hello_timeout_s:
+                return
+            self.counts["dropped_no_hello"] += 1
+            self._close(oldest)
+
+    def _close(self, client: _Client) -> None:
+        if not client.open:
+            return
+        client.open = False
+        self._pending.pop(client.sock, None)
+        if client.active:
+            self._active.remove(client)
+        with contextlib.suppress(KeyError, ValueError):
+            self._selector.unregister(client.sock)
+        client.sock.close()
+
+    def _drop(self, client: _Client, counter: str, reason: str) -> None:
+        """Drop a client that misbehaved, with one line saying why (a peer that left is not news)."""
+        if not client.open:
+            return
+        self.counts[counter] += 1
+        self._log(f"etvhub: dropped client {client.name}: {reason}")
+        self._close(client)
+
+    def _read(self, client: _Client) -> None:
+        try:
+            chunk = client.sock.recv(RECV_BYTES)
+        except (BlockingIOError, InterruptedError):
+            return
         except OSError:
-            chunk = b""
+            self.counts["resets"] += 1
+            self._close(client)
+            return
         if not chunk:
-            self._drop(client)
+            self.counts["closed"] += 1
+            self._close(client)
             return
-        pending = self._clients[client]
-        pending += chunk
-        whole = len(pending) - len(pending) % RECORD.size
-        if not whole:
+        client.received += chunk
+        records = self._take_records(client)
+        if records and client.open:
+            self._relay(client, records)
+
+    def _take_records(self, client: _Client) -> bytes:
+        """The whole frame records received from a client, its control records applied; drops the
+        client on a record that breaks the protocol."""
+        buffer = client.received
+        whole = len(buffer) - len(buffer) % RECORD.size
+        if whole and client.active:
+            # The common case, classic frames only: two C-speed passes over the flags and the DLCs.
+            flags = buffer[FLAGS_OFFSET : whole : RECORD.size].translate(None, _PLAIN_FLAGS)
+            dlcs = buffer[DLC_OFFSET : whole : RECORD.size].translate(None, _CLASSIC_DLCS)
+            if not flags and not dlcs:
+                records = bytes(buffer[:whole])
+                del buffer[:whole]
+                return records
+        out = bytearray()
+        offset = 0
+        while len(buffer) - offset >= HEADER.size and client.open:
+            flags, dlc = buffer[offset + FLAGS_OFFSET], buffer[offset + DLC_OFFSET]
+            size = record_size(flags)
+            if len(buffer) - offset < size:
+                break
+            record = bytes(buffer[offset : offset + size])
+            offset += size
+            if flags & CONTROL:
+                self._control(client, record)
+            elif not client.active:
+                self._drop(client, "dropped_protocol", "sent a frame before saying hello")
+            elif (problem := data_record_problem(flags, dlc)) is not None:
+                self._drop(client, "dropped_protocol", f"sent {problem}")
+            else:
+                out += record
+        del buffer[:offset]
+        return bytes(out)
+
+    def _control(self, client: _Client, record: bytes) -> None:
+        _, kind, _, count = HEADER.unpack_from(record)
+        data = record[HEADER.size :]
+        if kind == HELLO and not client.active:
+            if len(self._active) >= self.max_clients:
+                self.counts["refused_full"] += 1
+                now = time.monotonic()
+                if now - self._refusal_logged_s > 10.0:  # one line per burst, not per connection
+                    self._refusal_logged_s = now
+                    self._log(f"etvhub: refusing clients: {self.max_clients} connected (the limit)")
+                self._close(client)
+                return
+            self._pending.pop(client.sock, None)
+            client.active, client.own = True, bool(data[0] & OPTION_OWN)
+            self._active.append(client)
+            self.counts["clients"] += 1
+            welcome = bytes([PROTOCOL_VERSION]) + bytes(7)
+            self._queue(client, RECORD.pack(0.0, WELCOME, CONTROL, 1, welcome))
+        elif kind in (FILTERS, FILTERS_MORE) and client.active and len(record) == FD_RECORD.size:
+            if count > FILTERS_PER_RECORD:
+                self._drop(client, "dropped_protocol", f"sent {count} filters in one record")
+                return
+            client.staged_filters += struct.iter_unpack("<II", data[: 8 * count])
+            if kind == FILTERS:
+                client.filters = tuple(client.staged_filters) or None
+                client.staged_filters = []
+        else:
+            self._drop(client, "dropped_protocol", f"sent an unexpected control record (kind {kind})")
+
+    def _relay(self, sender: _Client, records: bytes) -> None:
+        for other in tuple(self._active):
+            if other is not sender:
+                self._queue(other, _select(records, other.filters, False))
+            elif other.own:
+                self._queue(other, _select(records, other.filters, True))
+
+    def _queue(self, client: _Client, data: bytes) -> None:
+        """Send what the socket takes now; queue the rest, up to the bound."""
+        if not data or not client.open:
             return
-        records = bytes(pending[:whole])
-        del pending[:whole]
-        for other in list(self._clients):
-            if other is not client:
-                try:
-                    other.sendall(records)
-                except OSError:
-                    self._drop(other)
+        if not client.outgoing:
+            try:
+                sent = client.sock.send(data)
+            except (BlockingIOError, InterruptedError):
+                sent = 0
+            except OSError:
+                self.counts["resets"] += 1
+                self._close(client)
+                return
+            if sent == len(data):
+                return
+            data = data[sent:]
+        client.outgoing += data
+        if len(client.outgoing) > self.max_queue_bytes:
+            self._drop(
+                client,
+                "dropped_slow",
+                f"fell {len(client.outgoing)} bytes behind (more than {self.max_queue_bytes}): bus-off",
+            )
+        elif not client.writing:
+            client.writing = True
+            self._selector.modify(client.sock, selectors.EVENT_READ | selectors.EVENT_WRITE, client)
+
+    def _flush(self, client: _Client) -> None:
+        try:
+            sent = client.sock.send(client.outgoing)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError:
+            self.counts["resets"] += 1
+            self._close(client)
+            return
+        del client.outgoing[:sent]
+        if not client.outgoing:
+            client.writing = False
+            self._selector.modify(client.sock, selectors.EVENT_READ, client)
 
     def halt(self) -> None:
         self._stop.set()
@@ -124,54 +479,121 @@ class EtvHub(BackgroundServer):
 class EtvHubBus(can.BusABC):
     """python-can interface ``etvhub``: a client of ``EtvHub`` (``channel="host:port"``)."""
 
-    def __init__(self, channel: str, **kwargs: object) -> None:
-        host, _, port = str(channel).removeprefix("tcp://").rstrip("/").rpartition(":")
+    def __init__(
+        self,
+        channel: str,
+        can_filters: can.typechecking.CanFilters | None = None,
+        receive_own_messages: bool = False,
+        **kwargs: object,
+    ) -> None:
         try:
-            self._socket = socket.create_connection((host or LOOPBACK_HOST, int(port)), timeout=5)
-        except (OSError, ValueError) as exc:
+            host, port = parse_hub_channel(channel)
+        except ValueError as exc:
+            raise can.CanInitializationError(f"etvhub channel {channel!r}: {exc}") from None
+        try:
+            self._socket = socket.create_connection((host.strip("[]"), port), timeout=5)
+        except OSError as exc:
             raise can.CanInitializationError(f"cannot reach the etvhub at {channel!r}: {exc}") from exc
         self._socket.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         self._buffer = bytearray()
-        try:
-            while len(self._buffer) < RECORD.size:
-                chunk = self._socket.recv(RECORD.size - len(self._buffer))
-                if not chunk:
-                    raise OSError("closed before welcoming")
-                self._buffer += chunk
-        except OSError as exc:
-            raise can.CanInitializationError(f"the etvhub at {channel!r} did not welcome us: {exc}") from exc
-        if not RECORD.unpack(bytes(self._buffer))[2] & WELCOME:
-            raise can.CanInitializationError(f"{channel!r} is not an etvhub")
-        self._buffer.clear()
-        self._socket.settimeout(None)
-        self.channel_info = f"etvhub {host or LOOPBACK_HOST}:{port}"
+        self._listen_only = False
+        self._lost: str | None = None
         self.channel = str(channel)
-        super().__init__(channel=channel, **kwargs)
+        self.channel_info = f"etvhub {host}:{port}"
+        try:
+            self._hello(receive_own_messages)
+        except OSError as exc:
+            self._socket.close()
+            raise can.CanInitializationError(f"the etvhub at {channel!r} did not welcome us: {exc}") from exc
+        super().__init__(channel=channel, can_filters=can_filters, **kwargs)
+        self._can_protocol = can.CanProtocol.CAN_FD
+
+    def _hello(self, receive_own_messages: bool) -> None:
+        options = OPTION_OWN if receive_own_messages else 0
+        hello = bytes([options, PROTOCOL_VERSION]) + bytes(6)
+        self._socket.sendall(RECORD.pack(0.0, HELLO, CONTROL, 2, hello))
+        while len(self._buffer) < RECORD.size:
+            chunk = self._socket.recv(65536)
+            if not chunk:
+                raise OSError("closed before welcoming (is it a version 1 hub, or full?)")
+            self._buffer += chunk
+        _, kind, flags, _, data = RECORD.unpack_from(self._buffer)
+        if not (flags & CONTROL and kind == WELCOME):
+            raise OSError("not an etvhub")
+        if data[0] < PROTOCOL_VERSION:
+            raise OSError(f"it speaks version {data[0]} of the protocol, this client {PROTOCOL_VERSION}")
+        del self._buffer[: RECORD.size]
+        self._socket.settimeout(None)
+
+    def _apply_filters(self, filters: can.typechecking.CanFilters | None) -> None:
+        # The hub drops what the filters reject before it is sent here, as a controller's hardware
+        # filters do; BusABC.recv checks again (_recv_internal says "not filtered"), which keeps
+        # python-can's semantics exact while frames sent before the change are still on their way.
+        self._send_raw(b"".join(encode_filters(filters)))
 
     def fileno(self) -> int:
         return self._socket.fileno()
 
+    @property
+    def state(self) -> can.BusState:
+        if self._lost is not None:
+            return can.BusState.ERROR
+        return can.BusState.PASSIVE if self._listen_only else can.BusState.ACTIVE
+
+    @state.setter
+    def state(self, new_state: can.BusState) -> None:
+        if new_state not in (can.BusState.ACTIVE, can.BusState.PASSIVE):
+            raise ValueError(f"etvhub: a bus can be ACTIVE or PASSIVE (listen-only), not {new_state}")
+        self._listen_only = new_state is can.BusState.PASSIVE
+
+    def _lose(self, reason: str) -> can.CanOperationError:
+        self._lost = reason
+        return can.CanOperationError(f"etvhub at {self.channel!r}: {reason}")
+
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         deadline = None if timeout is None else time.perf_counter() + timeout
-        while len(self._buffer) < RECORD.size:
+        while len(self._buffer) < HEADER.size or len(self._buffer) < record_size(self._buffer[FLAGS_OFFSET]):
+            if self._lost is not None:
+                raise can.CanOperationError(f"etvhub at {self.channel!r}: {self._lost}")
             remaining = None if deadline is None else max(deadline - time.perf_counter(), 0.0)
             ready, _, _ = select.select([self._socket], [], [], remaining)
             if not ready:
                 return None, False
-            chunk = self._socket.recv(65536)
+            try:
+                chunk = self._socket.recv(65536)
+            except OSError as exc:
+                raise self._lose(f"connection lost: {exc}") from exc
             if not chunk:
-                raise can.CanOperationError("the etvhub closed the connection")
+                raise self._lose("the hub closed the connection (stopped, or dropped this slow client)")
             self._buffer += chunk
-        record = bytes(self._buffer[: RECORD.size])
-        del self._buffer[: RECORD.size]
-        return unpack(record, self.channel), False
+        size = record_size(self._buffer[FLAGS_OFFSET])
+        message = unpack(self._buffer[:size], self.channel)
+        del self._buffer[:size]
+        return message, False
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if self._listen_only:
+            raise can.CanOperationError("etvhub: the bus is PASSIVE (listen-only)")
         try:
-            self._socket.sendall(pack(msg))
+            record = pack(msg)
+        except struct.error as exc:
+            raise can.CanOperationError(f"etvhub: cannot send {msg}: {exc}") from None
+        # The hub drops a client that sends a malformed record: refuse it here, with the reason.
+        problem = data_record_problem(record[FLAGS_OFFSET], record[DLC_OFFSET])
+        if problem is not None or len(msg.data) > (64 if msg.is_fd else 8):
+            raise can.CanOperationError(f"etvhub: cannot send {problem or 'a frame that long'}: {msg}")
+        self._send_raw(record)
+
+    def _send_raw(self, data: bytes) -> None:
+        if self._lost is not None:
+            raise can.CanOperationError(f"etvhub at {self.channel!r}: {self._lost}")
+        try:
+            self._socket.sendall(data)
         except OSError as exc:
-            raise can.CanOperationError(f"etvhub send failed: {exc}") from exc
+            raise self._lose(f"send failed: {exc}") from exc
 
     def shutdown(self) -> None:
+        if self._is_shutdown:
+            return
         super().shutdown()
         self._socket.close()
