@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import socket
+import struct
+import time
+
 import can
 import pytest
-from etv_hil.tools.runtime.transports.etvhub import RECORD, EtvHub
+from etv_hil.tools.runtime.transports.etvhub import RECORD, EtvHub, hello_record, pack
 
 
 @pytest.fixture
@@ -72,3 +76,178 @@ def test_a_client_that_dies_mid_relay_does_not_stop_the_hub(hub):
     finally:
         a.shutdown()
         b.shutdown()
+
+
+def _reset(sock: socket.socket) -> None:
+    """Close with a reset (SO_LINGER 0), as a killed or hostile peer does."""
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))
+    sock.close()
+
+
+def _raw_client(hub: EtvHub, receive_buffer_bytes: int | None = None) -> socket.socket:
+    """A client that speaks the protocol by hand: says hello and waits for the welcome."""
+    sock = socket.socket()
+    if receive_buffer_bytes is not None:  # before connecting, so that the window is small from the start
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, receive_buffer_bytes)
+    sock.connect((hub.host, hub.port))
+    sock.sendall(hello_record())
+    welcome = b""
+    while len(welcome) < RECORD.size:
+        welcome += sock.recv(RECORD.size - len(welcome))
+    return sock
+
+
+def _wait_for(condition, timeout_s: float = 5.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.01)
+    return True
+
+
+def _relays(hub: EtvHub, arbitration_id: int = 0x321) -> bool:
+    a, b = _bus(hub), _bus(hub)
+    try:
+        a.send(can.Message(arbitration_id=arbitration_id, data=b"\x07", is_extended_id=False))
+        frame = b.recv(2.0)
+        return frame is not None and frame.arbitration_id == arbitration_id
+    finally:
+        a.shutdown()
+        b.shutdown()
+
+
+def test_connect_then_reset_connections_do_not_stop_the_hub(hub):
+    for n in range(300):
+        sock = socket.create_connection((hub.host, hub.port))
+        if n % 3 == 1:
+            sock.sendall(hello_record())  # reset after hello: the welcome goes to a dead peer
+        elif n % 3 == 2:
+            sock.sendall(hello_record()[:7])  # reset in the middle of a record
+        _reset(sock)
+    assert _relays(hub) and hub.running
+    assert _wait_for(lambda: hub.counts["connections"] >= 302)
+
+
+def test_a_stalled_reader_is_dropped_and_the_others_never_wait():
+    with EtvHub(max_queue_bytes=64 * 1024, log=lambda line: None) as hub:
+        stalled = _raw_client(hub, receive_buffer_bytes=4096)  # says hello, then never reads
+        sender, reader = _raw_client(hub), _raw_client(hub)
+        frame = can.Message(arbitration_id=0x100, data=bytes(8), is_extended_id=False, timestamp=1.0)
+        total_bytes = 4 * 1024 * 1024 // RECORD.size * RECORD.size
+        sender.sendall(pack(frame) * (total_bytes // RECORD.size))
+        received = 0
+        reader.settimeout(5.0)
+        while received < total_bytes:
+            chunk = reader.recv(1 << 20)
+            assert chunk, "the hub closed a well-behaved reader"
+            received += len(chunk)
+        assert received == total_bytes and hub.counts["dropped_slow"] == 1
+        assert _relays(hub)
+        for sock in (stalled, sender, reader):
+            sock.close()
+
+
+def test_a_client_that_breaks_the_protocol_is_dropped_alone(hub):
+    a, b = _bus(hub), _bus(hub)
+    try:
+        liar = _raw_client(hub)
+        liar.sendall(RECORD.pack(0.0, 0x100, 0, 9, bytes(8)))  # a classic frame of DLC 9
+        assert _wait_for(lambda: hub.counts["dropped_protocol"] == 1)
+        a.send(can.Message(arbitration_id=0x101, data=b"\x01", is_extended_id=False))
+        assert b.recv(2.0).arbitration_id == 0x101  # the bad record never reached b
+        liar.close()
+    finally:
+        a.shutdown()
+        b.shutdown()
+
+
+def test_connections_that_never_say_hello_are_dropped_after_the_timeout():
+    with EtvHub(hello_timeout_s=0.1) as hub:
+        idle = [socket.create_connection((hub.host, hub.port)) for _ in range(5)]
+        assert _wait_for(lambda: hub.counts["dropped_no_hello"] == 5)
+        assert _relays(hub)
+        for sock in idle:
+            sock.close()
+
+
+def test_clients_beyond_the_limit_are_refused_and_the_others_go_on():
+    with EtvHub(max_clients=2, log=lambda line: None) as hub:
+        a, b = _bus(hub), _bus(hub)
+        try:
+            with pytest.raises(can.CanInitializationError, match="did not welcome"):
+                _bus(hub)
+            a.send(can.Message(arbitration_id=0x102, data=b"\x02", is_extended_id=False))
+            assert b.recv(2.0).arbitration_id == 0x102 and hub.counts["refused_full"] == 1
+        finally:
+            a.shutdown()
+            b.shutdown()
+
+
+def test_receive_own_messages_returns_the_sent_frame_marked_as_sent(hub):
+    own = can.Bus(interface="etvhub", channel=hub.channel, receive_own_messages=True)
+    other = _bus(hub)
+    try:
+        own.send(can.Message(arbitration_id=0x103, data=b"\x03", is_extended_id=False))
+        echoed, received = own.recv(2.0), other.recv(2.0)
+        assert echoed.arbitration_id == received.arbitration_id == 0x103
+        assert not echoed.is_rx and received.is_rx and received.channel == hub.channel
+    finally:
+        own.shutdown()
+        other.shutdown()
+
+
+def test_filters_are_applied_by_the_hub_before_the_frames_are_sent():
+    with EtvHub() as hub:
+        sender = _bus(hub)
+        # Nine filters: more than one control record holds, the last one the only match below.
+        filters = [{"can_id": 0x600 + n, "can_mask": 0x7FF, "extended": False} for n in range(8)]
+        filtered = can.Bus(
+            interface="etvhub",
+            channel=hub.channel,
+            can_filters=[*filters, {"can_id": 0x10, "can_mask": 0x7F0, "extended": True}],
+        )
+        try:
+            for arbitration_id, extended in ((0x12, False), (0x700, False), (0x12, True)):
+                sender.send(can.Message(arbitration_id=arbitration_id, is_extended_id=extended))
+            frame = filtered.recv(2.0)
+            assert (frame.arbitration_id, frame.is_extended_id) == (0x12, True)
+            # The rejected frames never crossed the socket: nothing is buffered or waiting.
+            assert not filtered._buffer and filtered.recv(0.1) is None
+        finally:
+            sender.shutdown()
+            filtered.shutdown()
+
+
+def test_fd_frames_keep_their_length_and_flags(hub):
+    a, b = _bus(hub), _bus(hub)
+    try:
+        sent = can.Message(
+            arbitration_id=0x18DAF110,
+            data=bytes(range(64)),
+            is_fd=True,
+            bitrate_switch=True,
+            error_state_indicator=True,
+        )
+        a.send(sent)
+        a.send(can.Message(arbitration_id=0x104, data=b"\x04", is_extended_id=False))
+        frame, classic = b.recv(2.0), b.recv(2.0)
+        assert frame.is_fd and frame.bitrate_switch and frame.error_state_indicator
+        assert bytes(frame.data) == bytes(range(64)) and frame.dlc == 64 and frame.is_extended_id
+        assert not classic.is_fd and classic.arbitration_id == 0x104
+        with pytest.raises(can.CanOperationError, match="DLC"):
+            a.send(can.Message(arbitration_id=0x1, data=bytes(12)))  # more than 8 bytes, not FD
+    finally:
+        a.shutdown()
+        b.shutdown()
+
+
+def test_a_bus_whose_hub_is_gone_is_in_error_state():
+    with EtvHub() as hub:
+        bus = _bus(hub)
+        assert bus.state is can.BusState.ACTIVE and bus.fileno() > 0
+    with pytest.raises(can.CanOperationError, match="closed the connection"):
+        bus.recv(2.0)
+    assert bus.state is can.BusState.ERROR
+    bus.shutdown()
+    bus.shutdown()  # twice is harmless, as python-can promises

@@ -150,6 +150,11 @@ def encode_filters(filters: Sequence[dict[str, object]] | None) -> list[bytes]:
     ]
 
 
+def hello_record(options: int = 0) -> bytes:
+    """What a client sends first: its options and its protocol version."""
+    return RECORD.pack(0.0, HELLO, CONTROL, 2, bytes([options, PROTOCOL_VERSION]) + bytes(6))
+
+
 def _records(data: bytes | bytearray) -> Iterator[tuple[int, int]]:
     """Offsets and sizes of the whole records in ``data`` (already checked by the hub)."""
     offset = 0
@@ -509,9 +514,7 @@ class EtvHubBus(can.BusABC):
         self._can_protocol = can.CanProtocol.CAN_FD
 
     def _hello(self, receive_own_messages: bool) -> None:
-        options = OPTION_OWN if receive_own_messages else 0
-        hello = bytes([options, PROTOCOL_VERSION]) + bytes(6)
-        self._socket.sendall(RECORD.pack(0.0, HELLO, CONTROL, 2, hello))
+        self._socket.sendall(hello_record(OPTION_OWN if receive_own_messages else 0))
         while len(self._buffer) < RECORD.size:
             chunk = self._socket.recv(65536)
             if not chunk:
