@@ -134,15 +134,16 @@ def test_a_stalled_reader_is_dropped_and_the_others_never_wait():
         stalled = _raw_client(hub, receive_buffer_bytes=4096)  # says hello, then never reads
         sender, reader = _raw_client(hub), _raw_client(hub)
         frame = can.Message(arbitration_id=0x100, data=bytes(8), is_extended_id=False, timestamp=1.0)
-        total_bytes = 4 * 1024 * 1024 // RECORD.size * RECORD.size
-        sender.sendall(pack(frame) * (total_bytes // RECORD.size))
-        received = 0
+        chunk = pack(frame) * 2048
         reader.settimeout(5.0)
-        while received < total_bytes:
-            chunk = reader.recv(1 << 20)
-            assert chunk, "the hub closed a well-behaved reader"
-            received += len(chunk)
-        assert received == total_bytes and hub.counts["dropped_slow"] == 1
+        for _ in range(100):  # 4.5 MB, far more than the stalled client's buffers and queue hold
+            sender.sendall(chunk)
+            behind = len(chunk)  # the reader keeps within a chunk of the sender: never past the bound
+            while behind:
+                received = reader.recv(behind)
+                assert received, "the hub closed a well-behaved reader"
+                behind -= len(received)
+        assert hub.counts["dropped_slow"] == 1
         assert _relays(hub)
         for sock in (stalled, sender, reader):
             sock.close()

@@ -81,6 +81,9 @@ ACCEPT_BURST = 16
 ACCEPT_PAUSE_S = 0.1
 """Out of file descriptors: stop accepting for this long instead of spinning on the listener."""
 RECV_BYTES = 65536
+SEND_BUFFER_BYTES = 64 * 1024
+"""The kernel's send buffer for each client, fixed: left to autotuning it grew to some 20 MB for a
+client that stopped reading here, memory the hub would hold for it beyond its queue's bound."""
 
 
 def pack(frame: can.Message, flags: int = 0) -> bytes:
@@ -310,6 +313,7 @@ class EtvHub(BackgroundServer):
             try:
                 sock.setblocking(False)
                 sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SEND_BUFFER_BYTES)
             except OSError:
                 sock.close()
                 self.counts["resets"] += 1
