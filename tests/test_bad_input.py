@@ -278,6 +278,17 @@ CASES = {
     "soak seed negative": run_case("soak", "--seed", "-1", says="--seed"),
     "bench out is a file": run_case("bench", "--out", "{d}/f", says="--out", f="x"),
     "bench json in a missing directory": run_case("bench", "--json", "{d}/no/b.json", says="--json"),
+    "hub host impossible": run_case("hub", "--host", "999.1.1.1", says="--host 999.1.1.1"),
+    "hub host a name": run_case("hub", "--host", "example.com", says="--host example.com"),
+    "hub host empty": run_case("hub", "--host", "", says="--host"),
+    "hub host every interface": run_case("hub", "--host", "0.0.0.0", says="--allow-remote"),
+    "hub host every ipv6 interface": run_case("hub", "--host", "::", says="--allow-remote"),
+    "hub host not on this machine": run_case(
+        "hub", "--host", "192.0.2.1", "--allow-remote", "--port", "0", says="cannot bind"
+    ),
+    "hub port out of range": run_case("hub", "--port", "70000", says="--port"),
+    "hub max clients zero": run_case("hub", "--max-clients", "0", says="--max-clients"),
+    "hub transport unknown": run_case("hub", "--transport", "mqtt", says="--transport"),
     "no command": run_case(says="COMMAND"),
     "unknown command": run_case("fly", says="fly"),
 }
@@ -294,6 +305,7 @@ RUNNERS = (
     "etv_hil.tools.cli.compare.run_suite",
     "etv_hil.tools.cli.ecu.serve",
     "etv_hil.tools.cli.plant.serve",
+    "etv_hil.tools.cli.hub.serve",
     "etv_hil.tools.checks.soak.run_soak",
     "etv_hil.tools.checks.soak.flood_deadlines",
     "etv_hil.tools.checks.benchmark.run_benchmark",

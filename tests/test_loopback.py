@@ -252,3 +252,16 @@ def test_a_bus_whose_hub_is_gone_is_in_error_state():
     assert bus.state is can.BusState.ERROR
     bus.shutdown()
     bus.shutdown()  # twice is harmless, as python-can promises
+
+
+def test_the_hub_command_binds_another_address_only_when_allowed_and_warns(monkeypatch, capsys):
+    from etv_hil.tools.cli import hub as hub_command
+    from etv_hil.tools.cli import main
+
+    bound = []
+    monkeypatch.setattr(hub_command, "serve", lambda hub, *_: bound.append(hub.host) or hub.halt() or 0)
+    assert main(["hub", "--port", "0"]) == 0 and bound == ["127.0.0.1"]
+    assert capsys.readouterr().err == ""
+    assert main(["hub", "--host", "0.0.0.0", "--allow-remote", "--port", "0"]) == 0
+    warning = capsys.readouterr().err.splitlines()
+    assert bound[-1] == "0.0.0.0" and len(warning) == 1 and "no authentication" in warning[0]

@@ -1,17 +1,23 @@
-"""``etv-hil hub``: the embedded loopback hub between processes, until SIGINT/SIGTERM."""
+"""``etv-hil hub``: the embedded loopback hub between processes, until SIGINT/SIGTERM.
+
+The hub has no authentication: any process that reaches its port can put frames on the bus (and
+E2E Profile 1 protects against corruption, not forgery). It binds the loopback address unless told
+otherwise, and another address needs ``--allow-remote``, with a warning.
+"""
 
 from __future__ import annotations
 
 import argparse
+import ipaddress
 import json
 import signal
 import sys
 import threading
 
-from etv_hil.tools.cli.common import EXIT_FAILURE, port
+from etv_hil.tools.cli.common import EXIT_FAILURE, UsageError, port, positive_int
 from etv_hil.tools.runtime.timing import CpuMeter
 from etv_hil.tools.runtime.transports import DEFAULT_HUB_PORT, LOOPBACK_HOST, REMOTE_VIRTUAL_CHANNEL
-from etv_hil.tools.runtime.transports.etvhub import EtvHub
+from etv_hil.tools.runtime.transports.etvhub import DEFAULT_MAX_CLIENTS, EtvHub
 from etv_hil.tools.runtime.transports.remote import RemoteHub
 
 
@@ -19,12 +25,27 @@ def register(commands: argparse._SubParsersAction) -> None:
     hub = commands.add_parser(
         "hub", help="run the loopback hub between processes (etvhub, or python-can-remote's server)"
     )
-    hub.add_argument("--host", default=LOOPBACK_HOST, help=f"address to bind (default {LOOPBACK_HOST})")
+    hub.add_argument(
+        "--host",
+        default=LOOPBACK_HOST,
+        help=f"IP address to bind (default {LOOPBACK_HOST}); not a loopback one only with --allow-remote",
+    )
+    hub.add_argument(
+        "--allow-remote",
+        action="store_true",
+        help="allow a --host other machines can reach (the hub has no authentication)",
+    )
     hub.add_argument(
         "--port",
         type=port,
         default=DEFAULT_HUB_PORT,
         help=f"TCP port (default {DEFAULT_HUB_PORT}; 0 picks a free one)",
+    )
+    hub.add_argument(
+        "--max-clients",
+        type=positive_int,
+        default=DEFAULT_MAX_CLIENTS,
+        help=f"etvhub: clients at the most (default {DEFAULT_MAX_CLIENTS}); more are refused",
     )
     hub.add_argument(
         "--hub-channel", default=REMOTE_VIRTUAL_CHANNEL, help="remote: the virtual channel behind the server"
@@ -39,18 +60,51 @@ def register(commands: argparse._SubParsersAction) -> None:
     hub.set_defaults(handler=run)
 
 
+def bind_address(host: str, allow_remote: bool) -> tuple[str, bool]:
+    """The address to bind for ``--host`` and whether other machines can reach it."""
+    text = LOOPBACK_HOST if host == "localhost" else host.strip("[]")
+    try:
+        address = ipaddress.ip_address(text)
+    except ValueError:
+        raise UsageError(f"--host {host}: expected an IP address, e.g. {LOOPBACK_HOST}") from None
+    remote = not address.is_loopback
+    if remote and not allow_remote:
+        raise UsageError(
+            f"--host {host}: not a loopback address, and the hub has no authentication "
+            "(add --allow-remote to expose it anyway)"
+        )
+    return str(address), remote
+
+
 def run(args: argparse.Namespace) -> int:
-    if args.transport == "remote":
-        hub: RemoteHub | EtvHub = RemoteHub(args.host, args.port, args.hub_channel)
-        interface, channel = "remote", hub.url
-    else:
-        hub = EtvHub(args.host, args.port)
-        interface, channel = "etvhub", hub.channel
+    host, remote = bind_address(args.host, args.allow_remote)
+    try:
+        if args.transport == "remote":
+            hub: RemoteHub | EtvHub = RemoteHub(host, args.port, args.hub_channel)
+            interface, channel = "remote", hub.url
+        else:
+            hub = EtvHub(host, args.port, max_clients=args.max_clients)
+            interface, channel = "etvhub", hub.channel
+    except OSError as exc:
+        reason = exc.strerror or str(exc)
+        raise UsageError(f"--host {args.host} --port {args.port}: cannot bind: {reason}") from None
+    if remote:
+        print(
+            f"etv-hil hub: warning: listening on {host}, reachable from other machines; the hub has no "
+            "authentication: any peer can put frames on the bus",
+            file=sys.stderr,
+            flush=True,
+        )
+    return serve(hub, interface, channel, args.announce)
+
+
+def serve(hub: RemoteHub | EtvHub, interface: str, channel: str, announce: bool) -> int:
+    """Relay until SIGINT or SIGTERM; exit 1 if the hub's thread dies."""
     stop = threading.Event()
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda *_: stop.set())
     hub.start()
-    if args.announce:
+    if announce:
         ready = {"event": "ready", "node": "hub", "interface": interface, "channel": channel}
         print(json.dumps(ready), flush=True)
     else:
@@ -67,6 +121,9 @@ def run(args: argparse.Namespace) -> int:
             print("etv-hil: error: the hub stopped relaying", file=sys.stderr)
             return EXIT_FAILURE
     hub.stop()
-    if args.announce:
-        print(json.dumps({"event": "stopped", "node": "hub", "statistics": cpu.summary()}), flush=True)
+    if announce:
+        statistics: dict[str, object] = cpu.summary()
+        if isinstance(hub, EtvHub):
+            statistics |= {"connections": dict(hub.counts)}
+        print(json.dumps({"event": "stopped", "node": "hub", "statistics": statistics}), flush=True)
     return 0
