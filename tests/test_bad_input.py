@@ -276,6 +276,14 @@ CASES = {
     "soak json in a missing directory": run_case("soak", "--json", "{d}/no/soak.json", says="--json"),
     "soak scenario missing": run_case("soak", "--scenario", "{d}/nope.toml", says="nope.toml"),
     "soak seed negative": run_case("soak", "--seed", "-1", says="--seed"),
+    "soak hub channel garbage": run_case("soak", "--hub", "--hub-channel", "nowhere", says="--hub-channel"),
+    "soak hub channel bad port": run_case("soak", "--hub", "--hub-channel", "127.0.0.1:0", says="--hub-channel"),
+    "soak hub resets zero": run_case("soak", "--hub", "--resets", "0", says="--resets"),
+    "soak hub reset rate nan": run_case("soak", "--hub", "--reset-rate", "nan", says="--reset-rate"),
+    "soak resets without hub": run_case("soak", "--resets", "10", says="--resets"),
+    "soak hub json in a missing directory": run_case(
+        "soak", "--hub", "--json", "{d}/no/hub.json", says="--json"
+    ),
     "bench out is a file": run_case("bench", "--out", "{d}/f", says="--out", f="x"),
     "bench json in a missing directory": run_case("bench", "--json", "{d}/no/b.json", says="--json"),
     "hub host impossible": run_case("hub", "--host", "999.1.1.1", says="--host 999.1.1.1"),
@@ -308,6 +316,7 @@ RUNNERS = (
     "etv_hil.tools.cli.hub.serve",
     "etv_hil.tools.checks.soak.run_soak",
     "etv_hil.tools.checks.soak.flood_deadlines",
+    "etv_hil.tools.checks.hub_soak.run_hub_soak",
     "etv_hil.tools.checks.benchmark.run_benchmark",
     "etv_hil.tools.design.synthesis.design_fftc",
 )

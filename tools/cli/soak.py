@@ -1,17 +1,24 @@
-"""``etv-hil soak``: fuzz the running ECU with random and mutated frames; exit 1 on any crash."""
+"""``etv-hil soak``: fuzz the running ECU with random and mutated frames; exit 1 on any crash.
+
+``etv-hil soak --hub``: attack the etvhub hub through raw sockets while well-behaved clients relay
+frames; exit 1 if it crashed or kept a stalled reader."""
 
 from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 
 from etv_hil.tools.cli.common import (
     EXIT_FAILURE,
+    UsageError,
     non_negative_float,
     non_negative_int,
     output_file,
+    positive_float,
     positive_int,
 )
+from etv_hil.tools.runtime.transports import parse_hub_channel
 from etv_hil.tools.testbench.scenario import builtin_scenario, load_scenario
 
 
@@ -29,7 +36,26 @@ def register(commands: argparse._SubParsersAction) -> None:
         default=2.0,
         help="real-time flood phase, 0 to skip (default 2)",
     )
+    soak.add_argument(
+        "--hub",
+        action="store_true",
+        help="attack the etvhub hub instead: resets, a stalled reader and a flood, beside a relaying pair",
+    )
+    soak.add_argument(
+        "--hub-channel", help="--hub: HOST:PORT of a running hub to attack (default: start one)"
+    )
+    soak.add_argument(
+        "--resets", type=positive_int, help="--hub: connect-then-reset connections (default 10000)"
+    )
+    soak.add_argument(
+        "--reset-rate",
+        type=positive_float,
+        help="--hub: resets per second in the attack windows (default 2000)",
+    )
     soak.set_defaults(handler=run)
+
+
+HUB_OPTIONS = (("hub_channel", "--hub-channel"), ("resets", "--resets"), ("reset_rate", "--reset-rate"))
 
 
 def _listing(counts: dict[str, int]) -> str:
@@ -37,9 +63,15 @@ def _listing(counts: dict[str, int]) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    report_file = output_file(args.json, "--json")
+    if args.hub:
+        return run_hub(args, report_file)
+    for key, option in HUB_OPTIONS:
+        if getattr(args, key) is not None:
+            raise UsageError(f"{option}: only with --hub")
+
     from etv_hil.tools.checks.soak import flood_deadlines, run_soak
 
-    report_file = output_file(args.json, "--json")
     scenario = builtin_scenario("paper") if args.scenario is None else load_scenario(args.scenario)
     report = run_soak(scenario, args.frames, args.seed).to_json()
     if args.flood_seconds > 0:
@@ -61,3 +93,18 @@ def run(args: argparse.Namespace) -> int:
             f"(without: {f['deadline_misses_without_flood']} of {f['ecu_steps_without_flood']})"  # type: ignore[index]
         )
     return 0 if report["crashes"] == 0 and report["unsafe_commands"] == 0 else EXIT_FAILURE
+
+
+def run_hub(args: argparse.Namespace, report_file: Path | None) -> int:
+    from etv_hil.tools.checks.hub_soak import format_hub_report, run_hub_soak
+
+    if args.hub_channel is not None:
+        try:
+            parse_hub_channel(args.hub_channel)
+        except ValueError as exc:
+            raise UsageError(f"--hub-channel {args.hub_channel!r}: {exc}") from None
+    report = run_hub_soak(args.hub_channel, args.resets or 10_000, args.reset_rate or 2000.0)
+    if report_file is not None:
+        report_file.write_text(json.dumps(report, indent=2) + "\n")
+    print(format_hub_report(report))
+    return 0 if report["crashes"] == 0 and report["stalled_reader_dropped"] else EXIT_FAILURE
