@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import socket
 import struct
 import time
+from collections.abc import Iterator
 
 import can
 import pytest
@@ -17,8 +19,19 @@ def hub():
         yield running
 
 
-def _bus(hub: EtvHub) -> can.BusABC:
-    return can.Bus(interface="etvhub", channel=hub.channel)
+def _bus(hub: EtvHub, **options: object) -> can.BusABC:
+    return can.Bus(interface="etvhub", channel=hub.channel, **options)
+
+
+@contextlib.contextmanager
+def _buses(hub: EtvHub, *options: dict[str, object]) -> Iterator[list[can.BusABC]]:
+    """One bus per dict of options, shut down afterwards."""
+    opened = [_bus(hub, **each) for each in options]
+    try:
+        yield opened
+    finally:
+        for bus in opened:
+            bus.shutdown()
 
 
 def test_a_frame_reaches_every_other_client_and_not_its_sender(hub):
@@ -107,14 +120,10 @@ def _wait_for(condition, timeout_s: float = 5.0) -> bool:
 
 
 def _relays(hub: EtvHub, arbitration_id: int = 0x321) -> bool:
-    a, b = _bus(hub), _bus(hub)
-    try:
+    with _buses(hub, {}, {}) as (a, b):
         a.send(can.Message(arbitration_id=arbitration_id, data=b"\x07", is_extended_id=False))
         frame = b.recv(2.0)
         return frame is not None and frame.arbitration_id == arbitration_id
-    finally:
-        a.shutdown()
-        b.shutdown()
 
 
 def test_connect_then_reset_connections_do_not_stop_the_hub(hub):
@@ -150,17 +159,13 @@ def test_a_stalled_reader_is_dropped_and_the_others_never_wait():
 
 
 def test_a_client_that_breaks_the_protocol_is_dropped_alone(hub):
-    a, b = _bus(hub), _bus(hub)
-    try:
+    with _buses(hub, {}, {}) as (a, b):
         liar = _raw_client(hub)
         liar.sendall(RECORD.pack(0.0, 0x100, 0, 9, bytes(8)))  # a classic frame of DLC 9
         assert _wait_for(lambda: hub.counts["dropped_protocol"] == 1)
         a.send(can.Message(arbitration_id=0x101, data=b"\x01", is_extended_id=False))
         assert b.recv(2.0).arbitration_id == 0x101  # the bad record never reached b
         liar.close()
-    finally:
-        a.shutdown()
-        b.shutdown()
 
 
 def test_connections_that_never_say_hello_are_dropped_after_the_timeout():
@@ -173,56 +178,36 @@ def test_connections_that_never_say_hello_are_dropped_after_the_timeout():
 
 
 def test_clients_beyond_the_limit_are_refused_and_the_others_go_on():
-    with EtvHub(max_clients=2, log=lambda line: None) as hub:
-        a, b = _bus(hub), _bus(hub)
-        try:
-            with pytest.raises(can.CanInitializationError, match="did not welcome"):
-                _bus(hub)
-            a.send(can.Message(arbitration_id=0x102, data=b"\x02", is_extended_id=False))
-            assert b.recv(2.0).arbitration_id == 0x102 and hub.counts["refused_full"] == 1
-        finally:
-            a.shutdown()
-            b.shutdown()
+    with EtvHub(max_clients=2, log=lambda line: None) as hub, _buses(hub, {}, {}) as (a, b):
+        with pytest.raises(can.CanInitializationError, match="did not welcome"):
+            _bus(hub)
+        a.send(can.Message(arbitration_id=0x102, data=b"\x02", is_extended_id=False))
+        assert b.recv(2.0).arbitration_id == 0x102 and hub.counts["refused_full"] == 1
 
 
 def test_receive_own_messages_returns_the_sent_frame_marked_as_sent(hub):
-    own = can.Bus(interface="etvhub", channel=hub.channel, receive_own_messages=True)
-    other = _bus(hub)
-    try:
+    with _buses(hub, {"receive_own_messages": True}, {}) as (own, other):
         own.send(can.Message(arbitration_id=0x103, data=b"\x03", is_extended_id=False))
         echoed, received = own.recv(2.0), other.recv(2.0)
         assert echoed.arbitration_id == received.arbitration_id == 0x103
         assert not echoed.is_rx and received.is_rx and received.channel == hub.channel
-    finally:
-        own.shutdown()
-        other.shutdown()
 
 
 def test_filters_are_applied_by_the_hub_before_the_frames_are_sent():
-    with EtvHub() as hub:
-        sender = _bus(hub)
-        # Nine filters: more than one control record holds, the last one the only match below.
-        filters = [{"can_id": 0x600 + n, "can_mask": 0x7FF, "extended": False} for n in range(8)]
-        filtered = can.Bus(
-            interface="etvhub",
-            channel=hub.channel,
-            can_filters=[*filters, {"can_id": 0x10, "can_mask": 0x7F0, "extended": True}],
-        )
-        try:
-            for arbitration_id, extended in ((0x12, False), (0x700, False), (0x12, True)):
-                sender.send(can.Message(arbitration_id=arbitration_id, is_extended_id=extended))
-            frame = filtered.recv(2.0)
-            assert (frame.arbitration_id, frame.is_extended_id) == (0x12, True)
-            # The rejected frames never crossed the socket: nothing is buffered or waiting.
-            assert not filtered._buffer and filtered.recv(0.1) is None
-        finally:
-            sender.shutdown()
-            filtered.shutdown()
+    # Nine filters: more than one control record holds, the last one the only match below.
+    filters = [{"can_id": 0x600 + n, "can_mask": 0x7FF, "extended": False} for n in range(8)]
+    filters.append({"can_id": 0x10, "can_mask": 0x7F0, "extended": True})
+    with EtvHub() as hub, _buses(hub, {}, {"can_filters": filters}) as (sender, filtered):
+        for arbitration_id, extended in ((0x12, False), (0x700, False), (0x12, True)):
+            sender.send(can.Message(arbitration_id=arbitration_id, is_extended_id=extended))
+        frame = filtered.recv(2.0)
+        assert (frame.arbitration_id, frame.is_extended_id) == (0x12, True)
+        # The rejected frames never crossed the socket: nothing is buffered or waiting.
+        assert not filtered._buffer and filtered.recv(0.1) is None
 
 
 def test_fd_frames_keep_their_length_and_flags(hub):
-    a, b = _bus(hub), _bus(hub)
-    try:
+    with _buses(hub, {}, {}) as (a, b):
         sent = can.Message(
             arbitration_id=0x18DAF110,
             data=bytes(range(64)),
@@ -238,9 +223,6 @@ def test_fd_frames_keep_their_length_and_flags(hub):
         assert not classic.is_fd and classic.arbitration_id == 0x104
         with pytest.raises(can.CanOperationError, match="DLC"):
             a.send(can.Message(arbitration_id=0x1, data=bytes(12)))  # more than 8 bytes, not FD
-    finally:
-        a.shutdown()
-        b.shutdown()
 
 
 def test_a_bus_whose_hub_is_gone_is_in_error_state():
