@@ -125,15 +125,18 @@ def echo(interface: str, channel: str) -> None:
             frame = bus.recv(5.0)
             if frame is None or frame.arbitration_id == 0x7FF:
                 return
-            bus.send(can.Message(arbitration_id=0x101, data=frame.data, is_extended_id=False))
+            bus.send(
+                can.Message(arbitration_id=0x101, data=frame.data, is_extended_id=False, is_fd=frame.is_fd)
+            )
     finally:
         bus.shutdown()
 
 
-def hub_floor(round_trips: int, folder: Path, transport: str) -> float:
-    """Round trips per second between this process and an echo process through a hub process."""
+def hub_floor(round_trips: int, folder: Path, transport: str, fd: bool = False) -> float:
+    """Round trips per second between this process and an echo process through a hub process
+    (``fd``: of a 64-byte CAN FD frame instead of a 4-byte classic one)."""
     arguments = ["hub", "--port", "0", "--transport", transport, "--announce"]
-    hub = NodeProcess("hub", arguments, folder / f"floor-{transport}.log")
+    hub = NodeProcess("hub", arguments, folder / f"floor-{transport}{'-fd' if fd else ''}.log")
     try:
         ready = hub.wait_ready(30)
         interface, channel = str(ready["interface"]), str(ready["channel"])
@@ -145,7 +148,7 @@ def hub_floor(round_trips: int, folder: Path, transport: str) -> float:
         assert far.stdout is not None
         far.stdout.readline()
         bus = open_bus(BusSettings(interface=interface, channel=channel))
-        frame = can.Message(arbitration_id=0x100, data=bytes(4), is_extended_id=False)
+        frame = can.Message(arbitration_id=0x100, data=bytes(64 if fd else 4), is_extended_id=False, is_fd=fd)
         try:
             for _ in range(20):  # warm up the connections
                 bus.send(frame)
@@ -252,12 +255,14 @@ def run_benchmark(quick: bool, folder: Path) -> dict[str, object]:
     )
     floor_virtual = virtual_floor(steps)
     floor_hub = hub_floor(steps // 2, folder, "etvhub")
+    floor_hub_fd = hub_floor(steps // 2, folder, "etvhub", fd=True)
     floor_remote = hub_floor(steps // 4, folder, "remote")
     report["lockstep"] = {
         "virtual_steps_per_s": virtual_rate,
         "virtual_floor_round_trips_per_s": floor_virtual,
         "hub_steps_per_s": hub_rate,
         "hub_floor_round_trips_per_s": floor_hub,
+        "hub_floor_fd_round_trips_per_s": floor_hub_fd,
         "python_can_remote_floor_round_trips_per_s": floor_remote,
     }
     report["lockstep_vs_floor_virtual"] = virtual_rate / floor_virtual
@@ -342,6 +347,7 @@ def format_report(report: dict[str, object]) -> str:
             report["lockstep_vs_floor_virtual"],
         ),
         f"{'python-can-remote hub floor, for comparison':<46} {remote_floor:8.0f} /s",
+        f"{'etvhub floor, CAN FD 64-byte frames':<46} {lock['hub_floor_fd_round_trips_per_s']:8.0f} /s",
         ratio(
             "lockstep, etvhub: loop / floor",
             lock["hub_steps_per_s"],
