@@ -250,7 +250,7 @@ def run_hub_soak(
                     helper.wait()
         hub_alive = hub is None or hub.process.poll() is None
         hub_status = hub.stop() if hub is not None else None
-        hub_counts = ((hub.stopped or {}).get("statistics") or {}).get("connections") if hub else None  # type: ignore[union-attr]
+        hub_statistics: dict[str, object] = ((hub.stopped or {}).get("statistics") or {}) if hub else {}  # type: ignore[assignment]
     crashes = (0 if hub_alive else 1) + len(pinger.failures)
     quiet_stats, attacked_stats = percentiles(quiet), percentiles(attacked)
     ratio = (
@@ -273,7 +273,8 @@ def run_hub_soak(
         "pings_lost": pinger.lost,
         "crashes": crashes,
         "crash_messages": pinger.failures[:5] + ([] if hub_alive else [f"hub exited, status {hub_status}"]),
-        "hub_counts": hub_counts,
+        "hub_counts": hub_statistics.get("connections"),
+        "hub_cpu_fraction_of_core": hub_statistics.get("cpu_fraction_of_core"),
         "wall_time_s": wall_s,
     }
 
@@ -303,6 +304,7 @@ def format_hub_report(report: dict[str, object]) -> str:
     ]
     if counts:
         lines.append("hub's counts        " + ", ".join(f"{key} {value}" for key, value in counts.items()))
+        lines.append(f"hub's CPU           {float(report['hub_cpu_fraction_of_core']):.2f} of a core")  # type: ignore[arg-type]
     lines.append(f"wall time           {report['wall_time_s']:.1f} s")
     return "\n".join(lines)
 

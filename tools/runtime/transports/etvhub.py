@@ -175,6 +175,10 @@ def _select(records: bytes, filters: tuple[tuple[int, int], ...] | None, own: bo
     """The records a client gets: those its filters pass, marked ``OWN`` if they are its own."""
     if filters is None and not own:
         return records
+    # Classic records only (a record of another size would show its flags at a stride position).
+    classic = not len(records) % RECORD.size
+    if not own and classic and not records[FLAGS_OFFSET :: RECORD.size].translate(None, _PLAIN_FLAGS):
+        return _select_classic(records, filters)  # type: ignore[arg-type]
     out = bytearray()
     for offset, size in _records(records):
         if filters is not None:
@@ -187,6 +191,30 @@ def _select(records: bytes, filters: tuple[tuple[int, int], ...] | None, own: bo
         if own:
             out[start + FLAGS_OFFSET] |= OWN
     return bytes(out)
+
+
+_ID_AND_FLAGS = struct.Struct("<8xIB9x")
+
+
+def _select_classic(records: bytes, filters: tuple[tuple[int, int], ...]) -> bytes:
+    """``_select`` for classic records: the filters are checked once per distinct ID (a flood of one
+    ID costs C-speed passes, not a Python step per frame, which would delay the other clients)."""
+    distinct = set(_ID_AND_FLAGS.iter_unpack(records))
+    passed = {
+        (arbitration_id, flags)
+        for arbitration_id, flags in distinct
+        if _matches(arbitration_id | (FILTER_EXTENDED if flags & EXTENDED else 0), filters)
+    }
+    if not passed:
+        return b""
+    if len(passed) == len(distinct):
+        return records
+    size = RECORD.size
+    return b"".join(
+        records[n * size : (n + 1) * size]
+        for n, key in enumerate(_ID_AND_FLAGS.iter_unpack(records))
+        if key in passed
+    )
 
 
 @dataclass(eq=False)
