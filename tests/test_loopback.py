@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import errno
 import socket
 import struct
 import time
@@ -247,3 +248,29 @@ def test_the_hub_command_binds_another_address_only_when_allowed_and_warns(monke
     assert main(["hub", "--host", "0.0.0.0", "--allow-remote", "--port", "0"]) == 0
     warning = capsys.readouterr().err.splitlines()
     assert bound[-1] == "0.0.0.0" and len(warning) == 1 and "no authentication" in warning[0]
+
+
+class _FailingListener:
+    """The hub's listener, whose accept fails as the kernel's does when out of descriptors."""
+
+    def __init__(self, listener: socket.socket, failures: int) -> None:
+        self.listener, self.failures = listener, failures
+
+    def accept(self) -> tuple[socket.socket, object]:
+        if self.failures:
+            self.failures -= 1
+            raise OSError(errno.EMFILE, "Too many open files")
+        return self.listener.accept()
+
+    def fileno(self) -> int:
+        return self.listener.fileno()
+
+    def close(self) -> None:
+        self.listener.close()
+
+
+def test_accept_errors_pause_accepting_and_the_hub_recovers():
+    hub = EtvHub()
+    hub._listener = _FailingListener(hub._listener, failures=3)  # type: ignore[assignment]
+    with hub:
+        assert _relays(hub) and hub.counts["accept_errors"] == 3

@@ -81,6 +81,9 @@ ACCEPT_BURST = 16
 ACCEPT_PAUSE_S = 0.1
 """Out of file descriptors: stop accepting for this long instead of spinning on the listener."""
 RECV_BYTES = 65536
+KEEPALIVE_IDLE_S, KEEPALIVE_INTERVAL_S, KEEPALIVE_PROBES = 10, 5, 3
+"""A client whose peer vanished without a FIN or a reset (a machine gone, with --allow-remote) is
+found by TCP keepalive after about 25 s, and its slot freed."""
 SEND_BUFFER_BYTES = 64 * 1024
 """The kernel's send buffer for each client, fixed: left to autotuning it grew to some 20 MB for a
 client that stopped reading here, memory the hub would hold for it beyond its queue's bound."""
@@ -240,6 +243,15 @@ def bind_family(host: str) -> socket.AddressFamily:
     """The address family of a host given as an IP address (IPv6 literals may be in brackets)."""
     address = ipaddress.ip_address(host.strip("[]"))
     return socket.AF_INET6 if address.version == 6 else socket.AF_INET
+
+
+def _keep_alive(sock: socket.socket) -> None:
+    """Only for clients that said hello: the reset flood's connections need no more system calls."""
+    with contextlib.suppress(OSError, AttributeError):  # TCP_KEEPIDLE and friends are Linux's names
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_KEEPALIVE, 1)
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_KEEPIDLE, KEEPALIVE_IDLE_S)
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_KEEPINTVL, KEEPALIVE_INTERVAL_S)
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_KEEPCNT, KEEPALIVE_PROBES)
 
 
 class EtvHub(BackgroundServer):
@@ -445,6 +457,7 @@ class EtvHub(BackgroundServer):
                 self._close(client)
                 return
             self._pending.pop(client.sock, None)
+            _keep_alive(client.sock)
             client.active, client.own = True, bool(data[0] & OPTION_OWN)
             self._active.append(client)
             self.counts["clients"] += 1
