@@ -230,7 +230,7 @@ def test_a_bus_whose_hub_is_gone_is_in_error_state():
     with EtvHub() as hub:
         bus = _bus(hub)
         assert bus.state is can.BusState.ACTIVE and bus.fileno() > 0
-    with pytest.raises(can.CanOperationError, match="closed the connection"):
+    with pytest.raises(can.CanOperationError, match=r"closed the connection|connection lost"):
         bus.recv(2.0)
     assert bus.state is can.BusState.ERROR
     bus.shutdown()

@@ -65,7 +65,7 @@ STANDARD_MASK = 0x1FFFFFFF
 
 # The plain classic flags and DLCs, as byte values to delete: what remains after deleting them
 # from the flags bytes of a chunk of records is what needs a look record by record.
-_PLAIN_FLAGS = bytes(range(EXTENDED | REMOTE | ERROR + 1))
+_PLAIN_FLAGS = bytes(range((EXTENDED | REMOTE | ERROR) + 1))
 _CLASSIC_DLCS = bytes(range(9))
 
 DEFAULT_MAX_CLIENTS = 64
@@ -89,8 +89,8 @@ SEND_BUFFER_BYTES = 64 * 1024
 client that stopped reading here, memory the hub would hold for it beyond its queue's bound."""
 
 
-def pack(frame: can.Message, flags: int = 0) -> bytes:
-    flags |= (EXTENDED if frame.is_extended_id else 0) | (REMOTE if frame.is_remote_frame else 0)
+def pack(frame: can.Message) -> bytes:
+    flags = (EXTENDED if frame.is_extended_id else 0) | (REMOTE if frame.is_remote_frame else 0)
     flags |= ERROR if frame.is_error_frame else 0
     timestamp = frame.timestamp or time.time()
     if frame.is_fd:
@@ -547,6 +547,7 @@ class EtvHubBus(can.BusABC):
         self._socket.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         self._buffer = bytearray()
         self._listen_only = False
+        self._hub_filters = False
         self._lost: str | None = None
         self.channel = str(channel)
         self.channel_info = f"etvhub {host}:{port}"
@@ -577,6 +578,9 @@ class EtvHubBus(can.BusABC):
         # The hub drops what the filters reject before it is sent here, as a controller's hardware
         # filters do; BusABC.recv checks again (_recv_internal says "not filtered"), which keeps
         # python-can's semantics exact while frames sent before the change are still on their way.
+        if filters is None and not self._hub_filters:
+            return  # the hub starts with none: a bus opened without filters sends nothing
+        self._hub_filters = filters is not None
         self._send_raw(b"".join(encode_filters(filters)))
 
     def fileno(self) -> int:
