@@ -22,7 +22,9 @@ from etv_hil.tools.runtime.transports.etvhub import (
     FD_RECORD,
     FILTERS,
     RECORD,
+    STANDARD_MASK,
     EtvHub,
+    encode_filters,
     hello_record,
 )
 from hypothesis import HealthCheck, given, settings
@@ -89,7 +91,9 @@ def hub_and_buses():
         a = can.Bus(interface="etvhub", channel=hub.channel, can_filters=B_FILTERS[2:])
         b = can.Bus(interface="etvhub", channel=hub.channel, can_filters=B_FILTERS)
         flood = socket.create_connection((hub.host, hub.port))
-        flood.sendall(hello_record())
+        # flood never reads: a filter only its own frames pass keeps it from falling behind.
+        own_only = [{"can_id": 0x1FFFFFF0, "can_mask": STANDARD_MASK}]
+        flood.sendall(hello_record() + b"".join(encode_filters(own_only)))
         yield hub, a, b, flood
         a.shutdown()
         b.shutdown()
@@ -152,4 +156,6 @@ def test_the_fuzz_reached_every_way_of_leaving(hub_and_buses):
     # Runs after the fuzz (same module hub): the examples did drop slow and lying clients.
     hub = hub_and_buses[0]
     counts = hub.counts
+    if counts["connections"] < 60:
+        pytest.skip("checks what the fuzz above did: run with it")
     assert counts["dropped_slow"] and counts["dropped_protocol"] and counts["resets"] and counts["closed"]
