@@ -26,6 +26,7 @@ from pathlib import Path
 import can
 from etv_hil.tools.runs.folder import RunError
 from etv_hil.tools.runs.processes import NodeProcess
+from etv_hil.tools.runtime import interruption
 from etv_hil.tools.runtime.timing import percentiles
 from etv_hil.tools.runtime.transports import parse_hub_channel
 from etv_hil.tools.runtime.transports.etvhub import EXTENDED, RECORD, encode_filters, hello_record
@@ -147,17 +148,23 @@ def attack(channel: str) -> None:
             return
 
 
-def _helper(role: str, channel: str, stdin: int | None = None, nice: int = 0) -> subprocess.Popen[str]:
-    process = subprocess.Popen(
+def _start_helper(role: str, channel: str, stdin: int | None = None, nice: int = 0) -> subprocess.Popen[str]:
+    # As the orchestrator's nodes: a process group of its own (a terminal's Ctrl-C reaches the soak,
+    # which stops it), and it dies with the soak even if the soak is killed.
+    return subprocess.Popen(
         ["nice", "-n", str(nice), sys.executable, "-m", "etv_hil.tools.checks.hub_soak", role, channel],
         stdin=stdin,
         stdout=subprocess.PIPE,
         text=True,
+        process_group=0,
+        env=interruption.child_environment(),
     )
+
+
+def _wait_ready(process: subprocess.Popen[str], role: str) -> None:
     assert process.stdout is not None
     if not process.stdout.readline():
         raise RunError(f"the soak's {role} process did not start (exit status {process.wait()})")
-    return process
 
 
 class Pinger:
@@ -208,18 +215,23 @@ def run_hub_soak(
     """Attack a hub (``channel``, else one started here) with ``resets`` connect-then-reset
     connections at ``rate_per_s`` in attack windows alternating with quiet ones, a stalled reader and
     a flood; report the well-behaved pair's round trips with and without the attack side by side."""
+    hub: NodeProcess | None = None
+    helpers: list[subprocess.Popen[str]] = []
+    pinger: Pinger | None = None
+    finished = False
     with tempfile.TemporaryDirectory(prefix="etv-hil-hub-soak-") as folder:
-        hub = None
-        if channel is None:
-            hub = NodeProcess("hub", ["hub", "--port", "0", "--announce"], Path(folder) / "hub.log")
-            channel = str(hub.wait_ready(START_TIMEOUT_S)["channel"])
-        helpers: list[subprocess.Popen[str]] = []
         try:
-            helpers.append(_helper("echo", channel))
+            if channel is None:
+                hub = NodeProcess("hub", ["hub", "--port", "0", "--announce"], Path(folder) / "hub.log")
+                channel = str(hub.wait_ready(START_TIMEOUT_S)["channel"])
+            # Listed before they are waited for: a signal while one starts must stop it too.
+            helpers.append(_start_helper("echo", channel))
             # The attacker runs niced: on a machine of few cores its own CPU would otherwise be what
             # the well-behaved clients wait for, not the hub this soak is about.
-            attacker = _helper("attack", channel, stdin=subprocess.PIPE, nice=ATTACKER_NICE)
+            attacker = _start_helper("attack", channel, stdin=subprocess.PIPE, nice=ATTACKER_NICE)
             helpers.append(attacker)
+            for helper, role in zip(helpers, ("echo", "attacker"), strict=True):
+                _wait_ready(helper, role)
             assert attacker.stdin is not None and attacker.stdout is not None
             pinger = Pinger(channel)
             quiet: list[float] = []
@@ -240,17 +252,23 @@ def run_hub_soak(
             attack_report = json.loads(report_line) if report_line else {}
             wall_s = time.perf_counter() - started
             pinger.bus.send(can.Message(arbitration_id=STOP_ID, is_extended_id=False))
-            pinger.bus.shutdown()
+            finished = True
         finally:
+            # On the way out for any reason (a signal, an error) nothing started here is left behind.
+            if pinger is not None:
+                pinger.bus.shutdown()
             for helper in helpers:
+                if not finished:
+                    helper.terminate()
                 try:
                     helper.wait(timeout=5)
                 except subprocess.TimeoutExpired:
                     helper.kill()
                     helper.wait()
-        hub_alive = hub is None or hub.process.poll() is None
-        hub_status = hub.stop() if hub is not None else None
+            hub_alive = hub is None or hub.process.poll() is None
+            hub_status = hub.stop() if hub is not None else None
         hub_statistics: dict[str, object] = ((hub.stopped or {}).get("statistics") or {}) if hub else {}  # type: ignore[assignment]
+    assert pinger is not None  # finished, or the exception went on
     crashes = (0 if hub_alive else 1) + len(pinger.failures)
     quiet_stats, attacked_stats = percentiles(quiet), percentiles(attacked)
     ratio = (
@@ -310,4 +328,5 @@ def format_hub_report(report: dict[str, object]) -> str:
 
 
 if __name__ == "__main__":  # the soak's helper processes
+    interruption.die_with_parent()
     {"echo": echo, "attack": attack}[sys.argv[1]](sys.argv[2])
