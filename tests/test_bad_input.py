@@ -333,7 +333,9 @@ CASES = {
     "soak scenario missing": run_case("soak", "--scenario", "{d}/nope.toml", says="nope.toml"),
     "soak seed negative": run_case("soak", "--seed", "-1", says="--seed"),
     "soak hub channel garbage": run_case("soak", "--hub", "--hub-channel", "nowhere", says="--hub-channel"),
-    "soak hub channel bad port": run_case("soak", "--hub", "--hub-channel", "127.0.0.1:0", says="--hub-channel"),
+    "soak hub channel bad port": run_case(
+        "soak", "--hub", "--hub-channel", "127.0.0.1:0", says="--hub-channel"
+    ),
     "soak hub resets zero": run_case("soak", "--hub", "--resets", "0", says="--resets"),
     "soak hub reset rate nan": run_case("soak", "--hub", "--reset-rate", "nan", says="--reset-rate"),
     "soak resets without hub": run_case("soak", "--resets", "10", says="--resets"),
