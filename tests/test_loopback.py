@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import select
 import socket
 import struct
 import time
@@ -274,3 +275,13 @@ def test_accept_errors_pause_accepting_and_the_hub_recovers():
     hub._listener = _FailingListener(hub._listener, failures=3)  # type: ignore[assignment]
     with hub:
         assert _relays(hub) and hub.counts["accept_errors"] == 3
+
+
+def test_fileno_is_readable_exactly_while_a_frame_is_waiting(hub):
+    with _buses(hub, {}, {}) as (a, b):
+        for n in range(3):
+            a.send(can.Message(arbitration_id=0x200 + n, is_extended_id=False))
+        for n in range(3):
+            assert select.select([b.fileno()], [], [], 2.0)[0], f"frame {n} waits, the descriptor is quiet"
+            assert b.recv(0).arbitration_id == 0x200 + n
+        assert not select.select([b.fileno()], [], [], 0.1)[0]

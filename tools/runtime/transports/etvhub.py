@@ -561,8 +561,8 @@ class EtvHubBus(can.BusABC):
 
     def _hello(self, receive_own_messages: bool) -> None:
         self._socket.sendall(hello_record(OPTION_OWN if receive_own_messages else 0))
-        while len(self._buffer) < RECORD.size:
-            chunk = self._socket.recv(65536)
+        while len(self._buffer) < RECORD.size:  # the welcome alone: frames after it stay in the kernel
+            chunk = self._socket.recv(RECORD.size - len(self._buffer))
             if not chunk:
                 raise OSError("closed before welcoming (is it a version 1 hub, or full?)")
             self._buffer += chunk
@@ -571,7 +571,7 @@ class EtvHubBus(can.BusABC):
             raise OSError("not an etvhub")
         if data[0] < PROTOCOL_VERSION:
             raise OSError(f"it speaks version {data[0]} of the protocol, this client {PROTOCOL_VERSION}")
-        del self._buffer[: RECORD.size]
+        self._buffer.clear()
         self._socket.settimeout(None)
 
     def _apply_filters(self, filters: can.typechecking.CanFilters | None) -> None:
@@ -602,9 +602,17 @@ class EtvHubBus(can.BusABC):
         self._lost = reason
         return can.CanOperationError(f"etvhub at {self.channel!r}: {reason}")
 
+    def _missing_bytes(self) -> int:
+        """Bytes still to read for the record in the buffer (every record is at least 22 long)."""
+        if len(self._buffer) < RECORD.size:
+            return RECORD.size - len(self._buffer)
+        return record_size(self._buffer[FLAGS_OFFSET]) - len(self._buffer)
+
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        # One record at a time from the socket, never more: what is not read stays in the kernel, so
+        # ``fileno`` is readable exactly while a frame is waiting (select, asyncio, can.Notifier).
         deadline = None if timeout is None else time.perf_counter() + timeout
-        while len(self._buffer) < HEADER.size or len(self._buffer) < record_size(self._buffer[FLAGS_OFFSET]):
+        while (missing := self._missing_bytes()) > 0:
             if self._lost is not None:
                 raise can.CanOperationError(f"etvhub at {self.channel!r}: {self._lost}")
             remaining = None if deadline is None else max(deadline - time.perf_counter(), 0.0)
@@ -612,15 +620,14 @@ class EtvHubBus(can.BusABC):
             if not ready:
                 return None, False
             try:
-                chunk = self._socket.recv(65536)
+                chunk = self._socket.recv(missing)
             except OSError as exc:
                 raise self._lose(f"connection lost: {exc}") from exc
             if not chunk:
                 raise self._lose("the hub closed the connection (stopped, or dropped this slow client)")
             self._buffer += chunk
-        size = record_size(self._buffer[FLAGS_OFFSET])
-        message = unpack(self._buffer[:size], self.channel)
-        del self._buffer[:size]
+        message = unpack(self._buffer, self.channel)
+        self._buffer.clear()
         return message, False
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
