@@ -34,12 +34,14 @@ from etv_hil.tools.runtime.transports.etvhub import EXTENDED, RECORD, encode_fil
 PING_ID, PONG_ID, STOP_ID, FLOOD_ID = 0x7A0, 0x7A1, 0x7A2, 0x1FFFFF00
 PING_PERIOD_S = 0.001
 PONG_TIMEOUT_S = 1.0
-WINDOWS = 5
-"""Attack windows; as many quiet windows alternate with them."""
+WINDOWS = 20
+"""Attack windows; as many quiet windows alternate with them. Short windows (a quarter of a second
+at the default pace) spread the shared machine's own hiccups over both kinds evenly."""
 FLOOD_BYTES = 4 * 1024 * 1024
 """Spread over the attack windows: far beyond what a stalled reader's kernel buffers and the
 hub's queue for it hold (64 KiB + 256 KiB by default), so that it must be dropped."""
 STALLED_RECEIVE_BUFFER_BYTES = 4096
+STALLED_CHECK_TIMEOUT_S = 1.0
 START_TIMEOUT_S = 30.0
 ATTACKER_NICE = 10
 
@@ -112,13 +114,14 @@ class Attacker:
                 self.flood_sent_bytes += sent
 
     def check_stalled(self) -> bool:
-        """Whether the hub dropped the stalled reader: reading what it was sent ends in EOF."""
-        self.stalled.setblocking(False)
+        """Whether the hub dropped the stalled reader: reading what it was sent ends in EOF. (The
+        hub's kernel still holds data for it, sent as it is read: a pause in it is not the end.)"""
+        self.stalled.settimeout(STALLED_CHECK_TIMEOUT_S)
         try:
-            while chunk := self.stalled.recv(1 << 16):
-                del chunk
+            while self.stalled.recv(1 << 16):
+                pass
             self.stalled_dropped = True
-        except BlockingIOError:
+        except TimeoutError:
             pass  # still connected (and now read, so no longer stalled: checked once, at the end)
         except OSError:
             self.stalled_dropped = True
