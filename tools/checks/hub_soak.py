@@ -129,7 +129,8 @@ class Attacker:
 
 
 def attack(channel: str) -> None:
-    """The attacker process: ``attack N RATE`` on stdin runs N resets; ``end`` reports and exits."""
+    """The attacker process: ``attack N RATE FLOOD_BYTES`` on stdin runs N resets at RATE per s with
+    a share of the flood; ``end`` checks the stalled reader, reports and exits."""
     attacker = Attacker(*parse_hub_channel(channel))
     print('{"event": "ready"}', flush=True)
     for line in sys.stdin:
