@@ -12,7 +12,14 @@ from collections.abc import Iterator
 
 import can
 import pytest
-from etv_hil.tools.runtime.transports.etvhub import RECORD, EtvHub, hello_record, pack
+from etv_hil.tools.runtime.transports.etvhub import (
+    MAX_FILTERS,
+    RECORD,
+    EtvHub,
+    encode_filters,
+    hello_record,
+    pack,
+)
 
 
 @pytest.fixture
@@ -285,3 +292,17 @@ def test_fileno_is_readable_exactly_while_a_frame_is_waiting(hub):
             assert select.select([b.fileno()], [], [], 2.0)[0], f"frame {n} waits, the descriptor is quiet"
             assert b.recv(0).arbitration_id == 0x200 + n
         assert not select.select([b.fileno()], [], [], 0.1)[0]
+
+
+def test_a_client_sending_endless_filters_is_dropped(hub):
+    liar = _raw_client(hub)
+    many = [{"can_id": n, "can_mask": 0x7FF} for n in range(MAX_FILTERS + 8)]
+    liar.sendall(b"".join(encode_filters(many)))
+    assert _wait_for(lambda: hub.counts["dropped_protocol"] == 1)
+    assert _relays(hub)
+    liar.close()
+    # A python-can bus with that many filters is not dropped: python-can filters alone then.
+    with _buses(hub, {}, {"can_filters": many}) as (sender, filtered):
+        sender.send(can.Message(arbitration_id=0x7FF, is_extended_id=False))
+        sender.send(can.Message(arbitration_id=0x005, is_extended_id=False))
+        assert filtered.recv(2.0).arbitration_id == 0x005 and hub.counts["dropped_protocol"] == 1

@@ -61,6 +61,9 @@ FILTER_EXTENDED = 1 << 31
 """In a filter's ID and mask: the ``extended`` key of python-can's filter (the mask bit says it is
 given, the ID bit says its value)."""
 FILTERS_PER_RECORD = 8
+MAX_FILTERS = 256
+"""Filters a client may have: each costs the hub a check per distinct ID it relays to the client,
+and the list memory; python-can programs use a handful."""
 STANDARD_MASK = 0x1FFFFFFF
 
 # The plain classic flags and DLCs, as byte values to delete: what remains after deleting them
@@ -468,6 +471,9 @@ class EtvHub(BackgroundServer):
                 self._drop(client, "dropped_protocol", f"sent {count} filters in one record")
                 return
             client.staged_filters += struct.iter_unpack("<II", data[: 8 * count])
+            if len(client.staged_filters) > MAX_FILTERS:
+                self._drop(client, "dropped_protocol", f"sent more than {MAX_FILTERS} filters")
+                return
             if kind == FILTERS:
                 client.filters = tuple(client.staged_filters) or None
                 client.staged_filters = []
@@ -578,6 +584,8 @@ class EtvHubBus(can.BusABC):
         # The hub drops what the filters reject before it is sent here, as a controller's hardware
         # filters do; BusABC.recv checks again (_recv_internal says "not filtered"), which keeps
         # python-can's semantics exact while frames sent before the change are still on their way.
+        if filters is not None and len(filters) > MAX_FILTERS:
+            filters = None  # more than the hub keeps: it sends everything, python-can filters alone
         if filters is None and not self._hub_filters:
             return  # the hub starts with none: a bus opened without filters sends nothing
         self._hub_filters = filters is not None
