@@ -45,6 +45,8 @@ class Case:
     says: str
     """A fragment the one line must contain (the file, key or option at fault)."""
     files: dict[str, str | bytes] = field(default_factory=dict)
+    env: dict[str, str] = field(default_factory=dict)
+    """Environment variables of the case (a missing C compiler)."""
 
 
 def run_case(*argv: str, says: str, **files: str | bytes) -> Case:
@@ -271,6 +273,13 @@ CASES = {
     "run unknown option": run_case("run", "{d}/s.toml", "--fast", says="--fast", **{"s.toml": BASE}),
     "demo out is a file": run_case("demo", "--out", "{d}/f", says="--out", f="x"),
     "demo mode unknown": run_case("demo", "--mode", "fast", says="--mode"),
+    "demo in process on a bus": run_case(
+        "demo", "--in-process", "--interface", "virtual", says="--in-process"
+    ),
+    "demo interface unknown": run_case("demo", "--interface", "nosuchiface", says="--interface"),
+    "run bitrate negative": run_case(
+        "run", "{d}/s.toml", "--bitrate", "-5", says="--bitrate", **{"s.toml": BASE}
+    ),
     "demo calibration missing": run_case("demo", "--calibration", "{d}/c.json", says="c.json"),
     "compare controller unknown": run_case(
         "compare", "step", "--controllers", "pid,mpc", says="--controllers"
@@ -355,6 +364,25 @@ CASES = {
     "hub port out of range": run_case("hub", "--port", "70000", says="--port"),
     "hub max clients zero": run_case("hub", "--max-clients", "0", says="--max-clients"),
     "hub transport unknown": run_case("hub", "--transport", "mqtt", says="--transport"),
+    "firmware out missing": run_case("firmware", says="--out"),
+    "firmware out is a file": run_case("firmware", "--out", "{d}/f", says="--out", f="x"),
+    "firmware calibration missing": run_case(
+        "firmware", "--out", "{d}/fw", "--calibration", "{d}/nope.json", says="nope.json"
+    ),
+    "firmware period not the calibration's": run_case(
+        "firmware", "--out", "{d}/fw", "--calibration", "@default", "--period", "0.002", says="--period"
+    ),
+    "run arith c without a compiler": Case(
+        ("run", "{d}/s.toml", "--in-process", "--arith", "c"), "--arith", {"s.toml": BASE}, {"CC": "/no/cc"}
+    ),
+    "scenario arith c without a compiler": Case(
+        ("run", "{d}/s.toml", "--in-process"),
+        "controller.arith",
+        {"s.toml": scenario(extra='[controller]\nname = "fftc"\narith = "c"')},
+        {"CC": "/no/cc"},
+    ),
+    "ecu arith c without a compiler": Case(("ecu", "--arith", "c"), "--arith", {}, {"CC": "/no/cc"}),
+    "ecu arith unknown": run_case("ecu", "--arith", "double", says="--arith"),
     "no command": run_case(says="COMMAND"),
     "unknown command": run_case("fly", says="fly"),
 }
@@ -377,6 +405,7 @@ RUNNERS = (
     "etv_hil.tools.checks.hub_soak.run_hub_soak",
     "etv_hil.tools.checks.benchmark.run_benchmark",
     "etv_hil.tools.design.synthesis.design_fftc",
+    "etv_hil.ecu.firmware.generate.write_firmware",
 )
 
 
@@ -399,6 +428,8 @@ def test_bad_input_gets_one_line_naming_it_and_exit_status_2(name, tmp_path, mon
         path.write_bytes(content if isinstance(content, bytes) else content.encode())
     for runner in RUNNERS:
         monkeypatch.setattr(runner, _trap(runner))
+    for variable, value in case.env.items():
+        monkeypatch.setenv(variable, value)
     argv = [
         part.replace("{d}", str(tmp_path)).replace("@default", str(default_calibration_path()))
         for part in case.argv

@@ -11,11 +11,13 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
+from importlib import metadata
 
 from etv_hil.dbc import ContractError
 from etv_hil.ecu.calibration import CalibrationError
+from etv_hil.ecu.firmware.native import CompilerMissingError, FirmwareBuildError
 from etv_hil.plant_emulator.profiles import ProfileError
-from etv_hil.tools.cli import bench, compare, demo, design, ecu, hub, plant, run, soak
+from etv_hil.tools.cli import bench, compare, demo, design, ecu, firmware, hub, plant, run, soak
 from etv_hil.tools.cli.common import EXIT_FAILURE, EXIT_USAGE, Parser, UsageError
 from etv_hil.tools.design.store import CalibrationDesignError
 from etv_hil.tools.runs.folder import RunError
@@ -23,8 +25,16 @@ from etv_hil.tools.runtime.bus import BusOpenError, BusSettingsError
 from etv_hil.tools.runtime.interruption import RunInterruptedError, handling_signals
 from etv_hil.tools.testbench.scenario import ScenarioError
 
-SUBCOMMANDS = (demo, run, compare, ecu, plant, hub, design, soak, bench)
-BAD_INPUT = (ScenarioError, ProfileError, ContractError, CalibrationError, UsageError, BusSettingsError)
+SUBCOMMANDS = (demo, run, compare, ecu, plant, hub, design, firmware, soak, bench)
+BAD_INPUT = (
+    ScenarioError,
+    ProfileError,
+    ContractError,
+    CalibrationError,
+    UsageError,
+    BusSettingsError,
+    CompilerMissingError,
+)
 """What a user's file or option can be wrong with: one line, exit status 2."""
 
 
@@ -33,6 +43,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="etv-hil",
         description="CAN-bus hardware-in-the-loop emulator of an electronic throttle, with a virtual ECU.",
     )
+    parser.add_argument("--version", action="version", version=f"etv-hil {metadata.version('etv-hil')}")
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for module in SUBCOMMANDS:
         module.register(commands)
@@ -50,7 +61,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except BAD_INPUT as exc:
         print(f"etv-hil: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    except (BusOpenError, RunError, CalibrationDesignError) as exc:
+    except (BusOpenError, RunError, CalibrationDesignError, FirmwareBuildError) as exc:
         print(f"etv-hil: error: {exc}", file=sys.stderr)
         return EXIT_FAILURE
 

@@ -12,6 +12,7 @@ from typing import NoReturn
 from etv_hil.ecu.laws import ARITHMETIC, CONTROLLERS
 from etv_hil.tools.runs.folder import RunResult
 from etv_hil.tools.runtime.assembly import MODES
+from etv_hil.tools.runtime.bus import BusSettings, add_bus_arguments, names_a_bus, settings_from_args
 from etv_hil.tools.runtime.timing import MAX_CONTROL_PERIOD_S, MIN_CONTROL_PERIOD_S
 from etv_hil.tools.testbench.node import TestBench
 
@@ -132,13 +133,32 @@ def port(text: str) -> int:
     return value
 
 
+ARITHMETIC_METAVAR = "{" + ",".join(ARITHMETIC) + "}"
+
+
+def arithmetic(text: str) -> str:
+    """An ``--arith`` value; ``c`` needs a C compiler, checked here before anything runs."""
+    if text not in ARITHMETIC:
+        raise argparse.ArgumentTypeError(f"invalid choice: {text!r} (choose from {', '.join(ARITHMETIC)})")
+    if text == "c":
+        from etv_hil.ecu.firmware.native import CompilerMissingError, c_compiler
+
+        try:
+            c_compiler()
+        except CompilerMissingError as exc:
+            raise argparse.ArgumentTypeError(str(exc).removeprefix("--arith c: ")) from None
+    return text
+
+
 def add_run_options(command: argparse.ArgumentParser) -> None:
     """The options of the commands that run a scenario (``run``, ``demo``)."""
     command.add_argument("--mode", choices=MODES, default="lockstep", help="lockstep (default) or realtime")
     command.add_argument(
         "--controller", choices=tuple(CONTROLLERS), help="override the scenario's controller"
     )
-    command.add_argument("--arith", choices=ARITHMETIC, help="override the scenario's FFTC arithmetic")
+    command.add_argument(
+        "--arith", type=arithmetic, metavar=ARITHMETIC_METAVAR, help="override the scenario's FFTC arithmetic"
+    )
     command.add_argument(
         "--calibration", help="ECU calibration file to run (default: the scenario's [ecu], else the plant's)"
     )
@@ -146,6 +166,18 @@ def add_run_options(command: argparse.ArgumentParser) -> None:
     command.add_argument(
         "--in-process", action="store_true", help="all nodes in this process on the python-can virtual bus"
     )
+    add_bus_arguments(command)
+
+
+def run_bus(args: argparse.Namespace) -> BusSettings | None:
+    """The bus a run's nodes go on: the one the bus options (or python-can's configuration and
+    environment) name, else None (the embedded hub, or python-can's virtual bus in process)."""
+    settings = settings_from_args(args)
+    if not names_a_bus(settings):
+        return None
+    if args.in_process:
+        raise UsageError("--in-process runs on python-can's virtual bus: drop the bus options")
+    return settings
 
 
 def log(text: str) -> None:
