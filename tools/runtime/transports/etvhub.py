@@ -79,6 +79,10 @@ DEFAULT_HELLO_TIMEOUT_S = 2.0
 MAX_PENDING = 32
 """Connections that have not said hello yet; beyond this the oldest is dropped, so that a flood of
 idle connections cannot lock out a real client."""
+LISTEN_BACKLOG = 1024
+"""Connections the kernel holds for the hub while it relays: a burst of them (a reset flood) waits
+there instead of timing out (with Python's default of 128, 2 connects of 2000 timed out in one
+soak here)."""
 ACCEPT_BURST = 16
 """Connections accepted per round of the loop: the frames of the connected clients come first."""
 ACCEPT_PAUSE_S = 0.1
@@ -270,7 +274,9 @@ class EtvHub(BackgroundServer):
         hello_timeout_s: float = DEFAULT_HELLO_TIMEOUT_S,
         log: Callable[[str], None] = _stderr,
     ) -> None:
-        self._listener = socket.create_server((host.strip("[]"), port), family=bind_family(host))
+        self._listener = socket.create_server(
+            (host.strip("[]"), port), family=bind_family(host), backlog=LISTEN_BACKLOG
+        )
         self._listener.setblocking(False)
         self.host, self.port = self._listener.getsockname()[:2]
         self.max_clients, self.max_queue_bytes = max_clients, max_queue_bytes
