@@ -306,3 +306,15 @@ def test_a_client_sending_endless_filters_is_dropped(hub):
         sender.send(can.Message(arbitration_id=0x7FF, is_extended_id=False))
         sender.send(can.Message(arbitration_id=0x005, is_extended_id=False))
         assert filtered.recv(2.0).arbitration_id == 0x005 and hub.counts["dropped_protocol"] == 1
+
+
+def test_a_stream_of_protocol_breakers_does_not_flood_the_log():
+    logged: list[str] = []
+    with EtvHub(log=logged.append) as hub:
+        for _ in range(30):
+            liar = _raw_client(hub)
+            liar.sendall(RECORD.pack(0.0, 0x100, 0, 9, bytes(8)))
+            liar.close()
+        assert _wait_for(lambda: hub.counts["dropped_protocol"] == 30)
+    drops = [line for line in logged if line.startswith("etvhub: dropped client")]
+    assert 0 < len(drops) < 30

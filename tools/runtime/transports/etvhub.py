@@ -88,6 +88,7 @@ ACCEPT_BURST = 16
 ACCEPT_PAUSE_S = 0.1
 """Out of file descriptors: stop accepting for this long instead of spinning on the listener."""
 RECV_BYTES = 65536
+LOG_LINES_PER_S = 10
 KEEPALIVE_IDLE_S, KEEPALIVE_INTERVAL_S, KEEPALIVE_PROBES = 10, 5, 3
 """A client whose peer vanished without a FIN or a reset (a machine gone, with --allow-remote) is
 found by TCP keepalive after about 25 s, and its slot freed."""
@@ -291,6 +292,7 @@ class EtvHub(BackgroundServer):
         self._active: list[_Client] = []
         self._stop = threading.Event()
         self._refusal_logged_s = -1e9
+        self._log_second_s, self._said, self._unsaid = -1e9, 0, 0
         self.counts = dict.fromkeys(
             (
                 "connections",
@@ -399,8 +401,22 @@ class EtvHub(BackgroundServer):
         if not client.open:
             return
         self.counts[counter] += 1
-        self._log(f"etvhub: dropped client {client.name}: {reason}")
+        self._say(f"etvhub: dropped client {client.name}: {reason}")
         self._close(client)
+
+    def _say(self, line: str) -> None:
+        """Log a line, at most ``LOG_LINES_PER_S`` a second: a stream of hostile connections must not
+        fill the hub's log (the counts keep the whole story; a line says how many were left out)."""
+        now = time.monotonic()
+        if now - self._log_second_s >= 1.0:
+            if self._unsaid:
+                self._log(f"etvhub: {self._unsaid} more lines like the above left out")
+            self._log_second_s, self._said, self._unsaid = now, 0, 0
+        if self._said < LOG_LINES_PER_S:
+            self._said += 1
+            self._log(line)
+        else:
+            self._unsaid += 1
 
     def _read(self, client: _Client) -> None:
         try:
@@ -462,7 +478,7 @@ class EtvHub(BackgroundServer):
                 now = time.monotonic()
                 if now - self._refusal_logged_s > 10.0:  # one line per burst, not per connection
                     self._refusal_logged_s = now
-                    self._log(f"etvhub: refusing clients: {self.max_clients} connected (the limit)")
+                    self._say(f"etvhub: refusing clients: {self.max_clients} connected (the limit)")
                 self._close(client)
                 return
             self._pending.pop(client.sock, None)
