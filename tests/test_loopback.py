@@ -2,9 +2,24 @@
 
 from __future__ import annotations
 
+import contextlib
+import errno
+import select
+import socket
+import struct
+import time
+from collections.abc import Iterator
+
 import can
 import pytest
-from etv_hil.tools.runtime.transports.etvhub import RECORD, EtvHub
+from etv_hil.tools.runtime.transports.etvhub import (
+    MAX_FILTERS,
+    RECORD,
+    EtvHub,
+    encode_filters,
+    hello_record,
+    pack,
+)
 
 
 @pytest.fixture
@@ -13,8 +28,19 @@ def hub():
         yield running
 
 
-def _bus(hub: EtvHub) -> can.BusABC:
-    return can.Bus(interface="etvhub", channel=hub.channel)
+def _bus(hub: EtvHub, **options: object) -> can.BusABC:
+    return can.Bus(interface="etvhub", channel=hub.channel, **options)
+
+
+@contextlib.contextmanager
+def _buses(hub: EtvHub, *options: dict[str, object]) -> Iterator[list[can.BusABC]]:
+    """One bus per dict of options, shut down afterwards."""
+    opened = [_bus(hub, **each) for each in options]
+    try:
+        yield opened
+    finally:
+        for bus in opened:
+            bus.shutdown()
 
 
 def test_a_frame_reaches_every_other_client_and_not_its_sender(hub):
@@ -72,3 +98,223 @@ def test_a_client_that_dies_mid_relay_does_not_stop_the_hub(hub):
     finally:
         a.shutdown()
         b.shutdown()
+
+
+def _reset(sock: socket.socket) -> None:
+    """Close with a reset (SO_LINGER 0), as a killed or hostile peer does."""
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))
+    sock.close()
+
+
+def _raw_client(hub: EtvHub, receive_buffer_bytes: int | None = None) -> socket.socket:
+    """A client that speaks the protocol by hand: says hello and waits for the welcome."""
+    sock = socket.socket()
+    if receive_buffer_bytes is not None:  # before connecting, so that the window is small from the start
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, receive_buffer_bytes)
+    sock.connect((hub.host, hub.port))
+    sock.sendall(hello_record())
+    welcome = b""
+    while len(welcome) < RECORD.size:
+        welcome += sock.recv(RECORD.size - len(welcome))
+    return sock
+
+
+def _wait_for(condition, timeout_s: float = 5.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.01)
+    return True
+
+
+def _relays(hub: EtvHub, arbitration_id: int = 0x321) -> bool:
+    with _buses(hub, {}, {}) as (a, b):
+        a.send(can.Message(arbitration_id=arbitration_id, data=b"\x07", is_extended_id=False))
+        frame = b.recv(2.0)
+        return frame is not None and frame.arbitration_id == arbitration_id
+
+
+def test_connect_then_reset_connections_do_not_stop_the_hub(hub):
+    for n in range(300):
+        sock = socket.create_connection((hub.host, hub.port))
+        if n % 3 == 1:
+            sock.sendall(hello_record())  # reset after hello: the welcome goes to a dead peer
+        elif n % 3 == 2:
+            sock.sendall(hello_record()[:7])  # reset in the middle of a record
+        _reset(sock)
+    assert _relays(hub) and hub.running
+    assert _wait_for(lambda: hub.counts["connections"] >= 302)
+
+
+def test_a_stalled_reader_is_dropped_and_the_others_never_wait():
+    with EtvHub(max_queue_bytes=64 * 1024, log=lambda line: None) as hub:
+        stalled = _raw_client(hub, receive_buffer_bytes=4096)  # says hello, then never reads
+        sender, reader = _raw_client(hub), _raw_client(hub)
+        frame = can.Message(arbitration_id=0x100, data=bytes(8), is_extended_id=False, timestamp=1.0)
+        chunk = pack(frame) * 2048
+        reader.settimeout(5.0)
+        for _ in range(100):  # 4.5 MB, far more than the stalled client's buffers and queue hold
+            sender.sendall(chunk)
+            behind = len(chunk)  # the reader keeps within a chunk of the sender: never past the bound
+            while behind:
+                received = reader.recv(behind)
+                assert received, "the hub closed a well-behaved reader"
+                behind -= len(received)
+        assert hub.counts["dropped_slow"] == 1
+        assert _relays(hub)
+        for sock in (stalled, sender, reader):
+            sock.close()
+
+
+def test_a_client_that_breaks_the_protocol_is_dropped_alone(hub):
+    with _buses(hub, {}, {}) as (a, b):
+        liar = _raw_client(hub)
+        liar.sendall(RECORD.pack(0.0, 0x100, 0, 9, bytes(8)))  # a classic frame of DLC 9
+        assert _wait_for(lambda: hub.counts["dropped_protocol"] == 1)
+        a.send(can.Message(arbitration_id=0x101, data=b"\x01", is_extended_id=False))
+        assert b.recv(2.0).arbitration_id == 0x101  # the bad record never reached b
+        liar.close()
+
+
+def test_connections_that_never_say_hello_are_dropped_after_the_timeout():
+    with EtvHub(hello_timeout_s=0.1) as hub:
+        idle = [socket.create_connection((hub.host, hub.port)) for _ in range(5)]
+        assert _wait_for(lambda: hub.counts["dropped_no_hello"] == 5)
+        assert _relays(hub)
+        for sock in idle:
+            sock.close()
+
+
+def test_clients_beyond_the_limit_are_refused_and_the_others_go_on():
+    with EtvHub(max_clients=2, log=lambda line: None) as hub, _buses(hub, {}, {}) as (a, b):
+        with pytest.raises(can.CanInitializationError, match="did not welcome"):
+            _bus(hub)
+        a.send(can.Message(arbitration_id=0x102, data=b"\x02", is_extended_id=False))
+        assert b.recv(2.0).arbitration_id == 0x102 and hub.counts["refused_full"] == 1
+
+
+def test_receive_own_messages_returns_the_sent_frame_marked_as_sent(hub):
+    with _buses(hub, {"receive_own_messages": True}, {}) as (own, other):
+        own.send(can.Message(arbitration_id=0x103, data=b"\x03", is_extended_id=False))
+        echoed, received = own.recv(2.0), other.recv(2.0)
+        assert echoed.arbitration_id == received.arbitration_id == 0x103
+        assert not echoed.is_rx and received.is_rx and received.channel == hub.channel
+
+
+def test_filters_are_applied_by_the_hub_before_the_frames_are_sent():
+    # Nine filters: more than one control record holds, the last one the only match below.
+    filters = [{"can_id": 0x600 + n, "can_mask": 0x7FF, "extended": False} for n in range(8)]
+    filters.append({"can_id": 0x10, "can_mask": 0x7F0, "extended": True})
+    with EtvHub() as hub, _buses(hub, {}, {"can_filters": filters}) as (sender, filtered):
+        for arbitration_id, extended in ((0x12, False), (0x700, False), (0x12, True)):
+            sender.send(can.Message(arbitration_id=arbitration_id, is_extended_id=extended))
+        frame = filtered.recv(2.0)
+        assert (frame.arbitration_id, frame.is_extended_id) == (0x12, True)
+        # The rejected frames never crossed the socket: nothing is buffered or waiting.
+        assert not filtered._buffer and filtered.recv(0.1) is None
+
+
+def test_fd_frames_keep_their_length_and_flags(hub):
+    with _buses(hub, {}, {}) as (a, b):
+        sent = can.Message(
+            arbitration_id=0x18DAF110,
+            data=bytes(range(64)),
+            is_fd=True,
+            bitrate_switch=True,
+            error_state_indicator=True,
+        )
+        a.send(sent)
+        a.send(can.Message(arbitration_id=0x104, data=b"\x04", is_extended_id=False))
+        frame, classic = b.recv(2.0), b.recv(2.0)
+        assert frame.is_fd and frame.bitrate_switch and frame.error_state_indicator
+        assert bytes(frame.data) == bytes(range(64)) and frame.dlc == 64 and frame.is_extended_id
+        assert not classic.is_fd and classic.arbitration_id == 0x104
+        with pytest.raises(can.CanOperationError, match="DLC"):
+            a.send(can.Message(arbitration_id=0x1, data=bytes(12)))  # more than 8 bytes, not FD
+
+
+def test_a_bus_whose_hub_is_gone_is_in_error_state():
+    with EtvHub() as hub:
+        bus = _bus(hub)
+        assert bus.state is can.BusState.ACTIVE and bus.fileno() > 0
+    with pytest.raises(can.CanOperationError, match=r"closed the connection|connection lost"):
+        bus.recv(2.0)
+    assert bus.state is can.BusState.ERROR
+    bus.shutdown()
+    bus.shutdown()  # twice is harmless, as python-can promises
+
+
+def test_the_hub_command_binds_another_address_only_when_allowed_and_warns(monkeypatch, capsys):
+    from etv_hil.tools.cli import hub as hub_command
+    from etv_hil.tools.cli import main
+
+    bound = []
+    monkeypatch.setattr(hub_command, "serve", lambda hub, *_: bound.append(hub.host) or hub.halt() or 0)
+    assert main(["hub", "--port", "0"]) == 0 and bound == ["127.0.0.1"]
+    assert capsys.readouterr().err == ""
+    assert main(["hub", "--host", "0.0.0.0", "--allow-remote", "--port", "0"]) == 0
+    warning = capsys.readouterr().err.splitlines()
+    assert bound[-1] == "0.0.0.0" and len(warning) == 1 and "no authentication" in warning[0]
+
+
+class _FailingListener:
+    """The hub's listener, whose accept fails as the kernel's does when out of descriptors."""
+
+    def __init__(self, listener: socket.socket, failures: int) -> None:
+        self.listener, self.failures = listener, failures
+
+    def accept(self) -> tuple[socket.socket, object]:
+        if self.failures:
+            self.failures -= 1
+            raise OSError(errno.EMFILE, "Too many open files")
+        return self.listener.accept()
+
+    def fileno(self) -> int:
+        return self.listener.fileno()
+
+    def close(self) -> None:
+        self.listener.close()
+
+
+def test_accept_errors_pause_accepting_and_the_hub_recovers():
+    hub = EtvHub()
+    hub._listener = _FailingListener(hub._listener, failures=3)  # type: ignore[assignment]
+    with hub:
+        assert _relays(hub) and hub.counts["accept_errors"] == 3
+
+
+def test_fileno_is_readable_exactly_while_a_frame_is_waiting(hub):
+    with _buses(hub, {}, {}) as (a, b):
+        for n in range(3):
+            a.send(can.Message(arbitration_id=0x200 + n, is_extended_id=False))
+        for n in range(3):
+            assert select.select([b.fileno()], [], [], 2.0)[0], f"frame {n} waits, the descriptor is quiet"
+            assert b.recv(0).arbitration_id == 0x200 + n
+        assert not select.select([b.fileno()], [], [], 0.1)[0]
+
+
+def test_a_client_sending_endless_filters_is_dropped(hub):
+    liar = _raw_client(hub)
+    many = [{"can_id": n, "can_mask": 0x7FF} for n in range(MAX_FILTERS + 8)]
+    liar.sendall(b"".join(encode_filters(many)))
+    assert _wait_for(lambda: hub.counts["dropped_protocol"] == 1)
+    assert _relays(hub)
+    liar.close()
+    # A python-can bus with that many filters is not dropped: python-can filters alone then.
+    with _buses(hub, {}, {"can_filters": many}) as (sender, filtered):
+        sender.send(can.Message(arbitration_id=0x7FF, is_extended_id=False))
+        sender.send(can.Message(arbitration_id=0x005, is_extended_id=False))
+        assert filtered.recv(2.0).arbitration_id == 0x005 and hub.counts["dropped_protocol"] == 1
+
+
+def test_a_stream_of_protocol_breakers_does_not_flood_the_log():
+    logged: list[str] = []
+    with EtvHub(log=logged.append) as hub:
+        for _ in range(30):
+            liar = _raw_client(hub)
+            liar.sendall(RECORD.pack(0.0, 0x100, 0, 9, bytes(8)))
+            liar.close()
+        assert _wait_for(lambda: hub.counts["dropped_protocol"] == 30)
+    drops = [line for line in logged if line.startswith("etvhub: dropped client")]
+    assert 0 < len(drops) < 30
