@@ -117,3 +117,15 @@ def test_the_compiled_codec_packs_and_unpacks_exactly_as_cantools(message):
         assert codec.encode(values) == message.encode(values, scaling=True, strict=False)
         data = rng.randbytes(message.length)
         assert codec.decode(data) == message.decode(data, decode_choices=False, scaling=True)
+
+
+def test_the_dbc_carries_the_attributes_candb_and_canoe_expect():
+    """CANdb++ and CANoe look for the database name, each frame's format and each signal's start
+    value; without them they complain or guess."""
+    assert DATABASE.dbc.attributes["DBName"].value == "etv"
+    for message in DATABASE.messages:
+        frame_format = message.dbc.attribute_definitions["VFrameFormat"]
+        assert frame_format.default_value == "StandardCAN" and not message.is_extended_frame
+        assert "GenSigStartValue" in DATABASE.dbc.attribute_definitions
+        for signal in message.signals:
+            assert signal.raw_initial in (None, 0), f"{message.name}.{signal.name}"

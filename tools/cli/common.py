@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import shutil
 import sys
 from pathlib import Path
 from typing import NoReturn
@@ -17,6 +18,7 @@ from etv_hil.tools.runtime.bus import BusSettings, add_bus_arguments, names_a_bu
 from etv_hil.tools.runtime.timing import MAX_CONTROL_PERIOD_S, MIN_CONTROL_PERIOD_S
 from etv_hil.tools.testbench.can_log import Mf4UnavailableError, check_mf4, write_mf4
 from etv_hil.tools.testbench.node import TestBench
+from tqdm import tqdm
 
 EXIT_USAGE = 2
 EXIT_FAILURE = 1
@@ -211,29 +213,35 @@ def log(text: str) -> None:
     print(text, file=sys.stderr, flush=True)
 
 
+BAR_FORMAT = "{percentage:3.0f}%|{bar}| {n:.2f} / {total:g} s simulated [{elapsed}<{remaining}]"
+
+
 class Progress:
-    """A one-line progress display on stderr (a line per 10 % when stderr is not a terminal)."""
+    """Progress on stderr in simulated seconds: a tqdm bar on a terminal, a line per 10 % when
+    stderr is not one (a log, CI)."""
 
     def __init__(self) -> None:
         self.interactive = sys.stderr.isatty()
         self.shown = -1
+        self._bar: tqdm | None = None
 
     def __call__(self, step: int, total: int, bench: TestBench) -> None:
-        fraction = step / total
         if self.interactive:
-            if step % 100 and step != total:
-                return
-            bar = "#" * int(30 * fraction)
-            time_s = step * bench.period_s
-            print(
-                f"\r  t = {time_s:6.2f} / {total * bench.period_s:.2f} s  [{bar:<30}]",
-                end="",
-                file=sys.stderr,
-            )
+            if self._bar is None:
+                self._bar = tqdm(
+                    total=round(total * bench.period_s, 3),
+                    file=sys.stderr,
+                    # a terminal that reports no size (a pty, some IDEs) gets 80 columns, not none
+                    ncols=shutil.get_terminal_size().columns or 80,
+                    bar_format=BAR_FORMAT,
+                )
+            if step % 100 == 0 or step == total:
+                self._bar.n = round(step * bench.period_s, 3)
+                self._bar.refresh()
             if step == total:
-                print(file=sys.stderr)
-        elif int(fraction * 10) > self.shown:
-            self.shown = int(fraction * 10)
+                self._bar.close()
+        elif int(step / total * 10) > self.shown:
+            self.shown = int(step / total * 10)
             print(f"  {self.shown * 10:3d} % of {total * bench.period_s:g} s", file=sys.stderr, flush=True)
 
 
