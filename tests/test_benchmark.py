@@ -14,7 +14,8 @@ def test_the_quick_benchmark_reports_every_documented_key(tmp_path):
     assert result.returncode == 0, result.stderr
     report = json.loads((tmp_path / "b.json").read_text())
     for key in (
-        "lockstep_vs_floor_virtual",
+        "lockstep_vs_floor_in_process",
+        "realtime_factor_in_process",
         "lockstep_vs_floor_hub",
         "realtime_deadline_miss_pct",
         "ecu_step_fraction_of_period_fixed",

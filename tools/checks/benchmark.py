@@ -33,13 +33,15 @@ from etv_hil.tools.runtime.assembly import build_ecu, build_plant
 from etv_hil.tools.runtime.bus import BusSettings, open_bus
 from etv_hil.tools.runtime.schedulers import run_lockstep_in_process
 from etv_hil.tools.runtime.timing import percentiles
+from etv_hil.tools.runtime.transports.direct import DirectBus
 from etv_hil.tools.testbench.node import TestBench
 from etv_hil.tools.testbench.scenario import Scenario, parse_scenario
 
 PERIOD_S = 0.001
 PROFILE_FILE = "profile.txt"
 GOALS = {
-    "lockstep_vs_floor_virtual": (">=", 0.5),
+    "lockstep_vs_floor_in_process": (">=", 0.5),
+    "realtime_factor_in_process": (">=", 10.0),
     "lockstep_vs_floor_hub": (">=", 0.5),
     "realtime_factor_hub": (">=", 10.0),
     "realtime_deadline_miss_pct": ("<", 0.1),
@@ -127,10 +129,14 @@ def plant_cost(steps: int) -> dict[str, float]:
     return _time_steps(period, steps) | {"substeps": emulator.substeps}
 
 
-def virtual_floor(round_trips: int) -> float:
-    """Round trips per second of one frame each way between two in-process virtual buses."""
+def in_process_floor(round_trips: int, python_can_virtual: bool = False) -> float:
+    """Round trips per second of one frame each way between two buses of one in-process channel:
+    the lean bus the in-process loop runs on, or python-can's ``virtual`` bus (the reference)."""
     channel = f"bench-{uuid.uuid4().hex}"
-    a, b = can.Bus(interface="virtual", channel=channel), can.Bus(interface="virtual", channel=channel)
+    if python_can_virtual:
+        a, b = can.Bus(interface="virtual", channel=channel), can.Bus(interface="virtual", channel=channel)
+    else:
+        a, b = DirectBus(channel), DirectBus(channel)
     frame = can.Message(arbitration_id=0x100, data=bytes(4), is_extended_id=False)
     try:
         started = time.perf_counter()
@@ -227,7 +233,7 @@ def profile_loop(folder: Path, duration_s: float, top: int = 15) -> list[dict[st
     plant, ecu = build_plant(scenario), build_ecu(_calibration(), "fftc", "fixed")
     bench = TestBench(scenario.reference, PERIOD_S, scenario.steps, folder / "profile.blf")
     channel = f"bench-profile-{uuid.uuid4().hex}"
-    buses = [can.Bus(interface="virtual", channel=channel) for _ in range(3)]
+    buses = [DirectBus(channel) for _ in range(3)]
     profiler = cProfile.Profile()
     try:
         profiler.enable()  # the loop only: building the nodes is start-up, not a step
@@ -276,29 +282,31 @@ def run_benchmark(quick: bool, folder: Path) -> dict[str, object]:
     report["firmware_cortex_m4"] = cortex_m4_size(_calibration())
 
     scenario = _scenario(lockstep_s)
-    virtual_rate = _steady_rate(
-        lambda progress: run_in_process(scenario, folder / "virtual", progress=progress, figures=False),
+    in_process_rate = _steady_rate(
+        lambda progress: run_in_process(scenario, folder / "in-process", progress=progress, figures=False),
         scenario.steps,
     )
     hub_rate = _steady_rate(
         lambda progress: run_processes(scenario, "lockstep", folder / "hub", progress=progress),
         scenario.steps,
     )
-    floor_virtual = virtual_floor(steps)
+    floor_in_process = in_process_floor(steps)
+    floor_virtual = in_process_floor(steps, python_can_virtual=True)
     floor_hub = hub_floor(steps // 2, folder, "etvhub")
     floor_hub_fd = hub_floor(steps // 2, folder, "etvhub", fd=True)
     floor_remote = hub_floor(steps // 4, folder, "remote")
     report["lockstep"] = {
-        "virtual_steps_per_s": virtual_rate,
-        "virtual_floor_round_trips_per_s": floor_virtual,
+        "in_process_steps_per_s": in_process_rate,
+        "in_process_floor_round_trips_per_s": floor_in_process,
+        "python_can_virtual_floor_round_trips_per_s": floor_virtual,
         "hub_steps_per_s": hub_rate,
         "hub_floor_round_trips_per_s": floor_hub,
         "hub_floor_fd_round_trips_per_s": floor_hub_fd,
         "python_can_remote_floor_round_trips_per_s": floor_remote,
     }
-    report["lockstep_vs_floor_virtual"] = virtual_rate / floor_virtual
+    report["lockstep_vs_floor_in_process"] = in_process_rate / floor_in_process
     report["lockstep_vs_floor_hub"] = hub_rate / floor_hub
-    report["realtime_factor_virtual"] = virtual_rate * PERIOD_S
+    report["realtime_factor_in_process"] = in_process_rate * PERIOD_S
     report["realtime_factor_hub"] = hub_rate * PERIOD_S
     report["paper_scenario_wall_s_hub"] = 25.0 / report["realtime_factor_hub"]  # type: ignore[operator]
 
@@ -378,10 +386,10 @@ def format_report(report: dict[str, object]) -> str:
         step("control step, PID", c["pid"]),
         step("plant period with its sub-steps", report["plant"]),
         ratio(
-            "lockstep, virtual bus: loop / floor",
-            lock["virtual_steps_per_s"],
-            lock["virtual_floor_round_trips_per_s"],
-            report["lockstep_vs_floor_virtual"],
+            "lockstep, in process: loop / floor",
+            lock["in_process_steps_per_s"],
+            lock["in_process_floor_round_trips_per_s"],
+            report["lockstep_vs_floor_in_process"],
         ),
         f"{'python-can-remote hub floor, for comparison':<46} {remote_floor:8.0f} /s",
         f"{'etvhub floor, CAN FD 64-byte frames':<46} {lock['hub_floor_fd_round_trips_per_s']:8.0f} /s",
@@ -391,6 +399,7 @@ def format_report(report: dict[str, object]) -> str:
             lock["hub_floor_round_trips_per_s"],
             report["lockstep_vs_floor_hub"],
         ),
+        f"{'real-time factor of lockstep in process':<46} {report['realtime_factor_in_process']:11.2f}",
         f"{'real-time factor of lockstep on the hub':<46} {report['realtime_factor_hub']:11.2f}",
         f"{'real time 1 kHz: deadline misses':<46} {rt['deadline_misses']:11d} ({miss_pct:.2f} %)",
         step("real time: ECU loop latency", rt["ecu_loop_latency"]),

@@ -170,7 +170,7 @@ def add_run_options(command: argparse.ArgumentParser) -> None:
     )
     command.add_argument("--out", help="run folder (default runs/<time>-<scenario>)")
     command.add_argument(
-        "--in-process", action="store_true", help="all nodes in this process on the python-can virtual bus"
+        "--in-process", action="store_true", help="all nodes in this process, on an in-process bus"
     )
     command.add_argument(
         "--log",
@@ -200,12 +200,12 @@ def write_logs(args: argparse.Namespace, result: RunResult) -> None:
 
 def run_bus(args: argparse.Namespace) -> BusSettings | None:
     """The bus a run's nodes go on: the one the bus options (or python-can's configuration and
-    environment) name, else None (the embedded hub, or python-can's virtual bus in process)."""
+    environment) name, else None (the embedded hub, or the in-process bus)."""
     settings = settings_from_args(args)
     if not names_a_bus(settings):
         return None
     if args.in_process:
-        raise UsageError("--in-process runs on python-can's virtual bus: drop the bus options")
+        raise UsageError("--in-process runs on an in-process bus: drop the bus options")
     return settings
 
 
@@ -233,6 +233,7 @@ class Progress:
                     file=sys.stderr,
                     # a terminal that reports no size (a pty, some IDEs) gets 80 columns, not none
                     ncols=shutil.get_terminal_size().columns or 80,
+                    nrows=shutil.get_terminal_size().lines or 24,
                     bar_format=BAR_FORMAT,
                 )
             if step % 100 == 0 or step == total:

@@ -1,4 +1,4 @@
-"""The whole loop in one thread on python-can's virtual bus, in lockstep: tests and quick studies.
+"""The whole loop in one thread on an in-process bus, in lockstep: tests, studies and campaigns.
 
 The same three nodes as a process run (``tools.runs.processes``), stepped by
 ``run_lockstep_in_process``; the signals are the same as across processes (a test checks it).
@@ -10,7 +10,6 @@ import time
 import uuid
 from pathlib import Path
 
-import can
 from etv_hil.ecu.calibration import EcuCalibration
 from etv_hil.tools.design.store import scenario_calibration
 from etv_hil.tools.runs.folder import (
@@ -25,6 +24,7 @@ from etv_hil.tools.runs.folder import (
 from etv_hil.tools.runtime import interruption
 from etv_hil.tools.runtime.assembly import build_ecu, build_plant, node_statistics
 from etv_hil.tools.runtime.schedulers import SchedulerStatistics, run_lockstep_in_process
+from etv_hil.tools.runtime.transports.direct import DirectBus
 from etv_hil.tools.testbench.scenario import Scenario
 
 
@@ -37,7 +37,7 @@ def run_in_process(
     arith: str | None = None,
     calibration: EcuCalibration | None = None,
 ) -> RunResult:
-    """The whole loop in one thread on the python-can virtual bus, in lockstep.
+    """The whole loop in one thread on the lean in-process bus (``transports.direct``), in lockstep.
 
     ``calibration`` is the ECU's; by default the scenario's (``[ecu]``, else the plant profile's
     nominal calibration at the scenario's period)."""
@@ -49,7 +49,7 @@ def run_in_process(
     plant = build_plant(scenario)
     ecu = build_ecu(calibration, controller, arith)
     bench, recording = recording_bench(scenario, calibration, folder, lockstep=True)
-    buses = [can.Bus(interface="virtual", channel=channel) for _ in range(3)]
+    buses = [DirectBus(channel) for _ in range(3)]
     started = time.perf_counter()
     try:
         # A signal stops the run between two rounds of steps; the folder is then written as it stands.
@@ -75,7 +75,7 @@ def run_in_process(
         node_statistics(ecu, SchedulerStatistics(steps=ecu.step_index)),
         node_statistics(plant, SchedulerStatistics(steps=plant.step_index)),
         folder,
-        "virtual",
+        "direct (in process)",
         wall_time,
         figures,
         interrupted=interruption.signal_name(),

@@ -38,6 +38,7 @@ BASE_MESSAGE = "TB_Truth"
 COMMAND_MESSAGE = "ECU_Command"
 SETPOINT_MESSAGE = "Bench_Setpoint"
 CHUNK_ROWS = 1000
+MERGE_CHUNKS = 64
 RETAINED_ROWS = 60_000
 """Rows the recorder keeps for figures and callers: a minute at 1 ms; longer runs keep every n-th."""
 
@@ -211,6 +212,10 @@ class Recorder:
             sink(chunk)
         kept = steps % self.decimation == 0
         self._retained.append({column: values[kept].copy() for column, values in chunk.items()})
+        if len(self._retained) >= MERGE_CHUNKS:
+            # Thousands of small kept slices cost more in array headers than in data (30 MB over an
+            # hour at 1 ms): fold them into one.
+            self._retained = [self._joined()]
 
     def _derived(self, chunk: Chunk, steps: np.ndarray) -> Chunk:
         tps1, tps2 = self._tps
@@ -248,6 +253,9 @@ class Recorder:
         self._flush()
         if not self._retained:
             return {column: np.empty(0) for column in TABLE_COLUMNS}
+        return self._joined()
+
+    def _joined(self) -> Chunk:
         return {column: np.concatenate([c[column] for c in self._retained]) for column in self._retained[0]}
 
 

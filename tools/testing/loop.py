@@ -1,7 +1,7 @@
 """The HIL loop as a test drives it: set the target, inject faults, advance simulated time, look.
 
 ``HilLoop`` brings up the plant emulator, the virtual ECU and the test bench in one process on
-python-can's virtual bus, in lockstep, and steps them only when the test asks: ``advance`` runs a
+an in-process bus, in lockstep, and steps them only when the test asks: ``advance`` runs a
 span of simulated time, ``wait_for`` runs until a condition holds or a timeout (in simulated time)
 passes. Everything goes over CAN as in any run: targets are ``Bench_Setpoint`` frames, faults
 ``Bench_FaultInject`` frames (they act from the plant's next period), the state is read from the
@@ -26,6 +26,7 @@ from etv_hil.plant_emulator.node import PlantNode
 from etv_hil.tools.design.store import scenario_calibration
 from etv_hil.tools.runtime.assembly import build_ecu, build_plant
 from etv_hil.tools.runtime.schedulers import InProcessLockstep
+from etv_hil.tools.runtime.transports.direct import DirectBus
 from etv_hil.tools.testbench.node import TestBench
 from etv_hil.tools.testbench.recorder import SignalsCsv
 from etv_hil.tools.testbench.scenario import Scenario, load_scenario, parse_scenario
@@ -148,7 +149,7 @@ class HilLoop:
         self.plant = build_plant(scenario)
         self.ecu = build_ecu(ecu_calibration, controller or scenario.controller, arith or scenario.arith)
         channel = f"etv-hil-test-{uuid.uuid4().hex}"
-        self._buses = [can.Bus(interface="virtual", channel=channel) for _ in range(3)]
+        self._buses = [DirectBus(channel) for _ in range(3)]
         self._loop = InProcessLockstep(
             [
                 (_PausedPlant(self.plant, self.bench), self._buses[0]),

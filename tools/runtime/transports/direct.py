@@ -1,0 +1,63 @@
+"""A lean in-process bus for the lockstep loop of studies and campaigns (``tools.runs.in_process``).
+
+python-can's ``virtual`` bus is the reference for the interface contract (and stays that for the
+tests of it), but it deep-copies every frame for every receiver and passes it through a
+thread-safe queue: about a fifth of an in-process run's time. The loop runs its nodes in one
+thread, so ``DirectBus`` hands each receiver a shallow copy (the attributes its node may change:
+timestamp, channel, direction; the payload is never written by a receiver) through a plain
+deque. Same frames, same order, as the virtual bus: a run gives the same files byte for byte
+(tested against a run across processes).
+
+Not thread-safe, no filters, no timeouts: ``recv`` returns at once (``timeout`` ignored), which is
+all a single-threaded lockstep loop asks.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+
+import can
+
+_CHANNELS: dict[str, list[DirectBus]] = {}
+_SLOTS = tuple(slot for slot in can.Message.__slots__ if slot != "__weakref__")
+
+
+def _copy(frame: can.Message) -> can.Message:
+    copy = can.Message.__new__(can.Message)
+    for slot in _SLOTS:
+        setattr(copy, slot, getattr(frame, slot))
+    return copy
+
+
+class DirectBus(can.BusABC):
+    """One node's end of an in-process channel; frames go to every other end of the channel."""
+
+    def __init__(self, channel: str, **kwargs: object) -> None:
+        self.channel_info = f"direct {channel}"
+        self._channel = channel
+        self._queue: deque[can.Message] = deque()
+        _CHANNELS.setdefault(channel, []).append(self)
+        super().__init__(channel=channel, **kwargs)  # type: ignore[arg-type]
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        msg.timestamp = time.time()
+        for peer in _CHANNELS[self._channel]:
+            if peer is not self:
+                frame = _copy(msg)
+                frame.channel = peer._channel
+                peer._queue.append(frame)
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        return self._queue.popleft() if self._queue else None
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        return self.recv(), False
+
+    def shutdown(self) -> None:
+        peers = _CHANNELS.get(self._channel, [])
+        if self in peers:
+            peers.remove(self)
+        if not peers:
+            _CHANNELS.pop(self._channel, None)
+        super().shutdown()
