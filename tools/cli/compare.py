@@ -8,7 +8,8 @@ from pathlib import Path
 
 from etv_hil.ecu.laws import CONTROLLERS
 from etv_hil.tools.cli.common import ARITHMETIC_METAVAR, UsageError, arithmetic, log, output_folder
-from etv_hil.tools.runs.suite import default_workers, resolve_scenario, run_suite, suite_names
+from etv_hil.tools.runs.pool import default_workers
+from etv_hil.tools.runs.suite import resolve_scenario, run_suite, suite_names
 
 
 def register(commands: argparse._SubParsersAction) -> None:

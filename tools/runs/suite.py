@@ -12,11 +12,8 @@ of each scenario.
 
 from __future__ import annotations
 
-import multiprocessing
-import os
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import Future, ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -39,6 +36,7 @@ from etv_hil.tools.analysis.comparison import (
 from etv_hil.tools.analysis.figures import COMPARISON_TRACE_COLUMNS, write_comparison_figure
 from etv_hil.tools.design.store import scenario_calibration
 from etv_hil.tools.runs.in_process import run_in_process
+from etv_hil.tools.runs.pool import run_unordered
 from etv_hil.tools.testbench.scenario import SCENARIO_DIR, Scenario, ScenarioError, load_scenario
 
 VERDICT_CONTROLLERS = ("fftc", "pid")
@@ -142,39 +140,21 @@ def plan_runs(
     return planned
 
 
-def default_workers() -> int:
-    """The CPUs this process may run on."""
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
-
-
 def _run_all(planned: Sequence[PlannedRun], workers: int, log: Callable[[str], None]) -> list[SuiteRun]:
+    ordered: list[SuiteRun | None] = [None] * len(planned)
+    finished = 0
+
     def done(index: int, run: SuiteRun) -> None:
+        nonlocal finished
+        finished += 1
+        ordered[index] = run
         label = controller_label(run.controller, run.arith)
         log(
-            f"[{index}/{len(planned)}] {run.scenario} / {label}: {run.metrics['duration_s']:g} s "
+            f"[{finished}/{len(planned)}] {run.scenario} / {label}: {run.metrics['duration_s']:g} s "
             f"simulated in {run.metrics['wall_time_s']:.1f} s"
         )
 
-    if workers <= 1:
-        results = []
-        for index, run in enumerate(planned, start=1):
-            results.append(execute(run))
-            done(index, results[-1])
-        return results
-    # spawn, not fork: a fresh interpreter per worker on every platform, nothing inherited from a
-    # parent that may hold threads or open buses.
-    context = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
-        futures: dict[Future[SuiteRun], int] = {pool.submit(execute, run): i for i, run in enumerate(planned)}
-        ordered: list[SuiteRun | None] = [None] * len(planned)
-        try:
-            for count, future in enumerate(as_completed(futures), start=1):
-                run = future.result()
-                ordered[futures[future]] = run
-                done(count, run)
-        except BaseException:
-            pool.shutdown(wait=True, cancel_futures=True)
-            raise
+    run_unordered(execute, planned, workers, done)
     return [run for run in ordered if run is not None]
 
 
