@@ -16,7 +16,7 @@ from etv_hil.dbc import ContractError
 from etv_hil.ecu.calibration import CalibrationError
 from etv_hil.ecu.firmware.native import CompilerMissingError, FirmwareBuildError
 from etv_hil.plant_emulator.profiles import ProfileError
-from etv_hil.tools.cli import bench, compare, demo, design, ecu, firmware, hub, plant, run, soak
+from etv_hil.tools.cli import bench, campaign, compare, demo, design, ecu, firmware, hub, plant, run, soak
 from etv_hil.tools.cli.common import EXIT_FAILURE, EXIT_USAGE, Parser, UsageError
 from etv_hil.tools.design.store import CalibrationDesignError
 from etv_hil.tools.runs.folder import RunError
@@ -24,7 +24,7 @@ from etv_hil.tools.runtime.bus import BusOpenError, BusSettingsError
 from etv_hil.tools.runtime.interruption import RunInterruptedError, handling_signals
 from etv_hil.tools.testbench.scenario import ScenarioError
 
-SUBCOMMANDS = (demo, run, compare, ecu, plant, hub, design, firmware, soak, bench)
+SUBCOMMANDS = (demo, run, compare, campaign, ecu, plant, hub, design, firmware, soak, bench)
 BAD_INPUT = (
     ScenarioError,
     ProfileError,

@@ -29,6 +29,10 @@ class RunError(RuntimeError):
     """A run that could not complete; the message says which part failed and how."""
 
 
+class RunTimeoutError(RunError):
+    """A run stopped because it ran longer (wall time) than it was given."""
+
+
 @dataclass
 class RunResult:
     folder: Path

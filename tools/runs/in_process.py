@@ -6,6 +6,7 @@ The same three nodes as a process run (``tools.runs.processes``), stepped by
 
 from __future__ import annotations
 
+import math
 import time
 import uuid
 from pathlib import Path
@@ -16,6 +17,7 @@ from etv_hil.tools.design.store import scenario_calibration
 from etv_hil.tools.runs.folder import (
     Progress,
     RunResult,
+    RunTimeoutError,
     bench_progress,
     default_run_folder,
     finish,
@@ -36,11 +38,14 @@ def run_in_process(
     figures: bool = True,
     arith: str | None = None,
     calibration: EcuCalibration | None = None,
+    timeout_s: float | None = None,
 ) -> RunResult:
     """The whole loop in one thread on the python-can virtual bus, in lockstep.
 
     ``calibration`` is the ECU's; by default the scenario's (``[ecu]``, else the plant profile's
-    nominal calibration at the scenario's period)."""
+    nominal calibration at the scenario's period). ``timeout_s``: a run still going after that much
+    wall time stops on a full step, writes its folder as it stands and raises ``RunTimeoutError``
+    (checked between steps, so it works in any thread: a campaign's pool or a Dask worker)."""
     controller = controller or scenario.controller
     arith = arith or scenario.arith
     calibration = calibration or scenario_calibration(scenario)[1]
@@ -51,12 +56,13 @@ def run_in_process(
     bench, recording = recording_bench(scenario, calibration, folder, lockstep=True)
     buses = [can.Bus(interface="virtual", channel=channel) for _ in range(3)]
     started = time.perf_counter()
+    deadline = math.inf if timeout_s is None else started + timeout_s
     try:
         # A signal stops the run between two rounds of steps; the folder is then written as it stands.
         with interruption.graceful():
             run_lockstep_in_process(
                 [(plant, buses[0]), (ecu, buses[1]), (bench, buses[2])],
-                until=lambda: bench.finished or interruption.requested(),
+                until=lambda: bench.finished or interruption.requested() or time.perf_counter() > deadline,
                 on_step=bench_progress(progress, bench),
             )
     finally:
@@ -64,6 +70,7 @@ def run_in_process(
             bus.shutdown()
         bench.recorder.close()
     wall_time = time.perf_counter() - started
+    timed_out = not bench.finished and not interruption.requested()
     result = finish(
         scenario,
         calibration,
@@ -78,9 +85,14 @@ def run_in_process(
         "virtual",
         wall_time,
         figures,
-        interrupted=interruption.signal_name(),
+        interrupted="timeout" if timed_out else interruption.signal_name(),
     )
     interruption.raise_if_requested(
         f"the run up to {bench.step_index * scenario.control_period_s:.3f} s is in {folder}"
     )
+    if timed_out:
+        raise RunTimeoutError(
+            f"exceeded its {timeout_s:g} s timeout at {bench.step_index * scenario.control_period_s:.3f} s "
+            f"of {scenario.duration_s:g} s; the run so far is in {folder}"
+        )
     return result

@@ -1,0 +1,222 @@
+"""Running a campaign's runs: one task function (``execute``) wherever it runs (in this process, a
+local process pool, a Dask cluster), the table appended to as each run finishes, then the report.
+
+A run that raises or exceeds its timeout is a row with its error, and the campaign goes on; a
+signal stops the campaign, which still writes the table and the report of what finished and then
+raises ``RunInterruptedError`` (the runs in flight are lost, and run again by ``--resume``).
+"""
+
+from __future__ import annotations
+
+import shutil
+import sys
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import Executor
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from etv_hil.ecu.calibration import EcuCalibration
+from etv_hil.tools.campaigns.report import write_report
+from etv_hil.tools.campaigns.requirements import Requirement
+from etv_hil.tools.campaigns.results import (
+    TABLE_CSV,
+    TABLE_PARQUET,
+    TableWriter,
+    columns,
+    read_header,
+    read_rows,
+    scalar_metrics,
+    write_csv,
+    write_parquet,
+)
+from etv_hil.tools.campaigns.sampling import CampaignRun
+from etv_hil.tools.campaigns.spec import Campaign, CampaignError
+from etv_hil.tools.design.store import scenario_calibration
+from etv_hil.tools.runs.folder import RunTimeoutError
+from etv_hil.tools.runs.in_process import run_in_process
+from etv_hil.tools.runs.pool import run_unordered
+from etv_hil.tools.runtime.interruption import RunInterruptedError
+
+CAMPAIGN_COPY = "campaign.toml"
+"""The campaign file as it ran, beside its table: ``--resume`` continues only the same campaign."""
+RUNS_FOLDER = "runs"
+
+
+@dataclass(frozen=True)
+class RunTask:
+    """All a worker needs for one run (pickled to it: no path it might not see but ``folder``)."""
+
+    run: CampaignRun
+    calibration: EcuCalibration
+    folder: Path
+    requirements: tuple[Requirement, ...]
+    timeout_s: float | None
+    keep_folder: bool
+
+
+def _one_line(exc: BaseException) -> str:
+    return f"{type(exc).__name__}: {' '.join(str(exc).split())}"
+
+
+def execute(task: RunTask) -> dict[str, object]:
+    """One run, its row of the table; a run's own failure is in the row, never raised (module level,
+    so a pool or Dask pickles it by name)."""
+    started = time.perf_counter()
+    row: dict[str, object] = {"index": task.run.index, "seed": task.run.seed, **task.run.parameters}
+    try:
+        result = run_in_process(
+            task.run.scenario,
+            task.folder,
+            figures=False,
+            calibration=task.calibration,
+            timeout_s=task.timeout_s,
+        )
+    except RunInterruptedError:
+        raise  # the campaign is stopping: this run did not fail, it is run again on --resume
+    except RunTimeoutError as exc:
+        row.update(status="timeout", error=_one_line(exc))
+    except Exception as exc:
+        row.update(status="error", error=_one_line(exc))
+    else:
+        row.update(scalar_metrics(result.metrics, result.table))
+        checks = {requirement.column: requirement.passed(row) for requirement in task.requirements}
+        row.update(checks, status="pass" if all(checks.values()) else "fail", error=None)
+    row["wall_time_s"] = time.perf_counter() - started
+    keep = task.keep_folder or row["status"] != "pass"
+    if not keep:
+        shutil.rmtree(task.folder, ignore_errors=True)
+    row["folder"] = str(task.folder) if keep and task.folder.exists() else None
+    return row
+
+
+def table_columns(campaign: Campaign) -> list[str]:
+    return columns(campaign.parameters, [requirement.column for requirement in campaign.requirements])
+
+
+def check_out(campaign: Campaign, out: Path, resume: bool) -> None:
+    """Before anything runs: a folder that holds a table is continued (``--resume``) only if it is
+    this campaign's, and never overwritten without it."""
+    table, copy = out / TABLE_CSV, out / CAMPAIGN_COPY
+    if not table.exists():
+        return
+    if not resume:
+        raise CampaignError(
+            f"--out {out}: holds a campaign's {TABLE_CSV}: --resume to continue it, or another --out"
+        )
+    if not copy.is_file() or copy.read_text(encoding="utf-8") != campaign.text:
+        raise CampaignError(
+            f"--resume: {out} holds another campaign than {campaign.source} ({copy} differs or is missing)"
+        )
+    if read_header(table) != table_columns(campaign):
+        raise CampaignError(f"--resume: the columns of {table} are not this campaign's")
+
+
+class CampaignProgress:
+    """Runs done, failed and the ETA: one line rewritten on a terminal, else a line every 5 %."""
+
+    def __init__(self, total: int, stream: object = None) -> None:
+        self.total, self.done, self.failed, self.errors = total, 0, 0, 0
+        self.stream = stream or sys.stderr
+        self.interactive = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.started = time.perf_counter()
+        self.every = max(1, total // 20)
+
+    def line(self) -> str:
+        elapsed = time.perf_counter() - self.started
+        left = (self.total - self.done) * elapsed / self.done if self.done else None
+        eta = "?" if left is None else time.strftime("%H:%M:%S", time.gmtime(left))
+        bar = "#" * (30 * self.done // self.total) if self.total else ""
+        return (
+            f"[{bar:<30}] {self.done}/{self.total} runs, {self.failed} failed, {self.errors} errors "
+            f"or timeouts, ETA {eta}"
+        )
+
+    def __call__(self, row: dict[str, object]) -> None:
+        self.done += 1
+        self.failed += row["status"] == "fail"
+        self.errors += row["status"] in ("error", "timeout")
+        if self.interactive:
+            end = "\n" if self.done == self.total else ""
+            print(f"\r{self.line()}", end=end, file=self.stream, flush=True)  # type: ignore[call-overload]
+        elif self.done % self.every == 0 or self.done == self.total:
+            print(self.line(), file=self.stream, flush=True)  # type: ignore[call-overload]
+
+
+@dataclass
+class CampaignResult:
+    folder: Path
+    rows: list[dict[str, object]]
+    """Every run in the table (those of an earlier session too, with ``--resume``), in run order."""
+    ran: int
+    """Runs this session ran."""
+    wall_time_s: float
+    outputs: list[Path] = field(default_factory=list)
+
+
+def run_campaign(
+    campaign: Campaign,
+    runs: Sequence[CampaignRun],
+    out: Path,
+    workers: int = 1,
+    executor: Executor | None = None,
+    resume: bool = False,
+    keep_all: bool = False,
+    timeout_s: float | None = None,
+    log: Callable[[str], None] = print,
+    progress: Callable[[dict[str, object]], None] | None = None,
+) -> CampaignResult:
+    """Run ``runs`` (those not yet in the table with ``resume``) and write the table and the report.
+    ``timeout_s`` (else the campaign's ``run_timeout_s``) bounds each run's wall time."""
+    started = time.perf_counter()
+    check_out(campaign, out, resume)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / CAMPAIGN_COPY).write_text(campaign.text, encoding="utf-8")
+    header = table_columns(campaign)
+    table = out / TABLE_CSV
+    parameters = {run.index: run.parameters for run in runs}
+    rows = read_rows(table, parameters) if resume and table.exists() else []
+    finished = {row["index"] for row in rows}
+    todo = [run for run in runs if run.index not in finished]
+    if finished:
+        log(f"--resume: {len(finished)} runs already in {table}, {len(todo)} to run")
+    # Resolved here, once per calibration: one designed on first use is designed by this process
+    # alone, and a worker on another machine gets the calibration itself, not a path it cannot read.
+    calibrations: dict[tuple[object, ...], EcuCalibration] = {}
+    tasks = []
+    for run in todo:
+        scenario = run.scenario
+        key = (scenario.ecu_file, scenario.ecu_profile or scenario.profile, scenario.control_period_s)
+        if key not in calibrations:
+            calibrations[key] = scenario_calibration(scenario, None, log)[1]
+        tasks.append(
+            RunTask(
+                run,
+                calibrations[key],
+                out / RUNS_FOLDER / f"{run.index:06d}",
+                campaign.requirements,
+                timeout_s or campaign.run_timeout_s,
+                keep_all,
+            )
+        )
+    progress = progress or CampaignProgress(len(tasks))
+    writer = TableWriter(table, header)
+    new_rows: list[dict[str, object]] = []
+
+    def done(_: int, row: dict[str, object]) -> None:
+        writer.append(row)
+        new_rows.append(row)
+        progress(row)
+
+    try:
+        run_unordered(execute, tasks, workers, done, executor)
+    finally:
+        # what finished is written even when a signal or a broken pool stops the campaign
+        writer.close()
+        rows = sorted(rows + new_rows, key=lambda row: row["index"])  # type: ignore[arg-type,return-value]
+        write_csv(table, header, rows)
+        outputs = [table]
+        if write_parquet(out / TABLE_PARQUET, header, rows):
+            outputs.append(out / TABLE_PARQUET)
+        outputs += write_report(campaign, rows, out)
+    return CampaignResult(out, rows, len(new_rows), time.perf_counter() - started, outputs)
