@@ -175,7 +175,10 @@ def run_campaign(
     header = table_columns(campaign)
     table = out / TABLE_CSV
     parameters = {run.index: run.parameters for run in runs}
-    rows = read_rows(table, parameters) if resume and table.exists() else []
+    rows: list[dict[str, object]] = []
+    if resume and table.exists():
+        rows = read_rows(table, parameters)
+        write_csv(table, header, rows)  # without a last line a kill may have cut short
     finished = {row["index"] for row in rows}
     todo = [run for run in runs if run.index not in finished]
     if finished:

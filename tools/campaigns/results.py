@@ -63,6 +63,8 @@ METRIC_COLUMNS = (
     "fault_edge_peak_error_rad",
     LIMP_HOME_COLUMN,
 )
+WALL_CLOCK_COLUMNS = ("wall_time_s", "realtime_factor")
+"""The columns that depend on the machine and its load: every other one is the same on any rerun."""
 HEAD_COLUMNS = ("index", "seed", "status", "error", "wall_time_s")
 LIMP_HOME_MODE = choice_names(load_database(), "ECU_Status", "OperatingMode")["LimpHome"]
 
@@ -143,7 +145,7 @@ def read_rows(path: Path, parameters: Mapping[int, Mapping[str, object]]) -> lis
     rows = []
     with path.open(newline="", encoding="utf-8") as file:
         for record in csv.DictReader(file):
-            if not record.get("index", "").isdigit():
+            if None in record.values() or not record["index"].isdigit():
                 continue  # a line cut short by a kill: that run is run again
             row: dict[str, object] = dict(record)
             row["index"] = index = int(record["index"])

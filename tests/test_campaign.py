@@ -1,0 +1,305 @@
+"""``etv-hil campaign``: runs made from a campaign file, run anywhere with the same numbers, each row
+of the table judged by the requirements; failures, timeouts, interrupts and resuming."""
+
+from __future__ import annotations
+
+import csv
+import importlib.util
+import math
+from pathlib import Path
+
+import pytest
+from etv_hil.tools.campaigns import cluster, execution
+from etv_hil.tools.campaigns.execution import run_campaign
+from etv_hil.tools.campaigns.requirements import parse_requirement
+from etv_hil.tools.campaigns.results import (
+    INPUT_KEYS,
+    METRIC_COLUMNS,
+    TOP_METRICS,
+    WALL_CLOCK_COLUMNS,
+    read_rows,
+)
+from etv_hil.tools.campaigns.sampling import plan_campaign
+from etv_hil.tools.campaigns.spec import CampaignError, load_campaign, parse_campaign
+from etv_hil.tools.cli import main
+from etv_hil.tools.runs.in_process import run_in_process
+from etv_hil.tools.runtime.interruption import RunInterruptedError
+from etv_hil.tools.testbench.scenario import parse_scenario
+
+# A 0.2 s step with a fault switched on in the hold: steps, a fault edge, a detection.
+CAMPAIGN = """
+seed = 11
+runs = 2
+requirements = ["rms_error_rad < {bound}", "no limp-home"]
+
+[scenario]
+duration_s = 0.2
+[scenario.reference]
+kind = "step"
+initial_rad = 0.3
+final_rad = 0.6
+[scenario.plant]
+initial_angle_rad = 0.3
+[scenario.controller]
+name = "fftc"
+[[scenario.faults]]
+kind = "actuator_voltage"
+start_s = 0.12
+end_s = 0.18
+value = 1.0
+
+[grid]
+"controller.arith" = ["fixed", "float"]
+
+[vary]
+"plant.overrides.coulomb_friction_nm" = {{ uniform = [0.25, 0.32] }}
+"faults[0].value" = {{ normal = [1.0, 0.5], low = 0.0, high = 2.0 }}
+"sensors.tps_noise_counts" = {{ choice = [0.5, 1.0, 2.0] }}
+"""
+
+
+def campaign_text(bound: float = 1.0) -> str:
+    return CAMPAIGN.format(bound=bound)
+
+
+def write_campaign(folder: Path, bound: float = 1.0) -> Path:
+    path = folder / "c.toml"
+    path.write_text(campaign_text(bound))
+    return path
+
+
+def comparable(rows: list[dict[str, object]]) -> list[dict[str, object]]:
+    """Rows without what depends on the machine (wall time) or the output folder."""
+    return [
+        {k: v for k, v in row.items() if k not in (*WALL_CLOCK_COLUMNS, "folder")}
+        for row in sorted(rows, key=lambda row: row["index"])  # type: ignore[arg-type,return-value]
+    ]
+
+
+def table(out: Path) -> list[dict[str, str]]:
+    with (out / "runs.csv").open(newline="") as file:
+        return list(csv.DictReader(file))
+
+
+# --- the plan: seeds, values, checks at load --------------------------------------------------------
+
+
+def test_the_grid_runs_each_point_runs_times_with_the_last_key_fastest():
+    campaign = parse_campaign(campaign_text())
+    runs = plan_campaign(campaign)
+    assert campaign.runs == 4
+    assert [run.parameters["controller.arith"] for run in runs] == ["fixed", "fixed", "float", "float"]
+    assert len({run.seed for run in runs}) == 4
+
+
+def test_a_run_has_the_same_seed_and_values_alone_as_in_the_whole_campaign():
+    campaign = parse_campaign(campaign_text())
+    whole = plan_campaign(campaign)
+    (alone,) = plan_campaign(campaign, {2})
+    assert (alone.index, alone.seed, alone.parameters) == (2, whole[2].seed, whole[2].parameters)
+    assert alone.scenario == whole[2].scenario
+
+
+def test_every_draw_stays_within_its_bounds():
+    campaign = parse_campaign(campaign_text().replace("runs = 2", "runs = 100"))
+    for run in plan_campaign(campaign):
+        assert 0.25 <= run.parameters["plant.overrides.coulomb_friction_nm"] <= 0.32  # type: ignore[operator]
+        assert 0.0 <= run.parameters["faults[0].value"] <= 2.0  # type: ignore[operator]
+        assert run.parameters["sensors.tps_noise_counts"] in (0.5, 1.0, 2.0)
+
+
+def test_a_run_scenario_is_the_base_with_its_values_set():
+    (run,) = plan_campaign(parse_campaign(campaign_text()), {3})
+    scenario = run.scenario
+    assert scenario.seed == run.seed
+    assert scenario.arith == "float"
+    assert scenario.plant_overrides == {
+        "coulomb_friction_nm": run.parameters["plant.overrides.coulomb_friction_nm"]
+    }
+    assert scenario.faults[0].value == run.parameters["faults[0].value"]
+    assert scenario.tps_noise_counts == run.parameters["sensors.tps_noise_counts"]
+
+
+def test_a_run_folder_scenario_file_parses_back_to_the_same_scenario():
+    (run,) = plan_campaign(parse_campaign(campaign_text()), {1})
+    again = parse_scenario(run.scenario.text, run.scenario.source)
+    assert again == run.scenario
+
+
+def test_a_draw_that_can_leave_a_valid_range_is_refused_at_load_naming_the_key():
+    text = campaign_text().replace("low = 0.0, high = 2.0", "low = 0.0, high = 1000.0")
+    with pytest.raises(CampaignError, match=r"vary\.faults\[0\]\.value = 1000\.0.*faults\[0\]\.value"):
+        plan_campaign(parse_campaign(text, "c.toml"))
+
+
+def test_values_that_break_the_scenario_only_together_are_refused_at_load():
+    # each end alone is valid against the base (start 0.05 s, end 0.18 s); a late start with an
+    # early end is not
+    text = campaign_text().replace("start_s = 0.12", "start_s = 0.05")
+    text += (
+        '"faults[0].start_s" = { uniform = [0.05, 0.15] }\n"faults[0].end_s" = { uniform = [0.1, 0.19] }\n'
+    )
+    with pytest.raises(CampaignError, match="together") as error:
+        plan_campaign(parse_campaign(text, "c.toml"))
+    assert "faults[0].start_s = 0.15, faults[0].end_s = 0.1" in str(error.value)
+
+
+def test_a_key_the_base_scenario_does_not_have_is_refused_naming_it():
+    text = campaign_text().replace('"faults[0].value"', '"faults[3].value"')
+    with pytest.raises(CampaignError, match=r"faults\[3\]\.value: the base scenario's faults has 1"):
+        plan_campaign(parse_campaign(text, "c.toml"))
+
+
+def test_a_requirement_on_a_metric_the_run_did_not_measure_fails():
+    requirement = parse_requirement("fault_estimate_error_v_max < 0.2")
+    assert not requirement.passed({"fault_estimate_error_v_max": None})
+    assert not parse_requirement("t90_s < 1").passed({"t90_s": math.inf})
+    assert requirement.passed({"fault_estimate_error_v_max": 0.1})
+    assert parse_requirement("no limp-home").passed({"limp_home": 0.0})
+
+
+def test_the_shipped_campaign_loads_by_name_with_twenty_runs():
+    campaign = load_campaign("tolerances")
+    assert campaign.runs == 20
+    assert len(plan_campaign(campaign)) == 20
+
+
+# --- runs -----------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def whole(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    """The test campaign run once through the command line, 2 workers; its file and output folder.
+    Its bound on the RMS error fails some runs and passes others."""
+    folder = tmp_path_factory.mktemp("campaign")
+    bound = 0.0855
+    path = write_campaign(folder, bound)
+    assert main(["campaign", str(path), "--workers", "2", "--out", str(folder / "out")]) == 0
+    return path, folder / "out"
+
+
+def test_the_campaign_writes_a_row_per_run_the_summary_and_the_figures(whole):
+    _, out = whole
+    rows = table(out)
+    assert [row["index"] for row in rows] == ["0", "1", "2", "3"]
+    for name in ("summary.md", "figures/histograms.png", "figures/scatter.png", "campaign.toml"):
+        assert (out / name).is_file(), name
+    if importlib.util.find_spec("pyarrow") is not None:
+        import pyarrow.parquet as pq
+
+        assert pq.read_table(out / "runs.parquet").num_rows == 4
+    summary = (out / "summary.md").read_text()
+    assert "`rms_error_rad < 0.0855`" in summary and "## Metric distributions" in summary
+    assert {row["status"] for row in rows} <= {"pass", "fail"}
+    for row in rows:
+        passed = row["pass: rms_error_rad < 0.0855"] == "true" and row["pass: no limp-home"] == "true"
+        assert row["status"] == ("pass" if passed else "fail")
+        # failing runs keep their folder, passing ones do not (no --keep-all)
+        assert bool(row["folder"]) == (row["status"] == "fail")
+        assert (out / "runs" / f"{int(row['index']):06d}").exists() == (row["status"] == "fail")
+
+
+def test_the_table_holds_every_scalar_metric_of_a_run(whole, tmp_path):
+    (run,) = plan_campaign(parse_campaign(campaign_text()), {0})
+    metrics = run_in_process(run.scenario, tmp_path, figures=False).metrics
+    scalars = {k for k, v in metrics.items() if isinstance(v, int | float) and not isinstance(v, bool)}
+    assert scalars - set(INPUT_KEYS) <= set(TOP_METRICS)  # no scalar is left out of the table
+    assert set(TOP_METRICS) <= set(metrics)  # nor is a column made up (None in a run without holds)
+    assert set(TOP_METRICS) <= set(METRIC_COLUMNS) <= set(table(whole[1])[0])
+
+
+def test_a_run_rerun_alone_gives_the_same_row(whole, tmp_path):
+    path, out = whole
+    assert main(["campaign", str(path), "--workers", "1", "--only", "3", "--out", str(tmp_path)]) == 0
+    campaign = load_campaign(path)
+    parameters = {run.index: run.parameters for run in plan_campaign(campaign)}
+    (alone,) = read_rows(tmp_path / "runs.csv", parameters)
+    assert comparable([alone]) == comparable([read_rows(out / "runs.csv", parameters)[3]])
+
+
+def test_resume_runs_only_the_runs_missing_from_the_table(whole, tmp_path):
+    path, out = whole
+    campaign = load_campaign(path)
+    runs = plan_campaign(campaign)
+    parameters = {run.index: run.parameters for run in runs}
+    # the first two runs, as a campaign killed after them leaves its table (a row cut short too)
+    first = run_campaign(campaign, runs[:2], tmp_path, log=lambda _: None)
+    with (tmp_path / "runs.csv").open("a") as file:
+        file.write("3,12")
+    resumed = run_campaign(campaign, runs, tmp_path, resume=True, log=lambda _: None)
+    assert (first.ran, resumed.ran) == (2, 2)
+    assert comparable(read_rows(tmp_path / "runs.csv", parameters)) == comparable(
+        read_rows(out / "runs.csv", parameters)
+    )
+
+
+def test_a_table_is_not_overwritten_nor_resumed_by_another_campaign(whole, tmp_path):
+    path, out = whole
+    other = write_campaign(tmp_path, bound=0.5)
+    assert main(["campaign", str(path), "--out", str(out)]) == 2
+    assert main(["campaign", str(other), "--out", str(out), "--resume"]) == 2
+
+
+def test_a_run_that_raises_is_recorded_with_its_error_and_the_campaign_goes_on(monkeypatch, tmp_path):
+    campaign = parse_campaign(campaign_text())
+    runs = plan_campaign(campaign, {0, 1, 2})
+    real = execution.run_in_process
+
+    def failing(scenario, folder, **kwargs):
+        if folder.name == "000001":
+            raise RuntimeError("the plant\nfell over")
+        return real(scenario, folder, **kwargs)
+
+    monkeypatch.setattr(execution, "run_in_process", failing)
+    result = run_campaign(campaign, runs, tmp_path, log=lambda _: None)
+    statuses = [(row["index"], row["status"], row["error"]) for row in result.rows]
+    assert statuses[1] == (1, "error", "RuntimeError: the plant fell over")
+    assert [status for _, status, _ in statuses[::2]] != ["error", "error"]
+    assert len(table(tmp_path)) == 3
+    assert "## Errors and timeouts (1)" in (tmp_path / "summary.md").read_text()
+
+
+def test_a_run_past_its_timeout_is_recorded_as_timed_out_with_its_folder(tmp_path):
+    campaign = parse_campaign(campaign_text())
+    runs = plan_campaign(campaign, {0})
+    # a billionth of a second: no run of 200 steps ends within it, on any machine
+    (row,) = run_campaign(campaign, runs, tmp_path, timeout_s=1e-9, log=lambda _: None).rows
+    assert row["status"] == "timeout"
+    assert "exceeded its 1e-09 s timeout" in str(row["error"])
+    assert Path(str(row["folder"]), "metrics.json").is_file()
+
+
+def test_an_interrupt_writes_the_table_of_the_runs_that_finished(monkeypatch, tmp_path):
+    campaign = parse_campaign(campaign_text())
+    runs = plan_campaign(campaign, {0, 1, 2})
+    real = execution.run_in_process
+
+    def interrupted(scenario, folder, **kwargs):
+        if folder.name == "000001":
+            raise RunInterruptedError(2)
+        return real(scenario, folder, **kwargs)
+
+    monkeypatch.setattr(execution, "run_in_process", interrupted)
+    with pytest.raises(RunInterruptedError):
+        run_campaign(campaign, runs, tmp_path, log=lambda _: None)
+    assert [row["index"] for row in table(tmp_path)] == ["0"]
+    assert (tmp_path / "summary.md").is_file()
+
+
+def test_a_missing_dask_is_one_line_naming_the_extra(monkeypatch, tmp_path, capsys):
+    monkeypatch.setattr(cluster, "available", lambda: False)
+    path = write_campaign(tmp_path)
+    assert main(["campaign", str(path), "--scheduler", "local", "--out", str(tmp_path / "o")]) == 2
+    assert "pip install 'etv-hil[dask]'" in capsys.readouterr().err
+    assert not (tmp_path / "o" / "runs.csv").exists()
+
+
+@pytest.mark.skipif(not cluster.available(), reason="Dask distributed is not installed (etv-hil[dask])")
+def test_a_dask_local_cluster_gives_the_same_rows_as_the_local_pool(whole, tmp_path):
+    path, out = whole
+    argv = ["campaign", str(path), "--scheduler", "local", "--workers", "1", "--only", "0", "--only", "2"]
+    assert main([*argv, "--out", str(tmp_path)]) == 0
+    parameters = {run.index: run.parameters for run in plan_campaign(load_campaign(path))}
+    on_dask = read_rows(tmp_path / "runs.csv", parameters)
+    local = [row for row in read_rows(out / "runs.csv", parameters) if row["index"] in (0, 2)]
+    assert comparable(on_dask) == comparable(local)
