@@ -66,6 +66,32 @@ def csv_case(says: str, trace: str | bytes) -> Case:
     return scenario_case(says, CSV_BASE, **{"trace.csv": trace})
 
 
+CAMPAIGN = """seed = 1
+runs = 2
+requirements = ["rms_error_rad < 0.1"]
+[scenario]
+duration_s = 0.05
+[scenario.reference]
+kind = "step"
+final_rad = 0.6
+[[scenario.faults]]
+kind = "actuator_voltage"
+start_s = 0.01
+value = 1.0
+[vary]
+"faults[0].value" = { uniform = [0.5, 1.5] }
+"""
+
+
+def campaign_case(says: str, text: str | bytes = CAMPAIGN, *options: str, **files: str | bytes) -> Case:
+    return Case(("campaign", "{d}/c.toml", "--out", "{d}/out", *options), says, {"c.toml": text, **files})
+
+
+def campaign(old: str, new: str) -> str:
+    assert old in CAMPAIGN
+    return CAMPAIGN.replace(old, new)
+
+
 def reference(body: str) -> str:
     return f'name = "t"\nduration_s = 0.05\n[reference]\n{body}\n'
 
@@ -362,6 +388,71 @@ CASES = {
     ),
     "ecu arith c without a compiler": Case(("ecu", "--arith", "c"), "--arith", {}, {"CC": "/no/cc"}),
     "ecu arith unknown": run_case("ecu", "--arith", "double", says="--arith"),
+    # --- campaigns: the file, the values it can give, the options ---------------------------------
+    "campaign file missing": run_case("campaign", "{d}/nope.toml", says="nope.toml"),
+    "campaign not toml": campaign_case("not valid TOML", "seed = = 1\n"),
+    "campaign non-utf8": campaign_case("not UTF-8", CAMPAIGN.encode() + b"# caf\xe9\n"),
+    "campaign unknown key": campaign_case("runz: unknown key", "runz = 3\n" + CAMPAIGN),
+    "campaign scenario missing": campaign_case("scenario: missing", "seed = 1\n"),
+    "campaign builtin scenario unknown": campaign_case("scenario: no such file", 'scenario = "nope"\n'),
+    "campaign runs zero": campaign_case("runs: expected an integer >= 1", campaign("runs = 2", "runs = 0")),
+    "campaign seed negative": campaign_case("seed: expected an integer", campaign("seed = 1", "seed = -1")),
+    "campaign run_timeout_s zero": campaign_case("run_timeout_s", "run_timeout_s = 0\n" + CAMPAIGN),
+    "campaign base scenario key wrong": campaign_case(
+        "c.toml: scenario: plant.frictionz: unknown key", CAMPAIGN + "[scenario.plant]\nfrictionz = 1\n"
+    ),
+    "campaign draw can leave the range": campaign_case(
+        "vary.faults[0].value = 1000.0", campaign("[0.5, 1.5]", "[0.5, 1000.0]")
+    ),
+    "campaign draw of an unknown kind": campaign_case(
+        "vary.faults[0].value: expected exactly one of", campaign("uniform = [0.5, 1.5]", "gauss = [1, 2]")
+    ),
+    "campaign uniform reversed": campaign_case(
+        "vary.faults[0].value.uniform", campaign("[0.5, 1.5]", "[1.5, 0.5]")
+    ),
+    "campaign normal without spread": campaign_case(
+        "vary.faults[0].value.normal", campaign("uniform = [0.5, 1.5]", "normal = [1.0, 0.0]")
+    ),
+    "campaign normal bound not a number": campaign_case(
+        "vary.faults[0].value.low", campaign("uniform = [0.5, 1.5]", 'normal = [1.0, 0.1], low = "a"')
+    ),
+    "campaign draw on a fault the base lacks": campaign_case(
+        "faults[3].value", campaign('"faults[0].value"', '"faults[3].value"')
+    ),
+    "campaign key not a path": campaign_case(
+        "vary.faults..value", campaign("faults[0].value", "faults..value")
+    ),
+    "campaign grid value unknown": campaign_case(
+        "controller.name", CAMPAIGN + '[grid]\n"controller.name" = ["pid", "lqr"]\n'
+    ),
+    "campaign grid not a list": campaign_case("grid.seed", CAMPAIGN + "[grid]\nseed = 3\n"),
+    "campaign key in grid and vary": campaign_case(
+        "also in [grid]", CAMPAIGN + '[grid]\n"faults[0].value" = [1.0]\n'
+    ),
+    "campaign requirement unknown metric": campaign_case(
+        "requirements[0]: unknown metric", campaign("rms_error_rad < 0.1", "rms_err < 0.1")
+    ),
+    "campaign requirement unparsable": campaign_case(
+        "requirements[0]: expected 'METRIC < NUMBER'", campaign("rms_error_rad < 0.1", "rms_error_rad ~ 0.1")
+    ),
+    "campaign workers zero": campaign_case("--workers", CAMPAIGN, "--workers", "0"),
+    "campaign scheduler not an address": campaign_case("--scheduler", CAMPAIGN, "--scheduler", "dask://x"),
+    "campaign run timeout negative": campaign_case("--run-timeout", CAMPAIGN, "--run-timeout", "-1"),
+    "campaign only beyond the runs": campaign_case("--only 2", CAMPAIGN, "--only", "2"),
+    "campaign only negative": campaign_case("--only", CAMPAIGN, "--only", "-1"),
+    "campaign resume without out": run_case(
+        "campaign", "{d}/c.toml", "--resume", says="--resume", **{"c.toml": CAMPAIGN}
+    ),
+    "campaign out holds a table": campaign_case("--resume", CAMPAIGN, **{"out/runs.csv": "index\n"}),
+    "campaign resume of another campaign": campaign_case(
+        "holds another campaign",
+        CAMPAIGN,
+        "--resume",
+        **{"out/runs.csv": "index\n", "out/campaign.toml": "x"},
+    ),
+    "campaign out is a file": Case(
+        ("campaign", "{d}/c.toml", "--out", "{d}/f"), "--out", {"c.toml": CAMPAIGN, "f": "x"}
+    ),
     "no command": run_case(says="COMMAND"),
     "unknown command": run_case("fly", says="fly"),
 }
@@ -376,6 +467,7 @@ RUNNERS = (
     "etv_hil.tools.cli.run.run_processes",
     "etv_hil.tools.cli.demo.run_experiment",
     "etv_hil.tools.cli.compare.run_suite",
+    "etv_hil.tools.cli.campaign.run_campaign",
     "etv_hil.tools.cli.ecu.serve",
     "etv_hil.tools.cli.plant.serve",
     "etv_hil.tools.checks.soak.run_soak",

@@ -303,3 +303,17 @@ def test_a_dask_local_cluster_gives_the_same_rows_as_the_local_pool(whole, tmp_p
     on_dask = read_rows(tmp_path / "runs.csv", parameters)
     local = [row for row in read_rows(out / "runs.csv", parameters) if row["index"] in (0, 2)]
     assert comparable(on_dask) == comparable(local)
+
+
+def test_a_base_scenario_file_is_read_relative_to_the_campaign(tmp_path):
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "sub" / "base.toml").write_text(
+        'duration_s = 0.1\n[reference]\nkind = "step"\nfinal_rad = 0.5\n'
+    )
+    path = tmp_path / "sub" / "c.toml"
+    path.write_text(
+        'scenario = "base.toml"\nruns = 2\n[vary]\n"reference.final_rad" = { uniform = [0.4, 0.6] }\n'
+    )
+    runs = plan_campaign(load_campaign(path))
+    assert [run.scenario.duration_s for run in runs] == [0.1, 0.1]
+    assert all(0.4 <= run.scenario.reference.angles_rad[-1] <= 0.6 for run in runs)

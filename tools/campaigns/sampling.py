@@ -114,11 +114,12 @@ def _extremes(campaign: Campaign) -> dict[str, tuple[Scalar, ...]]:
 
 
 def check_extremes(campaign: Campaign) -> None:
-    """Every bounding value of every key against the base, then (when they are few enough) every
+    """The base as it is, every bounding value of every key against it, then (when they are few enough) every
     combination of them: the error names the campaign's key and the value that leaves a range."""
     extremes = _extremes(campaign)
     seed = run_seed(campaign.seed, 0)
     where = lambda values: ", ".join(f"{k} = {v!r}" for k, v in values.items())  # noqa: E731
+    _scenario(campaign, {}, seed, campaign.base_source)  # the base's own errors name the base
     for key, options in extremes.items():
         table = "grid" if key in campaign.grid else "vary"
         for option in options:

@@ -262,7 +262,8 @@ def parse_campaign(text: str, source: str = "<campaign>", base_dir: Path | None 
         check_path(key, source, "grid"): _scalars(values, source, f"grid.{key}", "values")
         for key, values in _leaves(data.get("grid", {}), lambda _: False).items()
     }
-    is_draw = lambda table: any(kind in table for kind in DRAW_KINDS)  # noqa: E731
+    # a table of plain values is a draw (a wrong one says so), a table of tables a level of keys
+    is_draw = lambda table: not any(isinstance(value, dict) for value in table.values())  # noqa: E731
     draws = tuple(
         parse_draw(check_path(key, source, "vary"), spec, source)
         for key, spec in _leaves(data.get("vary", {}), is_draw).items()
