@@ -146,7 +146,7 @@ def test_values_that_break_the_scenario_only_together_are_refused_at_load():
 
 def test_a_key_the_base_scenario_does_not_have_is_refused_naming_it():
     text = campaign_text().replace('"faults[0].value"', '"faults[3].value"')
-    with pytest.raises(CampaignError, match=r"faults\[3\]\.value: the base scenario's faults has 1"):
+    with pytest.raises(CampaignError, match=r"vary\.faults\[3\]\.value: the base scenario's faults has 1"):
         plan_campaign(parse_campaign(text, "c.toml"))
 
 

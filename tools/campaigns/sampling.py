@@ -92,7 +92,8 @@ def _scenario(campaign: Campaign, values: dict[str, Scalar], seed: int, source: 
         try:
             set_path(data, key, value)
         except ValueError as exc:
-            raise CampaignError(f"{campaign.source}: {key}: {exc}") from None
+            table = "grid" if key in campaign.grid else "vary"
+            raise CampaignError(f"{campaign.source}: {table}.{key}: {exc}") from None
     return scenario_from_data(data, source, campaign.base_dir, to_toml(data))
 
 
