@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import importlib.util
 import math
+import signal
 from pathlib import Path
 
 import pytest
@@ -240,17 +241,22 @@ def test_a_table_is_not_overwritten_nor_resumed_by_another_campaign(whole, tmp_p
     assert main(["campaign", str(other), "--out", str(out), "--resume"]) == 2
 
 
+def raise_in_run_1(monkeypatch: pytest.MonkeyPatch, error: BaseException) -> None:
+    """Run 1 of the campaign raises ``error`` (in this process: the tests run with one worker)."""
+    real = execution.run_in_process
+
+    def run_in_process(scenario, folder, **kwargs):
+        if folder.name == "000001":
+            raise error
+        return real(scenario, folder, **kwargs)
+
+    monkeypatch.setattr(execution, "run_in_process", run_in_process)
+
+
 def test_a_run_that_raises_is_recorded_with_its_error_and_the_campaign_goes_on(monkeypatch, tmp_path):
     campaign = parse_campaign(campaign_text())
     runs = plan_campaign(campaign, {0, 1, 2})
-    real = execution.run_in_process
-
-    def failing(scenario, folder, **kwargs):
-        if folder.name == "000001":
-            raise RuntimeError("the plant\nfell over")
-        return real(scenario, folder, **kwargs)
-
-    monkeypatch.setattr(execution, "run_in_process", failing)
+    raise_in_run_1(monkeypatch, RuntimeError("the plant\nfell over"))
     result = run_campaign(campaign, runs, tmp_path, log=lambda _: None)
     statuses = [(row["index"], row["status"], row["error"]) for row in result.rows]
     assert statuses[1] == (1, "error", "RuntimeError: the plant fell over")
@@ -272,14 +278,7 @@ def test_a_run_past_its_timeout_is_recorded_as_timed_out_with_its_folder(tmp_pat
 def test_an_interrupt_writes_the_table_of_the_runs_that_finished(monkeypatch, tmp_path):
     campaign = parse_campaign(campaign_text())
     runs = plan_campaign(campaign, {0, 1, 2})
-    real = execution.run_in_process
-
-    def interrupted(scenario, folder, **kwargs):
-        if folder.name == "000001":
-            raise RunInterruptedError(2)
-        return real(scenario, folder, **kwargs)
-
-    monkeypatch.setattr(execution, "run_in_process", interrupted)
+    raise_in_run_1(monkeypatch, RunInterruptedError(signal.SIGINT))
     with pytest.raises(RunInterruptedError):
         run_campaign(campaign, runs, tmp_path, log=lambda _: None)
     assert [row["index"] for row in table(tmp_path)] == ["0"]

@@ -92,11 +92,12 @@ def comparison_row(metrics: Mapping[str, Any]) -> dict[str, object]:
     }
 
 
-def _number(value: object) -> str:
+def number_cell(value: object, digits: int = 3) -> str:
+    """A table cell: a float to ``digits`` significant digits, ``-`` for no value."""
     if value is None:
         return "-"
     if isinstance(value, float):
-        return f"{value:.3g}"
+        return f"{value:.{digits}g}"
     return str(value)
 
 
@@ -111,7 +112,7 @@ class Column:
     count_words: str = ""
 
     def cell(self, row: Mapping[str, object]) -> str:
-        text = _number(row[self.key])
+        text = number_cell(row[self.key])
         count = row.get(self.count_key) if self.count_key else 0
         return f"{text} ({count} {self.count_words})" if count else text
 

@@ -14,6 +14,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
+from etv_hil.tools.analysis.comparison import number_cell
 from etv_hil.tools.campaigns.results import METRIC_COLUMNS, STATUSES
 from etv_hil.tools.campaigns.spec import Campaign
 
@@ -34,11 +35,7 @@ def _table(header: Sequence[str], rows: Sequence[Sequence[object]]) -> str:
 
 
 def _number(value: object) -> str:
-    if value is None:
-        return "-"
-    if isinstance(value, float):
-        return f"{value:.4g}"
-    return str(value)
+    return number_cell(value, 4)  # a metric's spread across runs often shows only in the 4th digit
 
 
 def _finite(rows: Sequence[Row], key: str) -> np.ndarray:
