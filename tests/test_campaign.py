@@ -23,9 +23,10 @@ from etv_hil.tools.campaigns.results import (
 from etv_hil.tools.campaigns.sampling import plan_campaign
 from etv_hil.tools.campaigns.spec import CampaignError, load_campaign, parse_campaign
 from etv_hil.tools.cli import main
+from etv_hil.tools.runs.folder import RunError, RunResult
 from etv_hil.tools.runs.in_process import run_in_process
 from etv_hil.tools.runtime.interruption import RunInterruptedError
-from etv_hil.tools.testbench.scenario import parse_scenario
+from etv_hil.tools.testbench.scenario import Scenario, parse_scenario
 
 # A 0.2 s step with a fault switched on in the hold: steps, a fault edge, a detection.
 CAMPAIGN = """
@@ -245,7 +246,7 @@ def raise_in_run_1(monkeypatch: pytest.MonkeyPatch, error: BaseException) -> Non
     """Run 1 of the campaign raises ``error`` (in this process: the tests run with one worker)."""
     real = execution.run_in_process
 
-    def run_in_process(scenario, folder, **kwargs):
+    def run_in_process(scenario: Scenario, folder: Path, **kwargs: object) -> RunResult:
         if folder.name == "000001":
             raise error
         return real(scenario, folder, **kwargs)
@@ -283,6 +284,22 @@ def test_an_interrupt_writes_the_table_of_the_runs_that_finished(monkeypatch, tm
         run_campaign(campaign, runs, tmp_path, log=lambda _: None)
     assert [row["index"] for row in table(tmp_path)] == ["0"]
     assert (tmp_path / "summary.md").is_file()
+
+
+def test_a_broken_pool_stops_the_campaign_keeping_the_rows_that_finished(monkeypatch, tmp_path):
+    campaign = parse_campaign(campaign_text())
+    runs = plan_campaign(campaign, {0, 1, 2})
+    real = execution.execute
+
+    def execute(task: execution.RunTask) -> dict[str, object]:
+        if task.run.index == 1:
+            raise OSError("worker process died")  # what a pool raises for a job whose worker died
+        return real(task)
+
+    monkeypatch.setattr(execution, "execute", execute)
+    with pytest.raises(RunError, match=r"OSError: worker process died; the 1 runs that finished"):
+        run_campaign(campaign, runs, tmp_path, log=lambda _: None)
+    assert [row["index"] for row in table(tmp_path)] == ["0"]
 
 
 def test_a_missing_dask_is_one_line_naming_the_extra(monkeypatch, tmp_path, capsys):

@@ -15,6 +15,7 @@ from collections.abc import Callable, Sequence
 from concurrent.futures import Executor
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TextIO
 
 from etv_hil.ecu.calibration import EcuCalibration
 from etv_hil.tools.campaigns.report import write_report
@@ -33,7 +34,7 @@ from etv_hil.tools.campaigns.results import (
 from etv_hil.tools.campaigns.sampling import CampaignRun
 from etv_hil.tools.campaigns.spec import Campaign, CampaignError
 from etv_hil.tools.design.store import scenario_calibration
-from etv_hil.tools.runs.folder import RunTimeoutError
+from etv_hil.tools.runs.folder import RunError, RunTimeoutError
 from etv_hil.tools.runs.in_process import run_in_process
 from etv_hil.tools.runs.pool import run_unordered
 from etv_hil.tools.runtime.interruption import RunInterruptedError
@@ -115,10 +116,10 @@ def check_out(campaign: Campaign, out: Path, resume: bool) -> None:
 class CampaignProgress:
     """Runs done, failed and the ETA: one line rewritten on a terminal, else a line every 5 %."""
 
-    def __init__(self, total: int, stream: object = None) -> None:
+    def __init__(self, total: int, stream: TextIO | None = None) -> None:
         self.total, self.done, self.failed, self.errors = total, 0, 0, 0
         self.stream = stream or sys.stderr
-        self.interactive = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.interactive = self.stream.isatty()
         self.started = time.perf_counter()
         self.every = max(1, total // 20)
 
@@ -138,9 +139,9 @@ class CampaignProgress:
         self.errors += row["status"] in ("error", "timeout")
         if self.interactive:
             end = "\n" if self.done == self.total else ""
-            print(f"\r{self.line()}", end=end, file=self.stream, flush=True)  # type: ignore[call-overload]
+            print(f"\r{self.line()}", end=end, file=self.stream, flush=True)
         elif self.done % self.every == 0 or self.done == self.total:
-            print(self.line(), file=self.stream, flush=True)  # type: ignore[call-overload]
+            print(self.line(), file=self.stream, flush=True)
 
 
 @dataclass
@@ -213,6 +214,15 @@ def run_campaign(
 
     try:
         run_unordered(execute, tasks, workers, done, executor)
+    except RunInterruptedError:
+        raise
+    except Exception as exc:
+        # ``execute`` records a run's own failures, so this is the pool's: a worker process that
+        # died, a Dask worker lost. The runs that finished are kept; --resume runs the others.
+        raise RunError(
+            f"the campaign stopped: {_one_line(exc)}; the {len(new_rows)} runs that finished are in "
+            f"{table} (--resume to run the others)"
+        ) from exc
     finally:
         # what finished is written even when a signal or a broken pool stops the campaign
         writer.close()

@@ -99,11 +99,11 @@ def run(args: argparse.Namespace) -> int:
                 timeout_s=args.run_timeout,
                 log=log,
             )
-        except KeyboardInterrupt:
-            # Outside a command's signal handling (a caller's Ctrl-C): the table is written all the same
-            raise interruption.RunInterruptedError(
-                signal.SIGINT, f"the runs that finished are in {out}"
-            ) from None
+        except (KeyboardInterrupt, interruption.RunInterruptedError) as exc:
+            # KeyboardInterrupt: a worker's Ctrl-C handed back by the pool; either way the table is written
+            signum = getattr(exc, "signum", signal.SIGINT)
+            where = f"the runs that finished are in {out} (--resume to run the others)"
+            raise interruption.RunInterruptedError(signum, where) from None
     counts = {status: sum(row["status"] == status for row in result.rows) for status in ("pass", "fail")}
     others = len(result.rows) - sum(counts.values())
     print(
