@@ -14,6 +14,8 @@ import re
 from collections.abc import Iterator
 from concurrent.futures import Executor
 
+from etv_hil.tools.runs.folder import RunError
+
 LOCAL = "local"
 ADDRESS = re.compile(r"tcp://[^\s:/]+:\d{1,5}")
 INSTALL_HINT = "pip install 'etv-hil[dask]'"
@@ -47,6 +49,9 @@ def dask_executor(scheduler: str, workers: int) -> Iterator[Executor]:
             )
             client = stack.enter_context(Client(cluster))
         else:
-            client = stack.enter_context(Client(scheduler, timeout=CONNECT_TIMEOUT_S))
+            try:
+                client = stack.enter_context(Client(scheduler, timeout=CONNECT_TIMEOUT_S))
+            except OSError as exc:  # TimeoutError included: no scheduler there
+                raise RunError(f"--scheduler {scheduler}: cannot connect: {exc}") from None
         # pure=False: two runs are never the same task to Dask, whatever their arguments
         yield client.get_executor(pure=False)
