@@ -44,7 +44,10 @@ def dask_executor(scheduler: str, workers: int) -> Iterator[Executor]:
                     threads_per_worker=1,
                     processes=True,
                     host="127.0.0.1",
-                    dashboard_address=None,
+                    # None does not turn the dashboards off (they default to :8787, every
+                    # interface): a free port on 127.0.0.1 keeps every socket of the cluster local
+                    dashboard_address="127.0.0.1:0",
+                    worker_dashboard_address="127.0.0.1:0",
                 )
             )
             client = stack.enter_context(Client(cluster))
