@@ -174,7 +174,7 @@ def whole(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     """The test campaign run once through the command line, 2 workers; its file and output folder.
     Its bound on the RMS error fails some runs and passes others."""
     folder = tmp_path_factory.mktemp("campaign")
-    bound = 0.0855
+    bound = 0.0869
     path = write_campaign(folder, bound)
     assert main(["campaign", str(path), "--workers", "2", "--out", str(folder / "out")]) == 0
     return path, folder / "out"
@@ -191,10 +191,10 @@ def test_the_campaign_writes_a_row_per_run_the_summary_and_the_figures(whole):
 
         assert pq.read_table(out / "runs.parquet").num_rows == 4
     summary = (out / "summary.md").read_text()
-    assert "`rms_error_rad < 0.0855`" in summary and "## Metric distributions" in summary
-    assert {row["status"] for row in rows} <= {"pass", "fail"}
+    assert "`rms_error_rad < 0.0869`" in summary and "## Metric distributions" in summary
+    assert {row["status"] for row in rows} == {"pass", "fail"}  # the bound splits these four runs
     for row in rows:
-        passed = row["pass: rms_error_rad < 0.0855"] == "true" and row["pass: no limp-home"] == "true"
+        passed = row["pass: rms_error_rad < 0.0869"] == "true" and row["pass: no limp-home"] == "true"
         assert row["status"] == ("pass" if passed else "fail")
         # failing runs keep their folder, passing ones do not (no --keep-all)
         assert bool(row["folder"]) == (row["status"] == "fail")
