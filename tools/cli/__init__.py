@@ -11,12 +11,26 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
+from importlib import metadata
 
 from etv_hil.dbc import ContractError
 from etv_hil.ecu.calibration import CalibrationError
 from etv_hil.ecu.firmware.native import CompilerMissingError, FirmwareBuildError
 from etv_hil.plant_emulator.profiles import ProfileError
-from etv_hil.tools.cli import bench, campaign, compare, demo, design, ecu, firmware, hub, plant, run, soak
+from etv_hil.tools.cli import (
+    bench,
+    campaign,
+    compare,
+    demo,
+    design,
+    ecu,
+    firmware,
+    hub,
+    plant,
+    run,
+    soak,
+    testbench,
+)
 from etv_hil.tools.cli.common import EXIT_FAILURE, EXIT_USAGE, Parser, UsageError
 from etv_hil.tools.design.store import CalibrationDesignError
 from etv_hil.tools.runs.folder import RunError
@@ -24,7 +38,7 @@ from etv_hil.tools.runtime.bus import BusOpenError, BusSettingsError
 from etv_hil.tools.runtime.interruption import RunInterruptedError, handling_signals
 from etv_hil.tools.testbench.scenario import ScenarioError
 
-SUBCOMMANDS = (demo, run, compare, campaign, ecu, plant, hub, design, firmware, soak, bench)
+SUBCOMMANDS = (demo, run, compare, campaign, testbench, ecu, plant, hub, design, firmware, soak, bench)
 BAD_INPUT = (
     ScenarioError,
     ProfileError,
@@ -42,6 +56,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="etv-hil",
         description="CAN-bus hardware-in-the-loop emulator of an electronic throttle, with a virtual ECU.",
     )
+    parser.add_argument("--version", action="version", version=f"etv-hil {metadata.version('etv-hil')}")
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for module in SUBCOMMANDS:
         module.register(commands)
