@@ -7,6 +7,7 @@ import csv
 import importlib.util
 import math
 import signal
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -333,3 +334,13 @@ def test_a_base_scenario_file_is_read_relative_to_the_campaign(tmp_path):
     runs = plan_campaign(load_campaign(path))
     assert [run.scenario.duration_s for run in runs] == [0.1, 0.1]
     assert all(0.4 <= run.scenario.reference.angles_rad[-1] <= 0.6 for run in runs)
+
+
+def test_a_run_folder_scenario_names_the_base_scenario_files_wherever_it_is_read(tmp_path):
+    # the shipped pedal scenario reads its reference from pedal.csv beside it
+    path = tmp_path / "c.toml"
+    path.write_text('scenario = "pedal"\n[vary]\n"sensors.tps_noise_counts" = { uniform = [0.5, 1.0] }\n')
+    (run,) = plan_campaign(load_campaign(path))
+    assert parse_scenario(run.scenario.text, "elsewhere.toml", tmp_path / "elsewhere") == replace(
+        run.scenario, source="elsewhere.toml"
+    )

@@ -94,6 +94,11 @@ def _scenario(campaign: Campaign, values: dict[str, Scalar], seed: int, source: 
         except ValueError as exc:
             table = "grid" if key in campaign.grid else "vary"
             raise CampaignError(f"{campaign.source}: {table}.{key}: {exc}") from None
+    # the files a scenario names, absolute: a run folder's scenario.toml then runs from anywhere
+    for table in ("reference", "ecu"):
+        part = data.get(table)
+        if isinstance(part, dict) and isinstance(part.get("file"), str):
+            part["file"] = str((campaign.base_dir / part["file"]).resolve())
     return scenario_from_data(data, source, campaign.base_dir, to_toml(data))
 
 

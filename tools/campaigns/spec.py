@@ -130,7 +130,7 @@ def check_path(key: str, source: str, table: str) -> str:
         raise _fail(
             source, f"{table}.{key}", "expected a dotted scenario key such as plant.overrides.resistance_ohm"
         )
-    if key in ("name",):
+    if key == "name":
         raise _fail(source, f"{table}.{key}", "the run's name is the campaign's: it cannot vary")
     return key
 
@@ -146,6 +146,12 @@ def _leaves(table: dict[str, Any], is_leaf: Any, prefix: str = "") -> dict[str, 
         else:
             flat[path] = value
     return flat
+
+
+def _is_draw(table: dict[str, Any]) -> bool:
+    """A table of plain values is a draw (a wrong one then says what it lacks); a table of tables
+    is a level of dotted keys."""
+    return not any(isinstance(value, dict) for value in table.values())
 
 
 def _scalars(values: object, source: str, key: str, what: str) -> tuple[Scalar, ...]:
@@ -262,11 +268,9 @@ def parse_campaign(text: str, source: str = "<campaign>", base_dir: Path | None 
         check_path(key, source, "grid"): _scalars(values, source, f"grid.{key}", "values")
         for key, values in _leaves(data.get("grid", {}), lambda _: False).items()
     }
-    # a table of plain values is a draw (a wrong one says so), a table of tables a level of keys
-    is_draw = lambda table: not any(isinstance(value, dict) for value in table.values())  # noqa: E731
     draws = tuple(
         parse_draw(check_path(key, source, "vary"), spec, source)
-        for key, spec in _leaves(data.get("vary", {}), is_draw).items()
+        for key, spec in _leaves(data.get("vary", {}), _is_draw).items()
     )
     for draw in draws:
         if draw.key in grid:
