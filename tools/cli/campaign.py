@@ -29,8 +29,10 @@ def register(commands: argparse._SubParsersAction) -> None:
         "campaign", metavar="CAMPAIGN", help="campaign TOML file (or a shipped one by name)"
     )
     # A string, checked by the handler, as compare's: a bad value is one line like every bad input.
-    campaign.add_argument("--workers", help="parallel runs (default: the CPUs; 1 = in this process)")
-    campaign.add_argument("--out", help="output folder (default runs/<time>-campaign-<name>)")
+    campaign.add_argument(
+        "--workers", metavar="N", help="parallel runs (default: the CPUs; 1 = in this process)"
+    )
+    campaign.add_argument("--out", metavar="DIR", help="output folder (default runs/<time>-campaign-<name>)")
     campaign.add_argument(
         "--resume", action="store_true", help="continue the campaign in --out: skip the runs in its table"
     )
