@@ -386,8 +386,29 @@ CASES = {
     "soak json in a missing directory": run_case("soak", "--json", "{d}/no/soak.json", says="--json"),
     "soak scenario missing": run_case("soak", "--scenario", "{d}/nope.toml", says="nope.toml"),
     "soak seed negative": run_case("soak", "--seed", "-1", says="--seed"),
+    "soak hub channel garbage": run_case("soak", "--hub", "--hub-channel", "nowhere", says="--hub-channel"),
+    "soak hub channel bad port": run_case(
+        "soak", "--hub", "--hub-channel", "127.0.0.1:0", says="--hub-channel"
+    ),
+    "soak hub resets zero": run_case("soak", "--hub", "--resets", "0", says="--resets"),
+    "soak hub reset rate nan": run_case("soak", "--hub", "--reset-rate", "nan", says="--reset-rate"),
+    "soak resets without hub": run_case("soak", "--resets", "10", says="--resets"),
+    "soak hub json in a missing directory": run_case(
+        "soak", "--hub", "--json", "{d}/no/hub.json", says="--json"
+    ),
     "bench out is a file": run_case("bench", "--out", "{d}/f", says="--out", f="x"),
     "bench json in a missing directory": run_case("bench", "--json", "{d}/no/b.json", says="--json"),
+    "hub host impossible": run_case("hub", "--host", "999.1.1.1", says="--host 999.1.1.1"),
+    "hub host a name": run_case("hub", "--host", "example.com", says="--host example.com"),
+    "hub host empty": run_case("hub", "--host", "", says="--host"),
+    "hub host every interface": run_case("hub", "--host", "0.0.0.0", says="--allow-remote"),
+    "hub host every ipv6 interface": run_case("hub", "--host", "::", says="--allow-remote"),
+    "hub host not on this machine": run_case(
+        "hub", "--host", "192.0.2.1", "--allow-remote", "--port", "0", says="cannot bind"
+    ),
+    "hub port out of range": run_case("hub", "--port", "70000", says="--port"),
+    "hub max clients zero": run_case("hub", "--max-clients", "0", says="--max-clients"),
+    "hub transport unknown": run_case("hub", "--transport", "mqtt", says="--transport"),
     "firmware out missing": run_case("firmware", says="--out"),
     "firmware out is a file": run_case("firmware", "--out", "{d}/f", says="--out", f="x"),
     "firmware calibration missing": run_case(
@@ -489,8 +510,10 @@ RUNNERS = (
     "etv_hil.tools.cli.campaign.run_campaign",
     "etv_hil.tools.cli.ecu.serve",
     "etv_hil.tools.cli.plant.serve",
+    "etv_hil.tools.cli.hub.serve",
     "etv_hil.tools.checks.soak.run_soak",
     "etv_hil.tools.checks.soak.flood_deadlines",
+    "etv_hil.tools.checks.hub_soak.run_hub_soak",
     "etv_hil.tools.checks.benchmark.run_benchmark",
     "etv_hil.tools.design.synthesis.design_fftc",
     "etv_hil.ecu.firmware.generate.write_firmware",
