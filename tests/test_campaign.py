@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import importlib.util
+import io
 import math
 import signal
 from dataclasses import replace
@@ -353,3 +354,28 @@ def test_the_readme_example_is_the_shipped_campaign():
     shipped = load_campaign("tolerances")
     documented = parse_campaign(example, shipped.source, shipped.base_dir)
     assert replace(documented, text="") == replace(shipped, text="")
+
+
+def test_the_progress_off_a_terminal_is_a_line_per_tenth_of_the_runs_with_the_failures():
+    stream = io.StringIO()  # no terminal: plain lines
+    progress = execution.CampaignProgress(20, stream)
+    for index in range(20):
+        progress({"status": "fail" if index == 3 else "error" if index == 7 else "pass"})
+    lines = stream.getvalue().splitlines()
+    assert len(lines) == 10
+    assert lines[1].startswith("  4/20 runs, 1 failed, 0 errors or timeouts, ETA ")
+    assert lines[-1].startswith("  20/20 runs, 1 failed, 1 errors or timeouts, ETA 00:00:00")
+
+
+class _Terminal(io.StringIO):
+    def isatty(self) -> bool:
+        return True
+
+
+def test_the_progress_on_a_terminal_is_a_bar_with_the_failures():
+    stream = _Terminal()
+    progress = execution.CampaignProgress(3, stream)
+    for status in ("pass", "fail", "timeout"):
+        progress({"status": status})
+    progress.close()
+    assert "3/3 runs, 1 failed, 1 errors or timeouts [" in stream.getvalue().split("\r")[-1]

@@ -38,10 +38,13 @@ from etv_hil.tools.runs.folder import RunError, RunTimeoutError
 from etv_hil.tools.runs.in_process import run_in_process
 from etv_hil.tools.runs.pool import run_unordered
 from etv_hil.tools.runtime.interruption import RunInterruptedError
+from tqdm import tqdm
 
 CAMPAIGN_COPY = "campaign.toml"
 """The campaign file as it ran, beside its table: ``--resume`` continues only the same campaign."""
 RUNS_FOLDER = "runs"
+BAR_FORMAT = "{percentage:3.0f}%|{bar}| {n}/{total} runs{postfix} [{elapsed}<{remaining}]"
+"""tqdm puts ", " before the postfix (the failures)."""
 
 
 @dataclass(frozen=True)
@@ -114,34 +117,52 @@ def check_out(campaign: Campaign, out: Path, resume: bool) -> None:
 
 
 class CampaignProgress:
-    """Runs done, failed and the ETA: one line rewritten on a terminal, else a line every 5 %."""
+    """Runs done, failed and the ETA on stderr: a tqdm bar on a terminal, a line per 10 % of the
+    runs when stderr is not one (a log, CI), as the single-run progress does."""
 
     def __init__(self, total: int, stream: TextIO | None = None) -> None:
         self.total, self.done, self.failed, self.errors = total, 0, 0, 0
         self.stream = stream or sys.stderr
         self.interactive = self.stream.isatty()
         self.started = time.perf_counter()
-        self.every = max(1, total // 20)
+        self.shown = 0
+        # made now, not at the first run's end, so that its elapsed time and ETA count from the start
+        self._bar = self._terminal_bar() if self.interactive else None
+
+    def _terminal_bar(self) -> tqdm:
+        return tqdm(
+            total=self.total,
+            file=self.stream,
+            # a terminal that reports no size (a pty, some IDEs) gets shutil's 80 x 24, not none:
+            # tqdm would hide a bar below row 0 of a screen of height 0
+            ncols=shutil.get_terminal_size().columns or 80,
+            nrows=shutil.get_terminal_size().lines or 24,
+            bar_format=BAR_FORMAT,
+        )
+
+    def counts(self) -> str:
+        return f"{self.failed} failed, {self.errors} errors or timeouts"
 
     def line(self) -> str:
         elapsed = time.perf_counter() - self.started
         left = (self.total - self.done) * elapsed / self.done if self.done else None
         eta = "?" if left is None else time.strftime("%H:%M:%S", time.gmtime(left))
-        bar = "#" * (30 * self.done // self.total) if self.total else ""
-        return (
-            f"[{bar:<30}] {self.done}/{self.total} runs, {self.failed} failed, {self.errors} errors "
-            f"or timeouts, ETA {eta}"
-        )
+        return f"  {self.done}/{self.total} runs, {self.counts()}, ETA {eta}"
 
     def __call__(self, row: dict[str, object]) -> None:
         self.done += 1
         self.failed += row["status"] == "fail"
         self.errors += row["status"] in ("error", "timeout")
-        if self.interactive:
-            end = "\n" if self.done == self.total else ""
-            print(f"\r{self.line()}", end=end, file=self.stream, flush=True)
-        elif self.done % self.every == 0 or self.done == self.total:
+        if self._bar is not None:
+            self._bar.set_postfix_str(self.counts(), refresh=False)
+            self._bar.update(1)
+        elif self.total and 10 * self.done // self.total > self.shown:
+            self.shown = 10 * self.done // self.total
             print(self.line(), file=self.stream, flush=True)
+
+    def close(self) -> None:
+        if self._bar is not None:
+            self._bar.close()
 
 
 @dataclass
@@ -225,6 +246,8 @@ def run_campaign(
         ) from exc
     finally:
         # what finished is written even when a signal or a broken pool stops the campaign
+        if isinstance(progress, CampaignProgress):
+            progress.close()
         writer.close()
         rows = sorted(rows + new_rows, key=lambda row: row["index"])  # type: ignore[arg-type,return-value]
         write_csv(table, header, rows)
