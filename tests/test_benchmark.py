@@ -16,6 +16,8 @@ def test_the_quick_benchmark_reports_every_documented_key(tmp_path):
     for key in (
         "lockstep_vs_floor_in_process",
         "realtime_factor_in_process",
+        "campaign_speedup_2_workers",
+        "dask_overhead_per_run_s",
         "lockstep_vs_floor_hub",
         "realtime_deadline_miss_pct",
         "ecu_step_fraction_of_period_fixed",

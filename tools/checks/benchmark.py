@@ -25,6 +25,7 @@ from etv_hil.ecu.laws import build_law
 from etv_hil.ecu.laws.interface import ControlInputs
 from etv_hil.plant_emulator.emulator import ThrottleEmulator
 from etv_hil.plant_emulator.profiles import DEFAULT_PROFILE, get_profile
+from etv_hil.tools.checks.campaign_speed import campaign_speed
 from etv_hil.tools.checks.firmware_size import cortex_m4_size
 from etv_hil.tools.design.store import calibration_for
 from etv_hil.tools.runs.in_process import run_in_process
@@ -42,6 +43,8 @@ PROFILE_FILE = "profile.txt"
 GOALS = {
     "lockstep_vs_floor_in_process": (">=", 0.5),
     "realtime_factor_in_process": (">=", 10.0),
+    "campaign_speedup_2_workers": (">=", 1.8),  # worker start-up included, as a user pays it
+    "dask_overhead_per_run_s": ("<", 0.25),  # 5 % of a 5 s run
     "lockstep_vs_floor_hub": (">=", 0.5),
     "realtime_factor_hub": (">=", 10.0),
     "realtime_deadline_miss_pct": ("<", 0.1),
@@ -310,6 +313,11 @@ def run_benchmark(quick: bool, folder: Path) -> dict[str, object]:
     report["realtime_factor_hub"] = hub_rate * PERIOD_S
     report["paper_scenario_wall_s_hub"] = 25.0 / report["realtime_factor_hub"]  # type: ignore[operator]
 
+    speed = campaign_speed(2 if quick else 8, 0.3 if quick else 2.0, folder / "campaigns")
+    report["campaign"] = speed
+    report["campaign_speedup_2_workers"] = speed["campaign_speedup_2_workers"]
+    report["dask_overhead_per_run_s"] = speed["dask_overhead_per_run_s"]
+
     locked = run_processes(_scenario(realtime_s), "realtime", folder / "realtime-locked", lock_to_sensor=True)
     locked_ecu = locked.metrics["process_statistics"]["ECU"]  # type: ignore[index]
     report["realtime_locked_to_sensor"] = {
@@ -400,6 +408,13 @@ def format_report(report: dict[str, object]) -> str:
             report["lockstep_vs_floor_hub"],
         ),
         f"{'real-time factor of lockstep in process':<46} {report['realtime_factor_in_process']:11.2f}",
+        f"{'campaign: 2 workers vs 1 (speed-up)':<46} {report['campaign_speedup_2_workers']:11.2f}",
+        f"{'campaign: Dask LocalCluster overhead a run':<46} "
+        + (
+            f"{report['dask_overhead_per_run_s']:9.3f} s"
+            if report["dask_overhead_per_run_s"] is not None
+            else "not measured"
+        ),
         f"{'real-time factor of lockstep on the hub':<46} {report['realtime_factor_hub']:11.2f}",
         f"{'real time 1 kHz: deadline misses':<46} {rt['deadline_misses']:11d} ({miss_pct:.2f} %)",
         step("real time: ECU loop latency", rt["ecu_loop_latency"]),
