@@ -52,5 +52,10 @@ class EcuNode:
         return self.com.com.statistics()
 
     def skip(self, periods: int) -> None:
-        self.deadline_misses += periods
+        """Control periods that passed without a step (the ECU's time goes on)."""
         self.step_index += periods
+
+    def deadline_missed(self, periods: int) -> None:
+        """The scheduler's count of missed deadlines, which ``ECU_Status.DeadlineMisses`` reports:
+        one count, so the status frame says what the ECU's statistics say."""
+        self.deadline_misses += periods

@@ -10,6 +10,8 @@ import time
 
 import can
 import numpy as np
+import pytest
+from etv_hil.dbc import load_database
 from etv_hil.dbc.com import Com
 from etv_hil.tools.runs.in_process import run_in_process
 from etv_hil.tools.runs.processes import run_processes
@@ -39,6 +41,15 @@ def test_a_real_time_run_across_processes_exchanges_frames_and_counts_deadline_m
     assert metrics["mode"] == "realtime" and metrics["frames_rejected"] == 0
     assert metrics["frames_rx"] > 500
     assert isinstance(metrics["deadline_misses"], int) and metrics["deadline_misses"] >= 0
+    # The host's own scheduling gaps in this run, against the position frame's timeout (3 ms), so
+    # that a limp-home caused by the host is named as such.
+    host = metrics["host"]
+    assert host["position_timeout_s"] == pytest.approx(0.003)
+    assert set(host["max_scheduling_gap_s"]) == {"ECU", "plant", "bench"}
+    gaps = [gap for gap in host["max_scheduling_gap_s"].values() if gap is not None]
+    assert host["limp_home_caused_by_host"] == (
+        host["limp_home_cause"] in ("PositionTimeout", "SetpointTimeout") and max(gaps) > 0.003
+    )
     modes = result.table["mode"][np.isfinite(result.table["mode"])]
     assert modes.size and set(modes.tolist()) <= {0.0, 1.0, 3.0}  # Init, Nominal, LimpHome
 
@@ -140,3 +151,12 @@ def test_an_ecu_locked_to_the_sensor_frame_runs_in_real_time(tmp_path):
     )
     ecu = result.metrics["process_statistics"]["ECU"]
     assert ecu["steps"] > 500 and ecu["loop_latency"]["count"] > 500
+    # ECU_Status.DeadlineMisses is the scheduler's own count (the last frame may precede the last
+    # misses, never exceed them)
+    database = load_database()
+    status_id = database.get_message_by_name("ECU_Status").frame_id
+    with can.BLFReader(str(tmp_path / "can.blf")) as log:
+        reported = [
+            database.decode_message(f.arbitration_id, f.data) for f in log if f.arbitration_id == status_id
+        ]
+    assert 0 <= ecu["deadline_misses"] - reported[-1]["DeadlineMisses"] <= 10

@@ -21,6 +21,9 @@ from collections.abc import Callable
 from pathlib import Path
 
 import can
+import numpy as np
+from cantools.database import Database
+from etv_hil.dbc import choice_names, message_attribute, steps_per_transmission
 from etv_hil.tools.design.store import scenario_calibration
 from etv_hil.tools.runs.folder import (
     Progress,
@@ -35,7 +38,12 @@ from etv_hil.tools.runs.folder import (
 )
 from etv_hil.tools.runtime import interruption
 from etv_hil.tools.runtime.bus import BusSettings, node_arguments, open_bus, resolve_config
-from etv_hil.tools.runtime.schedulers import DeadlockError, run_lockstep, run_realtime
+from etv_hil.tools.runtime.schedulers import (
+    DeadlockError,
+    SchedulerStatistics,
+    run_lockstep,
+    run_realtime,
+)
 from etv_hil.tools.testbench.scenario import Scenario
 
 START_TIMEOUT_S = 30.0
@@ -182,6 +190,7 @@ def run_processes(
             time.sleep(0.05)
 
     bench_bus: can.BusABC | None = None
+    bench_stats: SchedulerStatistics | None = None
     where = f"{transport} hub"
     started = time.perf_counter()
     with interruption.graceful():
@@ -228,7 +237,7 @@ def run_processes(
                 if lockstep:
                     run_lockstep(bench_bus, bench, stop, on_step, stall_timeout_s=STALL_TIMEOUT_S)
                 else:
-                    run_realtime(bench_bus, bench, scenario.control_period_s, stop, on_step)
+                    bench_stats = run_realtime(bench_bus, bench, scenario.control_period_s, stop, on_step)
             except DeadlockError as exc:
                 failure.append(str(exc))
             except Exception as exc:  # the bus to a dead hub fails in backend-specific ways
@@ -280,11 +289,51 @@ def run_processes(
     }
     result.metrics["exit_status"] = statuses
     result.metrics["external"] = sorted(external)
+    if not lockstep:
+        gaps = {
+            name: stats.get("max_lateness_s")
+            for name, stats in result.metrics["process_statistics"].items()
+            if stats and "max_lateness_s" in stats  # the hub has no clock of its own
+        }
+        if bench_stats is not None:
+            gaps["bench"] = bench_stats.max_lateness_s
+        result.metrics["host"] = host_verdict(
+            result.table, bench.com.database, scenario.control_period_s, gaps
+        )
     (folder / "metrics.json").write_text(json.dumps(result.metrics, indent=2) + "\n")
     interruption.raise_if_requested(
         f"the run up to {bench.step_index * scenario.control_period_s:.3f} s is in {folder}"
     )
     return result
+
+
+TIMEOUT_CAUSES = ("PositionTimeout", "SetpointTimeout")
+
+
+def host_verdict(
+    table: dict[str, np.ndarray], database: Database, period_s: float, gaps_s: dict[str, float | None]
+) -> dict[str, object]:
+    """Real time on a host without a real-time kernel: the longest scheduling gap of each process
+    in this run, against the position frame's reception timeout. A limp-home for a timeout while a
+    process of this host was late beyond that timeout is named as the host's, not the ECU's."""
+    sensors = database.get_message_by_name("TB_Sensors")
+    timeout_s = (
+        steps_per_transmission(sensors, period_s)
+        * int(message_attribute(sensors, "RxTimeoutCycles"))
+        * period_s
+    )
+    causes = {value: name for name, value in choice_names(database, "ECU_Status", "LimpHomeCause").items()}
+    limp = choice_names(database, "ECU_Status", "OperatingMode")["LimpHome"]
+    modes, cause_values = table["mode"], table["limp_home_cause"]
+    entered = np.flatnonzero(modes == limp)
+    cause = causes.get(int(cause_values[entered[0]])) if entered.size else None
+    worst = max((gap for gap in gaps_s.values() if gap is not None), default=0.0)
+    return {
+        "max_scheduling_gap_s": gaps_s,
+        "position_timeout_s": timeout_s,
+        "limp_home_cause": cause,
+        "limp_home_caused_by_host": bool(cause in TIMEOUT_CAUSES and worst > timeout_s),
+    }
 
 
 def _shutdown_quietly(bus: can.BusABC) -> None:

@@ -106,6 +106,16 @@ class _Timing:
             self.trigger_at = None
 
 
+def _deadline_missed(node: Node, stats: SchedulerStatistics, periods: int) -> None:
+    """Count missed deadlines once, for the statistics and for a node that reports them (the ECU's
+    status frame)."""
+    if periods:
+        stats.deadline_misses += periods
+        report = getattr(node, "deadline_missed", None)
+        if report is not None:
+            report(periods)
+
+
 def _send_all(bus: can.BusABC, frames: Iterable[can.Message]) -> None:
     for frame in frames:
         bus.send(frame)
@@ -230,7 +240,7 @@ def run_realtime(
         while (frame := bus.recv(timeout=0)) is not None:
             timing.frame(node, frame)
         lateness, missed = timer.next_period()
-        stats.deadline_misses += missed
+        _deadline_missed(node, stats, missed)
         stats.max_lateness_s = max(stats.max_lateness_s, lateness)
         if missed:
             node.skip(missed)
@@ -283,7 +293,7 @@ def run_locked(
         if frame_arrival is not None:
             lateness = now - frame_arrival
             stats.max_lateness_s = max(stats.max_lateness_s, lateness)
-            stats.deadline_misses += int(lateness // period_s)
+            _deadline_missed(node, stats, int(lateness // period_s))
         _send_all(bus, node.step())
         timing.stepped()
         stats.steps += 1

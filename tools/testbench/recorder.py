@@ -65,6 +65,7 @@ COLUMNS: dict[str, tuple[str, str]] = {
     "est_disturbance_v": ("ECU_FaultEstimates", "EstDisturbance"),
     "fault_residual_v": ("ECU_FaultEstimates", "FaultResidual"),
     "fault_kind": ("ECU_Status", "ActuatorFaultKind"),
+    "limp_home_cause": ("ECU_Status", "LimpHomeCause"),
     "effectiveness_loss": ("TB_FaultTruth", "EffectivenessLoss"),
     "fault_voltage_active": ("TB_Truth", "FaultActuatorVoltage"),
     "fault_effectiveness_active": ("TB_Truth", "FaultActuatorEffectiveness"),
