@@ -268,8 +268,17 @@ def print_summary(result: RunResult) -> None:
             f"{_format(step['overshoot_rad'], math.degrees(1), 2):>15} "
             f"{_format(step['steady_state_error_rad'], math.degrees(1), 2):>16}"
         )
-    print(
-        f"\nRMS tracking error {_format(m['rms_error_rad'], math.degrees(1), 2)} deg; "
-        f"ECU frames received {m['frames_rx']}, rejected {m['frames_rejected']}; "
+    ecu = (
+        "the ECU is external (its own counts stay in it)"
+        if "ecu" in m.get("external", [])  # type: ignore[operator]
+        else f"ECU frames received {m['frames_rx']}, rejected {m['frames_rejected']}; "
         f"deadline misses {m['deadline_misses']}"
     )
+    print(f"\nRMS tracking error {_format(m['rms_error_rad'], math.degrees(1), 2)} deg; {ecu}")
+    host = m.get("host")
+    if isinstance(host, dict) and host.get("limp_home_caused_by_host"):
+        gap = max(g for g in host["max_scheduling_gap_s"].values() if g is not None)
+        print(
+            f"limp-home ({host['limp_home_cause']}) caused by this host: a process was {gap * 1e3:.1f} ms "
+            f"late, beyond the {host['position_timeout_s'] * 1e3:g} ms position timeout"
+        )
