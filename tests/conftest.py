@@ -81,3 +81,14 @@ def etv_hil(*arguments: object, timeout: float = 120) -> subprocess.CompletedPro
     """``etv-hil ARGUMENTS`` as a user runs it, in a fresh interpreter, output captured."""
     command = [sys.executable, "-m", "etv_hil.tools", *map(str, arguments)]
     return subprocess.run(command, capture_output=True, text=True, timeout=timeout)
+
+
+def etv_hil_process(*arguments: str, stderr: int = subprocess.DEVNULL) -> subprocess.Popen[str]:
+    """``etv-hil ARGUMENTS --announce`` started in the background: its stdout carries the JSON
+    ready and stopped lines."""
+    return subprocess.Popen(
+        [sys.executable, "-m", "etv_hil.tools", *arguments, "--announce"],
+        stdout=subprocess.PIPE,
+        stderr=stderr,
+        text=True,
+    )

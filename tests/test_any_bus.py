@@ -14,7 +14,7 @@ from etv_hil.tools.runs.in_process import run_in_process
 from etv_hil.tools.runs.processes import run_processes
 from etv_hil.tools.runtime.bus import BusSettings
 
-from .conftest import STEP_SCENARIO, step_scenario
+from .conftest import STEP_SCENARIO, etv_hil_process, step_scenario
 
 EXTRA = '[[faults]]\nkind = "actuator_voltage"\nstart_s = 0.1\nvalue = 1.0\n'
 PRIVATE_MULTICAST = (
@@ -37,11 +37,7 @@ def _same_files(first, second) -> None:
 
 
 def test_a_run_over_python_can_remote_writes_the_files_of_the_embedded_hub(tmp_path, reference_run):
-    hub = subprocess.Popen(
-        [sys.executable, "-m", "etv_hil.tools", "hub", "--transport", "remote", "--port", "0", "--announce"],
-        stdout=subprocess.PIPE,
-        text=True,
-    )
+    hub = etv_hil_process("hub", "--transport", "remote", "--port", "0")
     try:
         ready = json.loads(hub.stdout.readline())
         bus = BusSettings(interface="remote", channel=ready["channel"])
@@ -83,24 +79,15 @@ def test_a_run_over_udp_multicast_in_a_private_namespace_writes_the_files_of_the
     _same_files(tmp_path / "run", reference_run)
 
 
-def _start(*arguments: str) -> subprocess.Popen:
-    return subprocess.Popen(
-        [sys.executable, "-m", "etv_hil.tools", *arguments],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.DEVNULL,
-        text=True,
-    )
-
-
 def test_a_run_with_an_external_ecu_tests_an_ecu_started_by_hand(tmp_path):
     """The bench and the plant emulator here, the ECU a separate node on the bus (a real ECU's
     place): the bench sends the scenario's faults as frames; real time, so the tracking on this
     shared host is not judged here, only that the run is recorded and measured from the frames."""
-    hub = _start("hub", "--port", "0", "--announce")
+    hub = etv_hil_process("hub", "--port", "0")
     ecu = None
     try:
         channel = json.loads(hub.stdout.readline())["channel"]
-        ecu = _start("ecu", "--interface", "etvhub", "--channel", channel, "--announce")
+        ecu = etv_hil_process("ecu", "--interface", "etvhub", "--channel", channel)
         assert '"ready"' in ecu.stdout.readline()
         scenario = step_scenario(
             duration_s=0.5, extra='[[faults]]\nkind = "actuator_voltage"\nstart_s = 0.2\nvalue = 1.0\n'

@@ -13,7 +13,7 @@ import pytest
 from etv_hil.dbc import DBC_PATH, load_database
 from etv_hil.tools.cli import main
 
-from .conftest import STEP_SCENARIO
+from .conftest import STEP_SCENARIO, etv_hil_process
 
 SCENARIO = STEP_SCENARIO.format(duration=0.3, final=0.8)
 
@@ -57,20 +57,12 @@ def test_a_replay_of_the_blf_inputs_into_the_ecu_reproduces_its_commands(recorde
                 writer.on_message_received(frame)
     expected = [bytes(f.data) for f in frames if f.arbitration_id == command_id]
 
-    def start(*arguments: str) -> subprocess.Popen:
-        return subprocess.Popen(
-            [sys.executable, "-m", "etv_hil.tools", *arguments, "--announce"],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.DEVNULL,
-            text=True,
-        )
-
-    hub = start("hub", "--port", "0")
+    hub = etv_hil_process("hub", "--port", "0")
     ecu = None
     try:
         channel = json.loads(hub.stdout.readline())["channel"]
         listener = can.Bus(interface="etvhub", channel=channel)
-        ecu = start(
+        ecu = etv_hil_process(
             "ecu", "--controller", "pid", "--mode", "lockstep", "--interface", "etvhub", "--channel", channel
         )
         assert '"ready"' in ecu.stdout.readline()

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import signal
 import subprocess
-import sys
 import time
 
 import can
@@ -17,7 +16,7 @@ from etv_hil.tools.runs.in_process import run_in_process
 from etv_hil.tools.runs.processes import run_processes
 from etv_hil.tools.runtime.transports.remote import RemoteHub
 
-from .conftest import step_scenario
+from .conftest import etv_hil_process, step_scenario
 
 
 def test_a_lockstep_run_across_processes_equals_the_in_process_run(tmp_path):
@@ -55,12 +54,7 @@ def test_a_real_time_run_across_processes_exchanges_frames_and_counts_deadline_m
 
 
 def _start(*arguments: str) -> subprocess.Popen:
-    return subprocess.Popen(
-        [sys.executable, "-m", "etv_hil.tools", *arguments, "--announce"],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    return etv_hil_process(*arguments, stderr=subprocess.PIPE)
 
 
 def _wait_ready(process: subprocess.Popen) -> None:
