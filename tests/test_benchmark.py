@@ -17,7 +17,6 @@ def test_the_quick_benchmark_reports_every_documented_key(tmp_path):
         "lockstep_vs_floor_in_process",
         "realtime_factor_in_process",
         "campaign_speedup_2_workers",
-        "dask_overhead_per_run_s",
         "lockstep_vs_floor_hub",
         "realtime_deadline_miss_pct",
         "ecu_step_fraction_of_period_fixed",
@@ -26,6 +25,10 @@ def test_the_quick_benchmark_reports_every_documented_key(tmp_path):
         "realtime_factor_hub",
     ):
         assert isinstance(report[key], float) and report[key] >= 0, key
+    # a difference of two wall times, negative when the cluster beats the pool (whose worker start
+    # is on its clock); None without Dask
+    overhead = report["dask_overhead_per_run_s"]
+    assert overhead is None or isinstance(overhead, float)
     for law in ("fftc_float", "fftc_fixed", "pid"):
         assert report["control_task"][law]["p99_s"] >= report["control_task"][law]["median_s"] > 0
     # the generated C's row is there whenever a compiler is (None without one)

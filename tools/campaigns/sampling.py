@@ -26,7 +26,6 @@ from typing import Any
 import numpy as np
 from etv_hil.tools.campaigns.spec import Campaign, CampaignError, Draw, Scalar
 from etv_hil.tools.testbench.scenario import Scenario, ScenarioError, scenario_from_data
-from scipy.stats import truncnorm
 
 DRAWS_STREAM, SCENARIO_STREAM = 0, 1
 MAX_CORNERS = 1024
@@ -55,6 +54,10 @@ def draw(rng: np.random.Generator, spec: Draw) -> Scalar:
     if spec.kind == "uniform":
         return float(rng.uniform(spec.low, spec.high))
     a, b = (spec.low - spec.mean) / spec.std, (spec.high - spec.mean) / spec.std
+    # scipy.stats is imported here, not at the top: every etv-hil process (hub, ECU, plant) imports
+    # the command line, and scipy.stats costs each of them half a second.
+    from scipy.stats import truncnorm
+
     value = float(truncnorm.rvs(a, b, loc=spec.mean, scale=spec.std, random_state=rng))
     return min(max(value, spec.low), spec.high)  # the ppf's rounding must not step over a bound
 
