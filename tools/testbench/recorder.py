@@ -38,7 +38,6 @@ BASE_MESSAGE = "TB_Truth"
 COMMAND_MESSAGE = "ECU_Command"
 SETPOINT_MESSAGE = "Bench_Setpoint"
 CHUNK_ROWS = 1000
-MERGE_CHUNKS = 64
 RETAINED_ROWS = 60_000
 """Rows the recorder keeps for figures and callers: a minute at 1 ms; longer runs keep every n-th."""
 
@@ -132,7 +131,11 @@ class Recorder:
         self.sinks: list[Sink] = []
         self.decimation = max(1, math.ceil(max_steps / RETAINED_ROWS)) if max_steps else 1
         """The recorder keeps every ``decimation``-th row (``table``)."""
-        self._retained: list[Chunk] = []
+        # The kept rows in one array allocated once at its final size: growing arrays (joined
+        # again and again) fragmented the heap by some 30 MB over an hour at 1 ms.
+        capacity = math.ceil(max_steps / self.decimation) + 1 if max_steps else CHUNK_ROWS
+        self._kept = np.empty((capacity, len(TABLE_COLUMNS)))
+        self._kept_rows = 0
         tps1, tps2 = position_sensor_characteristics(database)
         self._tps = (tps1, tps2)
 
@@ -212,11 +215,14 @@ class Recorder:
         for sink in self.sinks:
             sink(chunk)
         kept = steps % self.decimation == 0
-        self._retained.append({column: values[kept].copy() for column, values in chunk.items()})
-        if len(self._retained) >= MERGE_CHUNKS:
-            # Thousands of small kept slices cost more in array headers than in data (30 MB over an
-            # hour at 1 ms): fold them into one.
-            self._retained = [self._joined()]
+        block = np.column_stack([chunk[column][kept] for column in TABLE_COLUMNS])
+        end = self._kept_rows + len(block)
+        if end > len(self._kept):  # an open-ended recording (a test's loop) grows by doubling
+            self._kept = np.concatenate(
+                [self._kept, np.empty((max(end, 2 * len(self._kept)), block.shape[1]))]
+            )
+        self._kept[self._kept_rows : end] = block
+        self._kept_rows = end
 
     def _derived(self, chunk: Chunk, steps: np.ndarray) -> Chunk:
         tps1, tps2 = self._tps
@@ -252,12 +258,8 @@ class Recorder:
         """The rows kept (every ``decimation``-th), after ``close``'s flush of the last ones."""
         self._emit(self._complete(final=True))
         self._flush()
-        if not self._retained:
-            return {column: np.empty(0) for column in TABLE_COLUMNS}
-        return self._joined()
-
-    def _joined(self) -> Chunk:
-        return {column: np.concatenate([c[column] for c in self._retained]) for column in self._retained[0]}
+        kept = self._kept[: self._kept_rows]
+        return {column: kept[:, index].copy() for index, column in enumerate(TABLE_COLUMNS)}
 
 
 class SignalsCsv:
