@@ -560,3 +560,13 @@ def test_bad_input_gets_one_line_naming_it_and_exit_status_2(name, tmp_path, mon
 
 def test_the_table_holds_at_least_a_hundred_cases():
     assert len(CASES) >= 100
+
+
+def test_good_input_gets_past_the_checks_to_its_runner(monkeypatch, tmp_path):
+    """The other side of the table: a valid command reaches its runner (here demo with one
+    controller, which takes run's path without run's own options)."""
+    for runner in RUNNERS:
+        monkeypatch.setattr(runner, _trap(runner))
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(_RunnerReachedError, match="run_in_process"):
+        main(["demo", "--controller", "pid", "--in-process", "--out", str(tmp_path / "out")])

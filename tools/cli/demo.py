@@ -28,7 +28,8 @@ def register(commands: argparse._SubParsersAction) -> None:
         "demo", help="the paper's experiment: FFTC over hub, plant and ECU processes, then its baselines"
     )
     add_run_options(demo)
-    demo.set_defaults(handler=run)
+    # The paper's scenario runs with every node of its own (run_scenario reads --external).
+    demo.set_defaults(handler=run, external=[])
 
 
 def run(args: argparse.Namespace) -> int:

@@ -58,8 +58,7 @@ def _check_external(args: argparse.Namespace, scenario: Scenario, mode: str) -> 
 
 
 def run_scenario(args: argparse.Namespace, scenario: Scenario) -> int:
-    external_requested = bool(getattr(args, "external", []))
-    mode = args.mode or ("realtime" if external_requested else "lockstep")
+    mode = args.mode or ("realtime" if args.external else "lockstep")
     if args.in_process and mode != "lockstep":
         raise UsageError("--in-process runs in lockstep only")
     external = _check_external(args, scenario, mode)
