@@ -228,12 +228,13 @@ class Progress:
     def __call__(self, step: int, total: int, bench: TestBench) -> None:
         if self.interactive:
             if self._bar is None:
+                size = shutil.get_terminal_size()
                 self._bar = tqdm(
                     total=round(total * bench.period_s, 3),
                     file=sys.stderr,
                     # a terminal that reports no size (a pty, some IDEs) gets 80 columns, not none
-                    ncols=shutil.get_terminal_size().columns or 80,
-                    nrows=shutil.get_terminal_size().lines or 24,
+                    ncols=size.columns or 80,
+                    nrows=size.lines or 24,
                     bar_format=BAR_FORMAT,
                 )
             if step % 100 == 0 or step == total:
@@ -275,6 +276,8 @@ def print_summary(result: RunResult) -> None:
         f"deadline misses {m['deadline_misses']}"
     )
     print(f"\nRMS tracking error {_format(m['rms_error_rad'], math.degrees(1), 2)} deg; {ecu}")
+    if m["steps_recorded"] == 0:
+        print("no step was recorded: no frame of the plant arrived (is it on this bus?)")
     host = m.get("host")
     if isinstance(host, dict) and host.get("limp_home_caused_by_host"):
         gap = max(g for g in host["max_scheduling_gap_s"].values() if g is not None)
