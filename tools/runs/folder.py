@@ -60,7 +60,7 @@ def recording_bench(
     external: frozenset[str] = frozenset(),
 ) -> tuple[TestBench, Recording]:
     """The bench of a run that writes ``folder``: its rows stream to ``signals.csv`` and to the
-    metrics, so that a run of any length records in constant memory.
+    metrics, so that a run of any length records in bounded memory.
 
     With an ``external`` node (``"ecu"``, ``"plant"``: a real one on the bus) the bench applies the
     scenario's faults by ``Bench_FaultInject`` frames; against a real plant the rows follow its

@@ -17,7 +17,7 @@ Slower messages are held until their next frame, as a measurement tool would sho
 The table streams: each complete step becomes a row at once, rows go in chunks of ``CHUNK_ROWS``
 to the recorder's ``sinks`` (``SignalsCsv`` writes ``signals.csv``, ``tools.analysis.metrics``
 accumulates the metrics) and only a bounded share is kept (``table``: every row of a run up to
-``RETAINED_ROWS`` steps, else every n-th), so that a run of any length records in constant memory.
+``RETAINED_ROWS`` steps, else every n-th), so that a run of any length records in bounded memory.
 """
 
 from __future__ import annotations
