@@ -10,6 +10,8 @@ from pathlib import Path
 import can
 import pytest
 
+from .test_any_bus import PRIVATE_MULTICAST, _namespaces_available
+
 README = Path(__file__).resolve().parents[1] / "README.md"
 
 
@@ -72,3 +74,86 @@ def test_a_stuck_plate_takes_the_ecu_to_limp_home(hil):
     assert hil.limp_home_cause == "Jam" and 1.0 <= took_s < 1.1
     with pytest.raises(ValueError, match="fault kind 'Stuck'"):
         hil.inject_fault("Stuck")
+
+
+def _fault_and_recovery(loop) -> tuple[float, float, str]:
+    loop.set_target(0.8)
+    loop.advance(0.3)
+    loop.inject_fault("ActuatorVoltage", 1.2)
+    onset_s = loop.time_s
+    took_s = loop.wait_for(lambda hil: hil.mode == "FaultAccommodated", timeout_s=0.05)
+    loop.advance(0.2)
+    loop.clear_faults()
+    loop.advance(0.1)
+    mode = loop.mode
+    loop.close()
+    return onset_s, took_s, mode
+
+
+def test_a_loop_across_processes_records_the_files_of_the_loop_in_one_process(hil_factory):
+    """Frames the test sends go out with the setpoint, where both peers wait for the bench, and the
+    test reads the steps before ``time_s``: so the processes running ahead change nothing."""
+    in_process = hil_factory()
+    across = hil_factory(processes=True)
+    assert across.where == "etvhub hub" and in_process.where == "in process"
+    first, second = _fault_and_recovery(in_process), _fault_and_recovery(across)
+    assert first == second
+    onset_s, took_s, mode = first
+    # Sent at the first setpoint after 0.3 s (the setpoint of 0.3 s went out with that step).
+    assert onset_s == pytest.approx(0.31) and 0 < took_s <= 0.01 and mode == "Nominal"
+    for name in ("signals.csv", "can.blf"):
+        assert (in_process.folder / name).read_bytes() == (across.folder / name).read_bytes(), name
+    assert (across.folder / "ecu.log").is_file() and (across.folder / "plant.log").is_file()
+
+
+def test_a_dead_node_process_fails_the_test_with_its_exit_status(hil_factory):
+    loop = hil_factory(processes=True)
+    loop.advance(0.05)
+    ecu = next(child for child in loop._backend.children if child.name == "ECU")
+    ecu.process.kill()
+    ecu.process.wait()
+    with pytest.raises(RuntimeError, match=r"ECU process died with exit status -9"):
+        loop.advance(0.5)
+
+
+OPTION_TEST = """
+def test_the_loop_runs_where_the_command_line_says(hil):
+    assert hil.where == "udp_multicast 239.74.163.3"
+    hil.set_target(0.6)
+    hil.advance(0.2)
+    hil.inject_fault("ActuatorVoltage", 1.2)
+    hil.wait_for(lambda loop: loop.mode == "FaultAccommodated", timeout_s=0.02)
+"""
+
+
+@pytest.mark.skipif(
+    not _namespaces_available(), reason="needs a private network namespace (root, unshare, ip)"
+)
+def test_the_plugin_puts_the_loop_on_the_interface_named_on_the_command_line(tmp_path):
+    (tmp_path / "test_option.py").write_text(OPTION_TEST)
+    command = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", str(tmp_path)]
+    command += ["--etv-hil-interface", "udp_multicast", "--etv-hil-channel", "239.74.163.3"]
+    done = subprocess.run(
+        ["unshare", "-n", "sh", "-c", PRIVATE_MULTICAST, "sh", *command],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "1 passed" in done.stdout
+
+
+def test_a_bad_bus_option_is_one_usage_line_naming_the_option(tmp_path):
+    (tmp_path / "test_option.py").write_text(OPTION_TEST)
+    done = subprocess.run(
+        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "--etv-hil-interface", "nosuch"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert done.returncode == 4, done.stdout + done.stderr
+    errors = [line for line in done.stderr.splitlines() if line.startswith("ERROR")]
+    assert len(errors) == 1 and "--etv-hil-interface 'nosuch': not a python-can interface" in errors[0]
+    assert "Traceback" not in done.stdout + done.stderr

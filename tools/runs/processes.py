@@ -128,6 +128,57 @@ class NodeProcess:
             os.killpg(self.process.pid, signum)
 
 
+def start_nodes(
+    children: list[NodeProcess],
+    scenario_path: Path,
+    folder: Path,
+    mode: str,
+    period_s: float,
+    controller: str,
+    arith: str,
+    calibration_path: Path,
+    bus: BusSettings | None,
+    transport: str = "etvhub",
+    external: frozenset[str] = frozenset(),
+    lock_to_sensor: bool = False,
+) -> tuple[can.BusABC, str]:
+    """Start the hub (without ``bus``), the ECU and the plant processes that are not ``external``,
+    appending each to ``children`` as it starts (so that a failure stops those already running),
+    and open the bench's bus before the plant sends its first frame. The bench's bus and where the
+    nodes meet (for the run's summary)."""
+    where = f"{transport} hub"
+    if bus is None:
+        # The hub gets a process of its own: it relays every frame to every node, and must
+        # not share an interpreter lock with the bench's recorder.
+        arguments = ["hub", "--port", "0", "--transport", transport, "--announce"]
+        hub = NodeProcess("hub", arguments, folder / "hub.log")
+        children.append(hub)
+        ready = hub.wait_ready(START_TIMEOUT_S)
+        bus = BusSettings(interface=str(ready["interface"]), channel=str(ready["channel"]))
+    else:
+        config = resolve_config(bus)
+        where = f"{config.get('interface')} {config.get('channel')}"
+    common = ["--mode", mode, "--period", repr(period_s), *node_arguments(bus), "--announce"]
+    if "ecu" not in external:
+        ecu_arguments = ["ecu", "--controller", controller, "--arith", arith]
+        ecu_arguments += ["--calibration", str(calibration_path), *common]
+        ecu_arguments += ["--lock-to-sensor"] if lock_to_sensor else []
+        children.append(NodeProcess("ECU", ecu_arguments, folder / "ecu.log"))
+        children[-1].wait_ready(START_TIMEOUT_S)
+    bench_bus = open_bus(bus)
+    if "plant" not in external:
+        # With an external ECU the bench applies the faults by frames, not the plant's clock.
+        plant_arguments = ["plant", "--scenario", str(scenario_path), *common]
+        plant_arguments += ["--no-fault-schedule"] if external else []
+        try:
+            children.append(NodeProcess("plant", plant_arguments, folder / "plant.log"))
+            children[-1].wait_ready(START_TIMEOUT_S)
+        except BaseException:
+            _shutdown_quietly(bench_bus)
+            raise
+    return bench_bus, where
+
+
 def run_processes(
     scenario: Scenario,
     mode: str = "lockstep",
@@ -191,43 +242,23 @@ def run_processes(
 
     bench_bus: can.BusABC | None = None
     bench_stats: SchedulerStatistics | None = None
-    where = f"{transport} hub"
     started = time.perf_counter()
     with interruption.graceful():
         try:
-            if bus is None:
-                # The hub gets a process of its own: it relays every frame to every node, and must
-                # not share an interpreter lock with the bench's recorder.
-                hub = NodeProcess(
-                    "hub", ["hub", "--port", "0", "--transport", transport, "--announce"], folder / "hub.log"
-                )
-                children.append(hub)
-                ready = hub.wait_ready(START_TIMEOUT_S)
-                bus = BusSettings(interface=str(ready["interface"]), channel=str(ready["channel"]))
-            else:
-                config = resolve_config(bus)
-                where = f"{config.get('interface')} {config.get('channel')}"
-            common = [
-                "--mode",
+            bench_bus, where = start_nodes(
+                children,
+                scenario_path,
+                folder,
                 mode,
-                "--period",
-                repr(scenario.control_period_s),
-                *node_arguments(bus),
-                "--announce",
-            ]
-            if "ecu" not in external:
-                ecu_arguments = ["ecu", "--controller", controller, "--arith", arith]
-                ecu_arguments += ["--calibration", str(calibration_path), *common]
-                ecu_arguments += ["--lock-to-sensor"] if lock_to_sensor else []
-                children.append(NodeProcess("ECU", ecu_arguments, folder / "ecu.log"))
-                children[-1].wait_ready(START_TIMEOUT_S)
-            bench_bus = open_bus(bus)
-            if "plant" not in external:
-                # With an external ECU the bench applies the faults by frames, not the plant's clock.
-                plant_arguments = ["plant", "--scenario", str(scenario_path), *common]
-                plant_arguments += ["--no-fault-schedule"] if external else []
-                children.append(NodeProcess("plant", plant_arguments, folder / "plant.log"))
-                children[-1].wait_ready(START_TIMEOUT_S)
+                scenario.control_period_s,
+                controller,
+                arith,
+                calibration_path,
+                bus,
+                transport,
+                external,
+                lock_to_sensor,
+            )
             watcher = threading.Thread(target=watch, daemon=True)
             watcher.start()
             if on_started is not None:

@@ -121,6 +121,49 @@ def _send_all(bus: can.BusABC, frames: Iterable[can.Message]) -> None:
         bus.send(frame)
 
 
+class BusLockstep:
+    """One lockstep node on a bus, run in slices: ``run_until`` may be called again and the node
+    goes on where it stood (the test bench of a test that advances a loop across processes).
+
+    With ``stall_timeout_s``, no frame for that long while the condition is false is a
+    ``DeadlockError`` (a peer is gone)."""
+
+    def __init__(self, bus: can.BusABC, node: Node, stall_timeout_s: float | None = None) -> None:
+        self.bus = bus
+        self.node = node
+        self.stall_timeout_s = stall_timeout_s
+        self.stats = SchedulerStatistics()
+        self._timing = _Timing(self.stats, time.perf_counter)
+        _send_all(bus, node.start())
+        self._timing.stepped()
+
+    def run_until(
+        self,
+        until: Callable[[], bool],
+        stop: threading.Event | None = None,
+        on_step: Callable[[Node], None] | None = None,
+    ) -> SchedulerStatistics:
+        node = self.node
+        last_frame = time.monotonic()
+        while not until() and not (stop is not None and stop.is_set()):
+            frame = self.bus.recv(timeout=RECEIVE_POLL_S)
+            if frame is None:
+                if self.stall_timeout_s is not None and time.monotonic() - last_frame > self.stall_timeout_s:
+                    raise DeadlockError(
+                        f"lockstep stalled at step {node.step_index}: no frame for {self.stall_timeout_s:g} s"
+                    )
+                continue
+            last_frame = time.monotonic()
+            self._timing.frame(node, frame)
+            while node.ready() and not node.finished:
+                _send_all(self.bus, node.step())
+                self._timing.stepped()
+                self.stats.steps += 1
+                if on_step is not None:
+                    on_step(node)
+        return self.stats
+
+
 def run_lockstep(
     bus: can.BusABC,
     node: Node,
@@ -132,28 +175,7 @@ def run_lockstep(
 
     With ``stall_timeout_s``, no frame for that long is a ``DeadlockError`` (a peer is gone).
     """
-    stats = SchedulerStatistics()
-    timing = _Timing(stats, time.perf_counter)
-    _send_all(bus, node.start())
-    timing.stepped()
-    last_frame = time.monotonic()
-    while not stop.is_set() and not node.finished:
-        frame = bus.recv(timeout=RECEIVE_POLL_S)
-        if frame is None:
-            if stall_timeout_s is not None and time.monotonic() - last_frame > stall_timeout_s:
-                raise DeadlockError(
-                    f"lockstep stalled at step {node.step_index}: no frame for {stall_timeout_s:g} s"
-                )
-            continue
-        last_frame = time.monotonic()
-        timing.frame(node, frame)
-        while node.ready() and not node.finished:
-            _send_all(bus, node.step())
-            timing.stepped()
-            stats.steps += 1
-            if on_step is not None:
-                on_step(node)
-    return stats
+    return BusLockstep(bus, node, stall_timeout_s).run_until(lambda: node.finished, stop, on_step)
 
 
 class InProcessLockstep:

@@ -68,6 +68,9 @@ class TestBench:
             if math.isfinite(fault.end_s):
                 edges.append((round(fault.end_s / period_s), order, fault.kind, False, 0.0))
         self._fault_edges = sorted(edges)
+        self._with_setpoint: list[Callable[[], can.Message]] = []
+        self.on_signals: Callable[[str, int, dict[str, float]], None] | None = None
+        """Called with each received message's name, step and signals (a test's view of the loop)."""
         self.step_index = 0
         setpoint = self.com.database.get_message_by_name("Bench_Setpoint")
         self._setpoint_every = steps_per_transmission(setpoint, period_s)
@@ -97,6 +100,8 @@ class TestBench:
             signals = self.com.rx[name].signals
             assert signals is not None
             step = self.recorder.add(name, frame.timestamp, signals)
+            if self.on_signals is not None:
+                self.on_signals(name, step, signals)
         self.recorder.log_frame(frame, step)
         return name == self.base_message
 
@@ -110,6 +115,8 @@ class TestBench:
         self.com.take_fresh(self.base_message)
         frames = []
         if self.com.scheduled("Bench_Setpoint", self.step_index):
+            frames.extend(make() for make in self._with_setpoint)
+            self._with_setpoint.clear()
             low, high = self._target_limits
             target = min(max(self.reference(self.step_index * self.period_s), low), high)
             frames.append(self._sent("Bench_Setpoint", {"TargetAngle": target}))
@@ -121,6 +128,17 @@ class TestBench:
 
     def skip(self, periods: int) -> None:
         self.step_index += periods
+
+    def send_with_setpoint(self, make: Callable[[], can.Message]) -> None:
+        """Send the frame ``make`` builds at the next setpoint cycle, ahead of the setpoint: the one
+        point of a lockstep loop across processes where the plant and the ECU both wait for the
+        bench, so the plant applies it at the same step in every run (``tools.testing``)."""
+        self._with_setpoint.append(make)
+
+    @property
+    def sending(self) -> bool:
+        """Frames wait for the next setpoint cycle (``send_with_setpoint``)."""
+        return bool(self._with_setpoint)
 
     def _sent(self, name: str, signals: dict[str, float]) -> can.Message:
         frame = self.com.encode(name, signals)

@@ -1,31 +1,49 @@
 """The HIL loop as a test drives it: set the target, inject faults, advance simulated time, look.
 
-``HilLoop`` brings up the plant emulator, the virtual ECU and the test bench in one process on
-an in-process bus, in lockstep, and steps them only when the test asks: ``advance`` runs a
-span of simulated time, ``wait_for`` runs until a condition holds or a timeout (in simulated time)
-passes. Everything goes over CAN as in any run: targets are ``Bench_Setpoint`` frames, faults
-``Bench_FaultInject`` frames (they act from the plant's next period), the state is read from the
-frames the bench received (``signal``, ``mode``, ``limp_home_cause``...). The run is recorded to
-a folder (``can.blf``, ``signals.csv``) that the pytest plugin keeps when a test fails.
+``HilLoop`` brings up the plant emulator, the virtual ECU and the test bench in lockstep and
+steps them only when the test asks: ``advance`` runs a span of simulated time, ``wait_for`` runs
+until a condition holds or a timeout (in simulated time) passes. By default all three run in this
+process on an in-process bus; with ``processes=True`` the plant and the ECU are processes of their
+own (``etv-hil plant``, ``etv-hil ecu``) on the embedded hub, and with ``bus`` on that python-can
+bus (udp_multicast, python-can-remote, a real interface): the bench stays in the test's process.
 
-Timing: step ``k`` of the loop is ``k * period_s``; the time a condition took is a whole number of
-periods, as a lockstep run measures it.
+Everything goes over CAN as in any run: targets are ``Bench_Setpoint`` frames, faults
+``Bench_FaultInject`` frames, the state is read from the frames the bench received (``signal``,
+``mode``, ``limp_home_cause``...). The run is recorded to a folder (``can.blf``, ``signals.csv``)
+that the pytest plugin keeps when a test fails.
+
+Timing, the same in one process and across processes, so that a test gives the same signals in
+both (tested):
+
+* step ``k`` of the loop is ``k * period_s``; after ``advance`` or ``wait_for`` the state the test
+  reads is that of the steps before ``time_s``, every frame of them received;
+* a frame the test sends (a fault, a diagnostic request) goes out with the bench's next setpoint
+  (its DBC cycle, 10 ms): between setpoints the plant and the ECU of a lockstep loop run on
+  without waiting for the bench, at a setpoint both wait for it, so only there does a frame reach
+  the plant at the same step in every run. The call returns once the frame is out: ``time_s`` is
+  then the step from which the plant applies it;
+* the time a condition took is a whole number of periods, as a lockstep run measures it.
 """
 
 from __future__ import annotations
 
 import math
+import tempfile
+import threading
 import uuid
+from collections import deque
 from collections.abc import Callable
 from pathlib import Path
 
 import can
 from etv_hil.dbc import choice_names
-from etv_hil.ecu.calibration import load_calibration
+from etv_hil.ecu.calibration import EcuCalibration
 from etv_hil.plant_emulator.node import PlantNode
 from etv_hil.tools.design.store import scenario_calibration
+from etv_hil.tools.runs.processes import STALL_TIMEOUT_S, NodeProcess, start_nodes
 from etv_hil.tools.runtime.assembly import build_ecu, build_plant
-from etv_hil.tools.runtime.schedulers import InProcessLockstep
+from etv_hil.tools.runtime.bus import BusSettings
+from etv_hil.tools.runtime.schedulers import BusLockstep, DeadlockError, InProcessLockstep
 from etv_hil.tools.runtime.transports.direct import DirectBus
 from etv_hil.tools.testbench.node import TestBench
 from etv_hil.tools.testbench.recorder import SignalsCsv
@@ -84,19 +102,136 @@ class _PausedPlant:
         self.plant.skip(periods)
 
 
+class _InProcess:
+    """Plant, ECU and bench in this thread on in-process buses."""
+
+    where = "in process"
+
+    def __init__(
+        self, scenario: Scenario, calibration: EcuCalibration, bench: TestBench, controller: str, arith: str
+    ) -> None:
+        self.plant = build_plant(scenario)
+        self.ecu = build_ecu(calibration, controller, arith)
+        channel = f"etv-hil-test-{uuid.uuid4().hex}"
+        self._buses = [DirectBus(channel) for _ in range(3)]
+        self._loop = InProcessLockstep(
+            [
+                (_PausedPlant(self.plant, bench), self._buses[0]),
+                (self.ecu, self._buses[1]),
+                (bench, self._buses[2]),
+            ]
+        )
+
+    def run_until(self, until: Callable[[], bool]) -> None:
+        self._loop.run_until(until)
+
+    def close(self) -> None:
+        for bus in self._buses:
+            bus.shutdown()
+
+
+class _Processes:
+    """The ECU and the plant as processes (``tools.runs.processes``), on the embedded hub or on
+    ``bus``; the bench here, stepped by ``BusLockstep``. A process that dies fails the test."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        calibration_path: Path,
+        bench: TestBench,
+        controller: str,
+        arith: str,
+        folder: Path,
+        bus: BusSettings | None,
+    ) -> None:
+        scenario_path = folder / "scenario.toml"
+        scenario_path.write_text(scenario.text)
+        self.folder = folder
+        self.children: list[NodeProcess] = []
+        try:
+            self._bus, self.where = start_nodes(
+                self.children,
+                scenario_path,
+                folder,
+                "lockstep",
+                scenario.control_period_s,
+                controller,
+                arith,
+                calibration_path,
+                bus,
+            )
+        except BaseException:
+            self._stop_children()
+            raise
+        self._driver = BusLockstep(self._bus, bench, STALL_TIMEOUT_S)
+        self._died = threading.Event()
+        self._closed = threading.Event()
+        threading.Thread(target=self._watch, daemon=True).start()
+
+    def _watch(self) -> None:
+        while not self._closed.wait(0.05):
+            if any(child.process.poll() is not None for child in self.children):
+                self._died.set()
+                return
+
+    def run_until(self, until: Callable[[], bool]) -> None:
+        try:
+            self._driver.run_until(until, self._died)
+        except DeadlockError as exc:
+            raise RuntimeError(f"{exc}; the processes' logs are in {self.folder}") from exc
+        if not until():
+            dead = [
+                f"{child.name} process died with exit status {child.process.returncode}"
+                for child in self.children
+                if child.process.poll() is not None
+            ]
+            raise RuntimeError(f"the loop's {', '.join(dead)}; its log is in {self.folder}")
+
+    def close(self) -> None:
+        self._closed.set()
+        self._bus.shutdown()
+        self._stop_children()
+
+    def _stop_children(self) -> None:
+        for child in reversed(self.children):
+            child.stop()
+
+
+class _StepView:
+    """Each received message's latest signals as of a step: frames are kept with the step they
+    belong to (the recorder's count) and taken into the view once the loop is past that step, so
+    what a test reads does not depend on how far the plant and the ECU ran ahead of the bench."""
+
+    def __init__(self) -> None:
+        self._pending: dict[str, deque[tuple[int, dict[str, float]]]] = {}
+        self._held: dict[str, dict[str, float]] = {}
+
+    def add(self, name: str, step: int, signals: dict[str, float]) -> None:
+        self._pending.setdefault(name, deque()).append((step, dict(signals)))
+
+    def latest(self, name: str, steps: int) -> dict[str, float] | None:
+        """The signals of ``name``'s last frame of a step before ``steps``."""
+        queue = self._pending.get(name)
+        while queue and queue[0][0] < steps:
+            self._held[name] = queue.popleft()[1]
+        return self._held.get(name)
+
+
 class ConditionTimeoutError(AssertionError):
     """``wait_for``'s condition did not hold within its timeout (a failed expectation)."""
 
 
 class HilLoop:
-    """Plant, virtual ECU and bench in lockstep in this process, stepped by the test.
+    """Plant, virtual ECU and bench in lockstep, stepped by the test.
 
     ``scenario``: a scenario file, a ``Scenario``, or None for the ``profile`` at ``period_s`` with
     the plate at ``initial_rad`` and the fixed-point FFTC; its plant settings (profile, overrides,
     friction, noise, seed, its scheduled faults) and its ECU (``[ecu]``, controller, arith) are
     used, its reference is not: the test sets the target. ``controller``, ``arith`` and
     ``calibration`` (a file) override the scenario's. ``folder``: where the run is recorded
-    (default: not recorded)."""
+    (default: not recorded in one process, a temporary folder across processes, which holds the
+    processes' logs). ``processes``: the plant and the ECU as processes on the embedded hub;
+    ``bus``: as processes on that python-can bus (see the module docstring)."""
 
     def __init__(
         self,
@@ -110,6 +245,8 @@ class HilLoop:
         arith: str | None = None,
         calibration: str | Path | None = None,
         folder: Path | None = None,
+        processes: bool = False,
+        bus: BusSettings | None = None,
     ) -> None:
         if scenario is None:
             text = DEFAULT_SCENARIO.format(
@@ -120,12 +257,13 @@ class HilLoop:
             scenario = load_scenario(scenario)
         self.scenario = scenario
         self.period_s = scenario.control_period_s
-        ecu_calibration = (
-            load_calibration(Path(calibration))
-            if calibration is not None
-            else scenario_calibration(scenario)[1]
+        calibration_path, ecu_calibration = scenario_calibration(
+            scenario, Path(calibration) if calibration is not None else None
         )
         self.calibration = ecu_calibration
+        across = processes or bus is not None
+        if across and folder is None:
+            folder = Path(tempfile.mkdtemp(prefix="etv-hil-loop-"))
         self.folder = folder
         self._target_rad = scenario.initial_angle_rad
         blf = None
@@ -146,17 +284,16 @@ class HilLoop:
         if folder is not None:
             self._signals = SignalsCsv(folder / "signals.csv")
             self.bench.recorder.sinks.append(self._signals)
-        self.plant = build_plant(scenario)
-        self.ecu = build_ecu(ecu_calibration, controller or scenario.controller, arith or scenario.arith)
-        channel = f"etv-hil-test-{uuid.uuid4().hex}"
-        self._buses = [DirectBus(channel) for _ in range(3)]
-        self._loop = InProcessLockstep(
-            [
-                (_PausedPlant(self.plant, self.bench), self._buses[0]),
-                (self.ecu, self._buses[1]),
-                (self.bench, self._buses[2]),
-            ]
-        )
+        self._view = _StepView()
+        self.bench.on_signals = self._view.add
+        controller = controller or scenario.controller
+        arith = arith or scenario.arith
+        self._backend: _InProcess | _Processes
+        if across:
+            assert folder is not None
+            self._backend = _Processes(scenario, calibration_path, self.bench, controller, arith, folder, bus)
+        else:
+            self._backend = _InProcess(scenario, ecu_calibration, self.bench, controller, arith)
         database = self.bench.com.database
         self._fault_kinds = choice_names(database, "Bench_FaultInject", "FaultKind")
         self._names = {
@@ -166,6 +303,12 @@ class HilLoop:
         self._closed = False
 
     # --- what the test does -------------------------------------------------------------------
+
+    @property
+    def where(self) -> str:
+        """Where the plant and the ECU run: ``in process``, or the bus the processes meet on
+        (``etvhub hub``, ``udp_multicast 239.74.163.2`` ...)."""
+        return self._backend.where
 
     @property
     def time_s(self) -> float:
@@ -181,18 +324,20 @@ class HilLoop:
     def inject_fault(self, kind: str, value: float = 0.0) -> None:
         """Apply a plant fault by its DBC ``FaultKind`` name (``ActuatorVoltage`` in V,
         ``ActuatorEffectiveness`` as a loss 0-1, ``StuckPlate``, ``TPS1Offset`` in V, ...)."""
-        self._send(self.bench.fault_injection(self._kind(kind), True, value))
+        fault = self._kind(kind)
+        self._send(lambda: self.bench.fault_injection(fault, True, value))
 
     def remove_fault(self, kind: str) -> None:
-        self._send(self.bench.fault_injection(self._kind(kind), False))
+        fault = self._kind(kind)
+        self._send(lambda: self.bench.fault_injection(fault, False))
 
     def clear_faults(self) -> None:
         """Remove every plant fault (``FaultKind`` ``Clear``)."""
-        self._send(self.bench.fault_injection("Clear", False))
+        self._send(lambda: self.bench.fault_injection("Clear", False))
 
     def clear_latched_faults(self) -> None:
         """The tester's ``ClearLatchedFaults`` request: the ECU leaves limp-home if it can."""
-        self._send(self.bench.clear_faults_request())
+        self._send(self.bench.clear_faults_request)
 
     def advance(self, seconds: float) -> None:
         """Run the loop for ``seconds`` of simulated time (rounded to whole periods)."""
@@ -222,12 +367,12 @@ class HilLoop:
 
     def signal(self, message: str, signal: str) -> float:
         """The latest value of a signal the bench received (physical units, as the DBC scales it)."""
-        channel = self.bench.com.rx.get(message)
-        if channel is None:
+        if message not in self.bench.com.rx:
             raise KeyError(f"{message}: not a message the test bench receives")
-        if channel.signals is None:
+        signals = self._view.latest(message, self.bench.total_steps)
+        if signals is None:
             raise LookupError(f"{message}: no frame received yet (advance the loop first)")
-        return float(channel.signals[signal])
+        return float(signals[signal])
 
     def _status(self, signal: str) -> str:
         return self._names[signal][int(self.signal("ECU_Status", signal))]
@@ -275,8 +420,7 @@ class HilLoop:
         self.bench.recorder.close()
         if self._signals is not None:
             self._signals.close()
-        for bus in self._buses:
-            bus.shutdown()
+        self._backend.close()
 
     def __enter__(self) -> HilLoop:
         return self
@@ -291,11 +435,14 @@ class HilLoop:
             raise ValueError(f"fault kind {kind!r}: expected one of {', '.join(self._fault_kinds)}")
         return kind
 
-    def _send(self, frame: can.Message) -> None:
-        self._buses[2].send(frame)
+    def _send(self, make: Callable[[], can.Message]) -> None:
+        """Send at the bench's next setpoint and run the loop until it is out (module docstring)."""
+        self.bench.send_with_setpoint(make)
+        while self.bench.sending:
+            self._run(self.bench.total_steps + 1)
 
     def _run(self, steps: int) -> None:
         if self._closed:
             raise RuntimeError("the loop is closed")
         self.bench.total_steps = steps
-        self._loop.run_until(lambda: self.bench.finished)
+        self._backend.run_until(lambda: self.bench.finished)

@@ -9,6 +9,12 @@ Installed with the package, it gives every test session two fixtures:
 
 Each loop records its run (``can.blf``, ``signals.csv``) in the test's temporary folder and is
 closed after the test; when the test fails, the report names the run folder.
+
+Where the loop runs is an option of the session, so the same tests run either way:
+``--etv-hil-processes`` puts the plant and the ECU in processes of their own on the embedded hub,
+``--etv-hil-interface`` (with ``--etv-hil-channel``, ``--etv-hil-bitrate``, ``--etv-hil-bus-config``,
+``--etv-hil-bus-context``) on that python-can bus. A test may still pass ``processes`` or ``bus`` to
+``hil_factory`` itself.
 """
 
 from __future__ import annotations
@@ -23,6 +29,44 @@ if TYPE_CHECKING:  # the loop (numpy, the ECU, the plant) is imported by the tes
     from etv_hil.tools.testing.loop import HilLoop
 
 FOLDERS_KEY = pytest.StashKey[list[Path]]()
+WHERE_KEY = pytest.StashKey[dict[str, Any]]()
+BUS_OPTIONS = ("interface", "channel", "bitrate", "bus_config", "bus_context")
+
+
+def pytest_addoption(parser: pytest.Parser) -> None:
+    group = parser.getgroup("etv-hil", "etv-hil HIL loop (fixtures hil, hil_factory)")
+    group.addoption(
+        "--etv-hil-processes",
+        action="store_true",
+        help="run the loop's plant and ECU as processes on the embedded hub (default: in this process)",
+    )
+    group.addoption("--etv-hil-interface", help="run the loop's nodes on this python-can interface")
+    group.addoption("--etv-hil-channel", help="the python-can channel for --etv-hil-interface")
+    group.addoption("--etv-hil-bitrate", type=int, help="bit rate in bit/s for --etv-hil-interface")
+    group.addoption("--etv-hil-bus-config", help="python-can configuration file naming the loop's bus")
+    group.addoption("--etv-hil-bus-context", help="section of the python-can configuration file")
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    # Checked once, before any test: a bad option is one usage line, not an error per test.
+    config.stash[WHERE_KEY] = _where(config)
+
+
+def _where(config: pytest.Config) -> dict[str, Any]:
+    """The session's choice of where loops run, as ``HilLoop`` options."""
+    values = {name: config.getoption(f"etv_hil_{name}") for name in BUS_OPTIONS}
+    if all(value is None for value in values.values()):
+        return {"processes": bool(config.getoption("etv_hil_processes"))}
+    from etv_hil.tools.runtime.bus import BusSettings, BusSettingsError, check_settings
+
+    settings = BusSettings(
+        values["interface"], values["channel"], values["bitrate"], values["bus_config"], values["bus_context"]
+    )
+    try:
+        check_settings(settings)
+    except BusSettingsError as exc:
+        raise pytest.UsageError(str(exc).replace("--", "--etv-hil-", 1)) from exc
+    return {"bus": settings}
 
 
 @pytest.hookimpl(hookwrapper=True)
@@ -40,12 +84,13 @@ def hil_factory(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Call
     """Make HIL loops for this test; each is recorded under the test's ``tmp_path`` and closed after."""
     loops: list[HilLoop] = []
     folders = request.node.stash.setdefault(FOLDERS_KEY, [])
+    where = request.config.stash[WHERE_KEY]
 
     def make(scenario: Any = None, **options: Any) -> HilLoop:
         from etv_hil.tools.testing.loop import HilLoop
 
         folder = tmp_path / f"etv-hil-run-{len(loops) + 1}"
-        loop = HilLoop(scenario, folder=folder, **options)
+        loop = HilLoop(scenario, folder=folder, **{**where, **options})
         loops.append(loop)
         folders.append(folder)
         return loop
