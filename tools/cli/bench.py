@@ -6,7 +6,8 @@ import argparse
 import json
 from pathlib import Path
 
-from etv_hil.tools.cli.common import output_file, output_folder
+from etv_hil.tools.cli.common import output_file, output_folder, positive_int
+from etv_hil.tools.runtime.bus import add_bus_arguments, settings_from_args
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -18,6 +19,14 @@ def register(commands: argparse._SubParsersAction) -> None:
     )
     bench.add_argument("--json", help="write the numbers as JSON to this file")
     bench.add_argument("--out", help="folder for the benchmark's runs (default runs/bench)")
+    bench.add_argument(
+        "--schedulers",
+        type=positive_int,
+        metavar="RUNS",
+        help="instead: the paper's scenario RUNS times in real time with each ECU scheduler (own "
+        "clock, locked to the sensor frame), alternating, on the hub or the bus given",
+    )
+    add_bus_arguments(bench)
     bench.set_defaults(handler=run)
 
 
@@ -26,6 +35,17 @@ def run(args: argparse.Namespace) -> int:
 
     report_file = output_file(args.json, "--json")
     folder = output_folder(args.out, "--out") or Path("runs") / "bench"
+    bus = settings_from_args(args)
+    if args.schedulers is not None:
+        from etv_hil.tools.checks.schedulers import compare_schedulers, format_comparison
+        from etv_hil.tools.testbench.scenario import builtin_scenario
+
+        named = bus if any(value is not None for value in vars(bus).values()) else None
+        comparison = compare_schedulers(builtin_scenario("paper"), args.schedulers, folder, named)
+        if report_file is not None:
+            report_file.write_text(json.dumps(comparison, indent=2) + "\n")
+        print(format_comparison(comparison))
+        return 0
     report = run_benchmark(args.quick, folder)
     if report_file is not None:
         report_file.write_text(json.dumps(report, indent=2) + "\n")

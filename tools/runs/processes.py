@@ -362,6 +362,7 @@ def host_verdict(
     return {
         "max_scheduling_gap_s": gaps_s,
         "position_timeout_s": timeout_s,
+        "limp_home_at_s": float(table["time_s"][entered[0]]) if entered.size else None,
         "limp_home_cause": cause,
         "limp_home_caused_by_host": bool(cause in TIMEOUT_CAUSES and worst > timeout_s),
     }
