@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 from etv_hil.tools.runs.experiment import run_experiment
 
 from .conftest import step_scenario
@@ -47,3 +48,18 @@ def test_the_experiment_writes_figures_2_to_7_the_comparison_and_the_fault_metri
     assert all("bang_bang_t90_s" in step for step in metrics["steps"])
     assert metrics["detection_delay_s"][0] is not None  # 2.5 V is well beyond the stiction band
     assert result.fixed_vs_float_max_duty_diff_pct < 0.5
+
+
+def test_a_long_trace_is_drawn_as_its_envelope_with_every_excursion_and_gap():
+    from etv_hil.tools.analysis.figures import envelope
+
+    time_s = np.arange(100_003) * 1e-3
+    values = np.sin(2 * np.pi * 0.2 * time_s)
+    values[12_345] = 7.0  # a one-sample spike
+    values[50_000:50_400] = np.nan  # no frame yet: a gap, not a line across it
+    kept_t, kept = envelope(time_s, values, bins=500)
+    assert len(kept) == 1000 and np.all(np.diff(kept_t) >= 0)
+    assert np.nanmax(kept) == 7.0 and 12.345 in kept_t
+    assert np.nanmin(kept) == np.nanmin(values) and np.isnan(kept).any()
+    short = np.arange(10.0)
+    assert envelope(short, short, bins=500)[1] is short
