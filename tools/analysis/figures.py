@@ -12,8 +12,8 @@ import numpy as np
 
 PLOT_BINS = 2000
 """Bins of a figure's time axis a long trace is reduced to (its minimum and maximum in each): about
-two per pixel column of these figures, so a line looks the same, and what matplotlib renders (and
-the memory it takes) does not grow with the run (a 1 h run drew 60,000-point square waves)."""
+two per pixel column of these figures, so a line looks the same and the vertices matplotlib draws
+do not grow with the run."""
 
 
 def envelope(time_s: np.ndarray, values: np.ndarray, bins: int = PLOT_BINS) -> tuple[np.ndarray, np.ndarray]:
@@ -33,6 +33,18 @@ def envelope(time_s: np.ndarray, values: np.ndarray, bins: int = PLOT_BINS) -> t
     pairs = np.sort(np.stack([lowest, highest], axis=1), axis=1) + base[:, None]
     kept = np.minimum(pairs.ravel(), count - 1)
     return time_s[kept], values[kept]
+
+
+RENDERING = {"agg.path.chunksize": 200}
+"""Agg renders a line in chunks of this many vertices, so its memory is a chunk's, not a line's: a
+1 h run's dense square wave took +58 MB to draw without chunks, +20 MB with them, as a 1 min run's
+(measured on the same 60,000-row table)."""
+
+
+def _save(figure: plt.Figure, path: Path) -> None:
+    with plt.rc_context(RENDERING):
+        figure.savefig(path, dpi=110)
+    plt.close(figure)
 
 
 def _trace(axis: plt.Axes, time_s: np.ndarray, values: np.ndarray, **style: object) -> None:
@@ -71,8 +83,7 @@ def write_figures(table: dict[str, np.ndarray], folder: Path, title: str) -> lis
     error_axis.grid(alpha=0.3)
     figure.tight_layout()
     paths.append(folder / "tracking.png")
-    figure.savefig(paths[-1], dpi=110)
-    plt.close(figure)
+    _save(figure, paths[-1])
 
     figure, (duty_axis, current_axis, fault_axis) = plt.subplots(3, 1, figsize=(10, 7.5), sharex=True)
     _trace(duty_axis, time_s, table["duty_pct"], color="tab:green", linewidth=0.8)
@@ -92,8 +103,7 @@ def write_figures(table: dict[str, np.ndarray], folder: Path, title: str) -> lis
     fault_axis.grid(alpha=0.3)
     figure.tight_layout()
     paths.append(folder / "actuation.png")
-    figure.savefig(paths[-1], dpi=110)
-    plt.close(figure)
+    _save(figure, paths[-1])
     return paths
 
 
@@ -162,6 +172,5 @@ def write_comparison_figure(traces: dict[str, dict[str, np.ndarray]], path: Path
         if axis.get_legend_handles_labels()[0]:
             axis.legend(loc="upper right", fontsize=7)
     figure.tight_layout()
-    figure.savefig(path, dpi=110)
-    plt.close(figure)
+    _save(figure, path)
     return path
