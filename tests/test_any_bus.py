@@ -122,3 +122,21 @@ def test_a_bench_that_recorded_no_step_says_the_plant_is_missing(capsys):
     }  # fmt: skip
     print_summary(RunResult(Path("runs/tb"), metrics, {}))
     assert "no step was recorded: no frame of the plant arrived" in capsys.readouterr().out
+
+
+@pytest.mark.skipif(
+    not _namespaces_available(), reason="needs a private network namespace (root, unshare, ip)"
+)
+def test_a_node_alone_names_its_scheduler_interface_and_channel_on_start():
+    command = ["timeout", "-s", "INT", "3", sys.executable, "-m", "etv_hil.tools", "ecu"]
+    command += ["--lock-to-sensor", "--interface", "udp_multicast", "--channel", "239.74.163.4"]
+    done = subprocess.run(
+        ["unshare", "-n", "sh", "-c", PRIVATE_MULTICAST, "sh", *command],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    first = done.stderr.splitlines()[0]
+    assert (
+        first == "etv-hil ecu: realtime (locked to TB_Sensors) on udp_multicast 239.74.163.4; Ctrl-C to stop"
+    )

@@ -13,7 +13,7 @@ import pytest
 from etv_hil.dbc import load_database
 from etv_hil.dbc.com import Com
 from etv_hil.tools.runs.in_process import run_in_process
-from etv_hil.tools.runs.processes import run_processes
+from etv_hil.tools.runs.processes import host_verdict, run_processes
 from etv_hil.tools.runtime.transports.remote import RemoteHub
 
 from .conftest import etv_hil_process, step_scenario
@@ -145,6 +145,9 @@ def test_an_ecu_locked_to_the_sensor_frame_runs_in_real_time(tmp_path):
     )
     ecu = result.metrics["process_statistics"]["ECU"]
     assert ecu["steps"] > 500 and ecu["loop_latency"]["count"] > 500
+    # the ECU's own view of its position frames, which judges a PositionTimeout (host_verdict)
+    assert ecu["max_trigger_gap_s"] > 0.0005
+    assert result.metrics["host"]["ecu_max_position_gap_s"] == ecu["max_trigger_gap_s"]
     # ECU_Status.DeadlineMisses is the scheduler's own count (the last frame may precede the last
     # misses, never exceed them)
     database = load_database()
@@ -154,3 +157,28 @@ def test_an_ecu_locked_to_the_sensor_frame_runs_in_real_time(tmp_path):
             database.decode_message(f.arbitration_id, f.data) for f in log if f.arbitration_id == status_id
         ]
     assert 0 <= ecu["deadline_misses"] - reported[-1]["DeadlineMisses"] <= 10
+
+
+def _limp_home_table(cause: int) -> dict[str, np.ndarray]:
+    """100 steps at 1 ms, limp-home for ``cause`` (a DBC LimpHomeCause value) from step 40."""
+    modes = np.where(np.arange(100) >= 40, 3, 1)
+    return {"time_s": np.arange(100) * 1e-3, "mode": modes, "limp_home_cause": np.where(modes == 3, cause, 0)}
+
+
+def test_a_position_timeout_is_the_hosts_only_if_the_ecu_went_without_a_position_frame_that_long():
+    database = load_database()
+    late_bench = {"ECU": 0.0005, "plant": 0.002, "bench": 0.09}
+    # The bench's own 90 ms gap does not starve the ECU of position frames: spurious.
+    spurious = host_verdict(_limp_home_table(1), database, 0.001, late_bench, position_gap_s=0.0021)
+    assert spurious["limp_home_cause"] == "PositionTimeout" and spurious["limp_home_at_s"] == 0.04
+    assert spurious["position_timeout_s"] == pytest.approx(0.003)
+    assert spurious["limp_home_caused_by_host"] is False
+    starved = host_verdict(_limp_home_table(1), database, 0.001, late_bench, position_gap_s=0.0045)
+    assert starved["limp_home_caused_by_host"] is True
+    # An external ECU reports no reception gap: the processes here are all there is to judge by.
+    external = host_verdict(_limp_home_table(1), database, 0.001, {"plant": 0.009})
+    assert external["limp_home_caused_by_host"] is True
+    setpoint = host_verdict(_limp_home_table(2), database, 0.001, {"bench": 0.002}, position_gap_s=0.01)
+    assert setpoint["limp_home_cause"] == "SetpointTimeout" and setpoint["limp_home_caused_by_host"] is False
+    held = host_verdict(_limp_home_table(0) | {"mode": np.ones(100)}, database, 0.001, late_bench, 0.01)
+    assert held["limp_home_cause"] is None and held["limp_home_caused_by_host"] is False

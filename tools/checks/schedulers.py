@@ -42,6 +42,7 @@ def measure_run(
         "spurious_limp_home": limp and not host["limp_home_caused_by_host"],
         "worst_gap_s": max(gaps.values(), default=0.0),
         "worst_gap_process": max(gaps, key=lambda name: gaps[name]) if gaps else None,
+        "ecu_max_position_gap_s": host["ecu_max_position_gap_s"],
         "position_timeout_s": host["position_timeout_s"],
         "ecu_deadline_misses": metrics["deadline_misses"],
         "rms_error_rad": metrics["rms_error_rad"],
@@ -61,9 +62,9 @@ def summarize(runs: list[dict[str, object]]) -> dict[str, dict[str, object]]:
             "limp_homes": sum(run["limp_home_cause"] is not None for run in mine),
             "limp_homes_caused_by_host": sum(bool(run["limp_home_caused_by_host"]) for run in mine),
             "spurious_limp_homes": sum(bool(run["spurious_limp_home"]) for run in mine),
-            "runs_with_gaps_below_timeout": sum(
-                float(run["worst_gap_s"]) <= float(run["position_timeout_s"])
-                for run in mine  # type: ignore[arg-type]
+            "runs_with_position_gaps_below_timeout": sum(
+                float(run["ecu_max_position_gap_s"]) <= float(run["position_timeout_s"])  # type: ignore[arg-type]
+                for run in mine
             ),
             "median_rms_error_rad_of_runs_held": (
                 statistics.median(float(run["rms_error_rad"]) for run in held) if held else None  # type: ignore[arg-type]
@@ -94,7 +95,8 @@ def compare_schedulers(
 def format_comparison(report: dict[str, object]) -> str:
     lines = [f"ECU real-time schedulers on {report['scenario']}, alternating runs:"]
     lines.append(
-        f"  {'scheduler':<10} {'limp-home':<28} {'worst gap':>14} {'RMS':>9} {'false':>5} {'p99 s->c':>9}"
+        f"  {'scheduler':<10} {'limp-home':<34} {'ECU rx gap':>10} {'worst gap':>15} {'RMS':>7} "
+        f"{'false':>5} {'p99 s->c':>9}"
     )
     for run in report["runs"]:  # type: ignore[attr-defined]
         if run["limp_home_cause"] is None:
@@ -103,8 +105,9 @@ def format_comparison(report: dict[str, object]) -> str:
             blame = "host" if run["limp_home_caused_by_host"] else "SPURIOUS"
             limp = f"{run['limp_home_cause']} at {run['limp_home_at_s']:.3f} s ({blame})"
         gap = f"{1e3 * run['worst_gap_s']:.1f} ms {run['worst_gap_process'] or ''}"
+        rx_gap = f"{1e3 * run['ecu_max_position_gap_s']:.1f} ms"
         lines.append(
-            f"  {run['scheduler']:<10} {limp:<28} {gap:>14} {run['rms_error_rad']:>9.4f} "
+            f"  {run['scheduler']:<10} {limp:<34} {rx_gap:>10} {gap:>15} {run['rms_error_rad']:>7.4f} "
             f"{run['false_detections']:>5} {1e3 * run['sensor_to_command_p99_s']:>7.2f}ms"
         )
     lines.append("  summary:")
@@ -113,7 +116,8 @@ def format_comparison(report: dict[str, object]) -> str:
             f"    {scheduler:<10} {summary['limp_homes']}/{summary['runs']} limp-home "
             f"({summary['limp_homes_caused_by_host']} by the host, "
             f"{summary['spurious_limp_homes']} spurious), "
-            f"{summary['runs_with_gaps_below_timeout']} runs with every gap below the timeout, "
+            f"{summary['runs_with_position_gaps_below_timeout']} runs with every position frame "
+            "within the timeout, "
             f"{summary['false_detections']} false detections, "
             f"median p99 sensor to command {1e3 * summary['median_sensor_to_command_p99_s']:.2f} ms"
         )

@@ -328,8 +328,9 @@ def run_processes(
         }
         if bench_stats is not None:
             gaps["bench"] = bench_stats.max_lateness_s
+        ecu_gap = (result.metrics["process_statistics"].get("ECU") or {}).get("max_trigger_gap_s")
         result.metrics["host"] = host_verdict(
-            result.table, bench.com.database, scenario.control_period_s, gaps
+            result.table, bench.com.database, scenario.control_period_s, gaps, ecu_gap
         )
     (folder / "metrics.json").write_text(json.dumps(result.metrics, indent=2) + "\n")
     interruption.raise_if_requested(
@@ -342,11 +343,20 @@ TIMEOUT_CAUSES = ("PositionTimeout", "SetpointTimeout")
 
 
 def host_verdict(
-    table: dict[str, np.ndarray], database: Database, period_s: float, gaps_s: dict[str, float | None]
+    table: dict[str, np.ndarray],
+    database: Database,
+    period_s: float,
+    gaps_s: dict[str, float | None],
+    position_gap_s: float | None = None,
 ) -> dict[str, object]:
-    """Real time on a host without a real-time kernel: the longest scheduling gap of each process
-    in this run, against the position frame's reception timeout. A limp-home for a timeout while a
-    process of this host was late beyond that timeout is named as the host's, not the ECU's."""
+    """Real time on a host without a real-time kernel: was a timeout limp-home the host's doing?
+
+    ``position_gap_s`` is the ECU's longest time between two ``TB_Sensors`` frames as it received
+    them (``SchedulerStatistics.max_trigger_gap_s``; None for an ECU that is not this host's): the
+    plant sends one every period, so a gap beyond the timeout is the host's (a process not
+    scheduled, the hub late), and a ``PositionTimeout`` without one is the ECU's own, spurious.
+    Without it (an external ECU), and for a ``SetpointTimeout``, the longest scheduling gap of any
+    process here (``gaps_s``) beyond the timeout is taken as the host's."""
     sensors = database.get_message_by_name("TB_Sensors")
     timeout_s = (
         steps_per_transmission(sensors, period_s)
@@ -359,12 +369,17 @@ def host_verdict(
     entered = np.flatnonzero(modes == limp)
     cause = causes.get(int(cause_values[entered[0]])) if entered.size else None
     worst = max((gap for gap in gaps_s.values() if gap is not None), default=0.0)
+    if cause == "PositionTimeout" and position_gap_s is not None:
+        by_host = position_gap_s > timeout_s
+    else:
+        by_host = cause in TIMEOUT_CAUSES and worst > timeout_s
     return {
         "max_scheduling_gap_s": gaps_s,
+        "ecu_max_position_gap_s": position_gap_s,
         "position_timeout_s": timeout_s,
         "limp_home_at_s": float(table["time_s"][entered[0]]) if entered.size else None,
         "limp_home_cause": cause,
-        "limp_home_caused_by_host": bool(cause in TIMEOUT_CAUSES and worst > timeout_s),
+        "limp_home_caused_by_host": bool(by_host),
     }
 
 

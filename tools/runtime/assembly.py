@@ -19,7 +19,7 @@ from etv_hil.ecu.calibration import EcuCalibration
 from etv_hil.ecu.node import EcuNode
 from etv_hil.plant_emulator.emulator import ThrottleEmulator
 from etv_hil.plant_emulator.node import PlantNode
-from etv_hil.tools.runtime.bus import BusOpenError, BusSettings, open_bus
+from etv_hil.tools.runtime.bus import BusOpenError, BusSettings, open_bus, resolve_config
 from etv_hil.tools.runtime.interruption import SIGNALS
 from etv_hil.tools.runtime.schedulers import SchedulerStatistics, run_locked, run_lockstep, run_realtime
 from etv_hil.tools.runtime.timing import CpuMeter
@@ -72,19 +72,21 @@ def serve(
         stop.set()
 
     previous = {s: signal.signal(s, request_stop) for s in SIGNALS}
+    config = resolve_config(settings)
+    where = f"{config.get('interface')} {config.get('channel')}"
     bus = open_bus(settings)
     cpu = CpuMeter()
+    scheduler_name = (
+        mode if mode == "lockstep" else f"{mode} ({'locked to TB_Sensors' if locked else 'own clock'})"
+    )
     try:
         if announce:
-            print(
-                json.dumps({"event": "ready", "node": name, "channel": bus.channel_info}),
-                file=out,
-                flush=True,
-            )
+            ready = {"event": "ready", "node": name, "bus": where, "channel": bus.channel_info}
+            print(json.dumps(ready), file=out, flush=True)
         else:
-            print(
-                f"etv-hil {name}: {mode} on {bus.channel_info}; Ctrl-C to stop", file=sys.stderr, flush=True
-            )
+            # The interface and channel as resolved (options, config file, environment): a
+            # backend's own channel_info may say no more than "unknown".
+            print(f"etv-hil {name}: {scheduler_name} on {where}; Ctrl-C to stop", file=sys.stderr, flush=True)
         try:
             if mode == "lockstep":
                 scheduler = run_lockstep(bus, node, stop)
@@ -93,7 +95,7 @@ def serve(
             else:
                 scheduler = run_realtime(bus, node, period_s, stop)
         except (can.CanError, OSError) as exc:
-            raise BusOpenError(f"{name}: lost the CAN bus ({bus.channel_info}): {exc}") from None
+            raise BusOpenError(f"{name}: lost the CAN bus ({where}): {exc}") from None
     finally:
         with contextlib.suppress(can.CanError, OSError):
             bus.shutdown()

@@ -72,12 +72,17 @@ class SchedulerStatistics:
     """Trigger frame received -> the step's frames sent."""
     response_latency: LatencyLog = field(default_factory=LatencyLog)
     """The step's frames sent -> the next trigger frame received."""
+    max_trigger_gap_s: float = 0.0
+    """Longest time between two trigger frames as this process received them (the ECU's
+    ``TB_Sensors``): what its reception deadline saw, whatever delayed it (the sender, the bus or
+    hub, this process not being scheduled)."""
 
     def to_json(self) -> dict[str, object]:
         return {
             "steps": self.steps,
             "deadline_misses": self.deadline_misses,
             "max_lateness_s": self.max_lateness_s,
+            "max_trigger_gap_s": self.max_trigger_gap_s,
             "loop_latency": self.loop_latency.summary(),
             "response_latency": self.response_latency.summary(),
         }
@@ -91,10 +96,17 @@ class _Timing:
         self.clock = clock
         self.trigger_at: float | None = None
         self.sent_at: float | None = None
+        self.last_trigger_at: float | None = None
 
     def frame(self, node: Node, frame: can.Message) -> None:
-        if node.on_frame(frame) and self.trigger_at is None:
-            self.trigger_at = self.clock()
+        if not node.on_frame(frame):
+            return
+        now = self.clock()
+        if self.last_trigger_at is not None:
+            self.stats.max_trigger_gap_s = max(self.stats.max_trigger_gap_s, now - self.last_trigger_at)
+        self.last_trigger_at = now
+        if self.trigger_at is None:
+            self.trigger_at = now
             if self.sent_at is not None:
                 self.stats.response_latency.add(self.trigger_at - self.sent_at)
                 self.sent_at = None
