@@ -398,6 +398,14 @@ CASES = {
     ),
     "bench out is a file": run_case("bench", "--out", "{d}/f", says="--out", f="x"),
     "bench json in a missing directory": run_case("bench", "--json", "{d}/no/b.json", says="--json"),
+    "bench scenario without schedulers": run_case("bench", "--scenario", "{d}/s.toml", says="--scenario"),
+    "bench schedulers zero": run_case("bench", "--schedulers", "0", says="--schedulers"),
+    "bench schedulers scenario missing": run_case(
+        "bench", "--schedulers", "1", "--scenario", "{d}/nope.toml", says="nope.toml"
+    ),
+    "bench schedulers unknown interface": run_case(
+        "bench", "--schedulers", "1", "--interface", "nosuch", says="--interface"
+    ),
     "hub host impossible": run_case("hub", "--host", "999.1.1.1", says="--host 999.1.1.1"),
     "hub host a name": run_case("hub", "--host", "example.com", says="--host example.com"),
     "hub host empty": run_case("hub", "--host", "", says="--host"),
@@ -515,6 +523,7 @@ RUNNERS = (
     "etv_hil.tools.checks.soak.flood_deadlines",
     "etv_hil.tools.checks.hub_soak.run_hub_soak",
     "etv_hil.tools.checks.benchmark.run_benchmark",
+    "etv_hil.tools.checks.schedulers.compare_schedulers",
     "etv_hil.tools.design.synthesis.design_fftc",
     "etv_hil.ecu.firmware.generate.write_firmware",
 )

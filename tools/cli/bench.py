@@ -6,7 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
-from etv_hil.tools.cli.common import output_file, output_folder, positive_int
+from etv_hil.tools.cli.common import UsageError, output_file, output_folder, positive_int
 from etv_hil.tools.runtime.bus import add_bus_arguments, settings_from_args
 
 
@@ -26,6 +26,7 @@ def register(commands: argparse._SubParsersAction) -> None:
         help="instead: the paper's scenario RUNS times in real time with each ECU scheduler (own "
         "clock, locked to the sensor frame), alternating, on the hub or the bus given",
     )
+    bench.add_argument("--scenario", help="with --schedulers: the scenario to run (default: the paper's)")
     add_bus_arguments(bench)
     bench.set_defaults(handler=run)
 
@@ -38,14 +39,17 @@ def run(args: argparse.Namespace) -> int:
     bus = settings_from_args(args)
     if args.schedulers is not None:
         from etv_hil.tools.checks.schedulers import compare_schedulers, format_comparison
-        from etv_hil.tools.testbench.scenario import builtin_scenario
+        from etv_hil.tools.testbench.scenario import builtin_scenario, load_scenario
 
         named = bus if any(value is not None for value in vars(bus).values()) else None
-        comparison = compare_schedulers(builtin_scenario("paper"), args.schedulers, folder, named)
+        scenario = builtin_scenario("paper") if args.scenario is None else load_scenario(args.scenario)
+        comparison = compare_schedulers(scenario, args.schedulers, folder, named)
         if report_file is not None:
             report_file.write_text(json.dumps(comparison, indent=2) + "\n")
         print(format_comparison(comparison))
         return 0
+    if args.scenario is not None:
+        raise UsageError("--scenario: only with --schedulers")
     report = run_benchmark(args.quick, folder)
     if report_file is not None:
         report_file.write_text(json.dumps(report, indent=2) + "\n")
