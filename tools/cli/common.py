@@ -279,9 +279,17 @@ def print_summary(result: RunResult) -> None:
     if m["steps_recorded"] == 0:
         print("no step was recorded: no frame of the plant arrived (is it on this bus?)")
     host = m.get("host")
-    if isinstance(host, dict) and host.get("limp_home_caused_by_host"):
-        gap = max(g for g in host["max_scheduling_gap_s"].values() if g is not None)
-        print(
-            f"limp-home ({host['limp_home_cause']}) caused by this host: a process was {gap * 1e3:.1f} ms "
-            f"late, beyond the {host['position_timeout_s'] * 1e3:g} ms position timeout"
-        )
+    if isinstance(host, dict) and host["limp_home_cause"] is not None:
+        timeout = f"the {host['position_timeout_s'] * 1e3:g} ms position timeout"
+        position_gap = host.get("ecu_max_position_gap_s")
+        if host["limp_home_cause"] == "PositionTimeout" and position_gap is not None:
+            why = f"the ECU went {position_gap * 1e3:.1f} ms without a position frame"
+        else:
+            gap = max((g for g in host["max_scheduling_gap_s"].values() if g is not None), default=0.0)
+            why = f"a process here was {gap * 1e3:.1f} ms late"
+        if host["limp_home_caused_by_host"]:
+            print(f"limp-home ({host['limp_home_cause']}) caused by this host: {why}, beyond {timeout}")
+        else:
+            print(
+                f"limp-home ({host['limp_home_cause']}) NOT explained by this host: {why}, within {timeout}"
+            )

@@ -76,6 +76,8 @@ class SchedulerStatistics:
     """Longest time between two trigger frames as this process received them (the ECU's
     ``TB_Sensors``): what its reception deadline saw, whatever delayed it (the sender, the bus or
     hub, this process not being scheduled)."""
+    max_trigger_gap_at_s: float | None = None
+    """When that gap ended, from the first trigger frame."""
 
     def to_json(self) -> dict[str, object]:
         return {
@@ -83,6 +85,7 @@ class SchedulerStatistics:
             "deadline_misses": self.deadline_misses,
             "max_lateness_s": self.max_lateness_s,
             "max_trigger_gap_s": self.max_trigger_gap_s,
+            "max_trigger_gap_at_s": self.max_trigger_gap_at_s,
             "loop_latency": self.loop_latency.summary(),
             "response_latency": self.response_latency.summary(),
         }
@@ -97,13 +100,17 @@ class _Timing:
         self.trigger_at: float | None = None
         self.sent_at: float | None = None
         self.last_trigger_at: float | None = None
+        self.first_trigger_at: float | None = None
 
     def frame(self, node: Node, frame: can.Message) -> None:
         if not node.on_frame(frame):
             return
         now = self.clock()
-        if self.last_trigger_at is not None:
-            self.stats.max_trigger_gap_s = max(self.stats.max_trigger_gap_s, now - self.last_trigger_at)
+        if self.last_trigger_at is None:
+            self.first_trigger_at = now
+        elif now - self.last_trigger_at > self.stats.max_trigger_gap_s:
+            self.stats.max_trigger_gap_s = now - self.last_trigger_at
+            self.stats.max_trigger_gap_at_s = now - (self.first_trigger_at or now)
         self.last_trigger_at = now
         if self.trigger_at is None:
             self.trigger_at = now
