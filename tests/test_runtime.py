@@ -160,3 +160,18 @@ def pytest_approx_list(values: list[float]):
     import pytest
 
     return pytest.approx(values, abs=1e-12)
+
+
+def test_a_locked_nodes_time_follows_the_clock_through_jittery_frames_and_silence():
+    """Its step index is the time a reception timeout counts in: 1.6 ms then 0.4 ms between frames,
+    or watchdog steps 1.5 periods apart, must not make it run fast (a timeout after less silence
+    than the DBC says)."""
+    from etv_hil.tools.runtime.schedulers import run_locked
+
+    clock = FakeClock()
+    stop = threading.Event()
+    node = SensorNode(clock, stop, steps=60)
+    arrivals = list(np.cumsum([0.0016, 0.0004] * 20))  # 40 frames in 40 ms, then silence
+    run_locked(TimedBus(clock, arrivals), node, PERIOD_S, stop, clock=clock)
+    periods = node.step_index  # the node's time, in periods since the start
+    assert abs(periods - clock.now / PERIOD_S) <= 1.0

@@ -293,8 +293,12 @@ def run_realtime(
     return stats
 
 
-WATCHDOG_PERIODS = 1.5
-"""A node locked to its input frames steps on its own clock when none came for this long."""
+WATCHDOG_PERIODS = 2.5
+"""A node locked to its input frames steps on its own clock when none came for this long: beyond a
+frame's jitter on an ordinary host (one 0.6 ms late, the next 0.6 ms early, seen often here), since
+a watchdog step re-uses the last sample (a stale input for an observer) and counts a period the
+late frame then counts again. A silent producer is then seen at the first watchdog step after
+the reception timeout (4 periods of silence): at 5 periods, against 4 on the node's own clock."""
 
 
 def run_locked(
@@ -315,6 +319,7 @@ def run_locked(
     _send_all(bus, node.start())
     timing.stepped()
     last_step = clock()
+    carried_s = 0.0
     frame_arrival: float | None = None
     while not stop.is_set() and not node.finished:
         watchdog = last_step + WATCHDOG_PERIODS * period_s
@@ -328,7 +333,13 @@ def run_locked(
             continue
         while (pending := bus.recv(timeout=0)) is not None:
             timing.frame(node, pending)
-        elapsed_periods = int((now - last_step) / period_s + 0.5)
+        # The node's time (its step index) follows this clock: whole periods since the last step,
+        # the remainder carried to the next, so that neither jittery frames (1.6 ms then 0.4 ms)
+        # nor watchdog steps (1.5 periods apart) make it run fast: a reception timeout of N
+        # periods then means N periods of silence, as on the ECU's own clock.
+        carried_s += now - last_step
+        elapsed_periods = max(1, int(carried_s / period_s + 1e-9))
+        carried_s = max(carried_s - elapsed_periods * period_s, -period_s)
         if elapsed_periods > 1:
             node.skip(elapsed_periods - 1)
         if frame_arrival is not None:
