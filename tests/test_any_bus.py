@@ -129,7 +129,7 @@ def test_a_bench_that_recorded_no_step_says_the_plant_is_missing(capsys):
 )
 def test_a_node_alone_names_its_scheduler_interface_and_channel_on_start():
     command = ["timeout", "-s", "INT", "3", sys.executable, "-m", "etv_hil.tools", "ecu"]
-    command += ["--lock-to-sensor", "--interface", "udp_multicast", "--channel", "239.74.163.4"]
+    command += ["--interface", "udp_multicast", "--channel", "239.74.163.4"]  # the default scheduler
     done = subprocess.run(
         ["unshare", "-n", "sh", "-c", PRIVATE_MULTICAST, "sh", *command],
         capture_output=True,

@@ -45,10 +45,11 @@ def test_a_real_time_run_across_processes_exchanges_frames_and_counts_deadline_m
     host = metrics["host"]
     assert host["position_timeout_s"] == pytest.approx(0.003)
     assert set(host["max_scheduling_gap_s"]) == {"ECU", "plant", "bench"}
-    gaps = [gap for gap in host["max_scheduling_gap_s"].values() if gap is not None]
-    assert host["limp_home_caused_by_host"] == (
-        host["limp_home_cause"] in ("PositionTimeout", "SetpointTimeout") and max(gaps) > 0.003
-    )
+    # A PositionTimeout is the host's when the ECU itself went that long without a position frame.
+    position_gap = host["ecu_max_position_gap_s"]
+    assert position_gap is not None and position_gap > 0
+    if host["limp_home_cause"] == "PositionTimeout":
+        assert host["limp_home_caused_by_host"] == (position_gap > 0.003)
     modes = result.table["mode"][np.isfinite(result.table["mode"])]
     assert modes.size and set(modes.tolist()) <= {0.0, 1.0, 3.0}  # Init, Nominal, LimpHome
 

@@ -326,7 +326,8 @@ def run_benchmark(quick: bool, folder: Path) -> dict[str, object]:
         "ecu_loop_latency": locked_ecu["loop_latency"],
         "end_to_end_latency": locked.metrics["process_statistics"]["plant"]["response_latency"],  # type: ignore[index]
     }
-    realtime = run_processes(_scenario(realtime_s), "realtime", folder / "realtime")
+    # The ECU on its own clock (--own-clock), where a late wake-up is a deadline miss by the clock.
+    realtime = run_processes(_scenario(realtime_s), "realtime", folder / "realtime", lock_to_sensor=False)
     processes = realtime.metrics["process_statistics"]
     ecu = processes["ECU"]  # type: ignore[index]
     misses, ecu_steps = int(ecu["deadline_misses"]), int(ecu["steps"])

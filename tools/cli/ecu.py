@@ -66,10 +66,19 @@ def register(commands: argparse._SubParsersAction) -> None:
         help="FFTC/PDC arithmetic (default fixed)",
     )
     add_calibration_options(ecu)
-    ecu.add_argument(
+    clock = ecu.add_mutually_exclusive_group()
+    clock.add_argument(
         "--lock-to-sensor",
+        dest="own_clock",
+        action="store_false",
+        help="real time: step on each TB_Sensors frame, as rusEFI's loop is locked to its ADC "
+        "(the default, chosen by measurement: etv-hil bench --schedulers)",
+    )
+    clock.add_argument(
+        "--own-clock",
+        dest="own_clock",
         action="store_true",
-        help="real time: step on each sensor frame (rusEFI style) instead of on the ECU's own clock",
+        help="real time: step on the ECU's own 1 ms clock with the latest frames instead",
     )
     ecu.add_argument(
         "--no-setpoint-barrier",
@@ -77,7 +86,7 @@ def register(commands: argparse._SubParsersAction) -> None:
         help="lockstep: step on the sensor frame alone, using the latest setpoint",
     )
     add_node_options(ecu, "realtime")
-    ecu.set_defaults(handler=run)
+    ecu.set_defaults(handler=run, own_clock=False)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -93,6 +102,6 @@ def run(args: argparse.Namespace) -> int:
         args.mode,
         calibration.period_s,
         args.announce,
-        locked=args.lock_to_sensor,
+        locked=not args.own_clock,
     )
     return 0

@@ -140,7 +140,7 @@ def start_nodes(
     bus: BusSettings | None,
     transport: str = "etvhub",
     external: frozenset[str] = frozenset(),
-    lock_to_sensor: bool = False,
+    lock_to_sensor: bool = True,
 ) -> tuple[can.BusABC, str]:
     """Start the hub (without ``bus``), the ECU and the plant processes that are not ``external``,
     appending each to ``children`` as it starts (so that a failure stops those already running),
@@ -162,7 +162,7 @@ def start_nodes(
     if "ecu" not in external:
         ecu_arguments = ["ecu", "--controller", controller, "--arith", arith]
         ecu_arguments += ["--calibration", str(calibration_path), *common]
-        ecu_arguments += ["--lock-to-sensor"] if lock_to_sensor else []
+        ecu_arguments += ["--lock-to-sensor"] if lock_to_sensor else ["--own-clock"]
         children.append(NodeProcess("ECU", ecu_arguments, folder / "ecu.log"))
         children[-1].wait_ready(START_TIMEOUT_S)
     bench_bus = open_bus(bus)
@@ -188,7 +188,7 @@ def run_processes(
     arith: str | None = None,
     on_started: Callable[[dict[str, int]], None] | None = None,
     transport: str = "etvhub",
-    lock_to_sensor: bool = False,
+    lock_to_sensor: bool = True,
     calibration_path: Path | None = None,
     bus: BusSettings | None = None,
     external: frozenset[str] = frozenset(),
