@@ -36,3 +36,26 @@ def test_the_quick_benchmark_reports_every_documented_key(tmp_path):
     assert c_fraction is None or (isinstance(c_fraction, float) and c_fraction > 0)
     assert set(report["realtime"]["cpu_fraction_of_core"]) == {"hub", "ECU", "plant"}
     assert "goals:" in result.stdout
+
+
+def test_the_scheduler_comparison_runs_each_scheduler_and_judges_each_limp_home(tmp_path):
+    from etv_hil.tools.checks.schedulers import SCHEDULERS, compare_schedulers, format_comparison
+
+    from .conftest import step_scenario
+
+    report = compare_schedulers(step_scenario(final_rad=0.6, duration_s=0.5), 1, tmp_path)
+    runs = report["runs"]
+    assert [run["scheduler"] for run in runs] == list(SCHEDULERS)
+    for run in runs:
+        limp = run["limp_home_cause"] is not None
+        assert run["spurious_limp_home"] == (limp and not run["limp_home_caused_by_host"])
+        assert run["ecu_max_position_gap_s"] > 0 and run["sensor_to_command_p99_s"] > 0
+    assert [run["ecu_scheduler"] for run in runs] == [
+        "realtime (own clock)",
+        "realtime (locked to TB_Sensors)",
+    ]
+    for scheduler, summary in report["summary"].items():
+        assert summary["runs"] == 1, scheduler
+        assert summary["spurious_limp_homes"] <= summary["limp_homes"] <= 1
+    text = format_comparison(report)
+    assert "own-clock" in text and "sensor" in text and "spurious" in text

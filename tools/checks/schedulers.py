@@ -36,6 +36,7 @@ def measure_run(
     limp = host["limp_home_cause"] is not None
     return {
         "scheduler": scheduler,
+        "ecu_scheduler": processes["ECU"]["scheduler"],
         "limp_home_cause": host["limp_home_cause"],
         "limp_home_at_s": host["limp_home_at_s"],
         "limp_home_caused_by_host": host["limp_home_caused_by_host"],

@@ -101,7 +101,7 @@ def serve(
             bus.shutdown()
         for signum, handler in previous.items():
             signal.signal(signum, handler)
-    statistics = node_statistics(node, scheduler) | cpu.summary()
+    statistics = node_statistics(node, scheduler) | cpu.summary() | {"scheduler": scheduler_name}
     if announce:
         print(json.dumps({"event": "stopped", "node": name, "statistics": statistics}), file=out, flush=True)
     return statistics
