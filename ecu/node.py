@@ -27,6 +27,10 @@ class EcuNode:
     def finished(self) -> bool:
         return False
 
+    @property
+    def in_limp_home(self) -> bool:
+        return self.task.in_limp_home
+
     def start(self) -> list[can.Message]:
         return []
 

@@ -398,6 +398,7 @@ CASES = {
     ),
     "bench out is a file": run_case("bench", "--out", "{d}/f", says="--out", f="x"),
     "bench json in a missing directory": run_case("bench", "--json", "{d}/no/b.json", says="--json"),
+    "ecu hub channel garbage without interface": run_case("ecu", "--channel", "garbage", says="--channel"),
     "ecu own clock and locked": run_case("ecu", "--own-clock", "--lock-to-sensor", says="--lock-to-sensor"),
     "bench scenario without schedulers": run_case("bench", "--scenario", "{d}/s.toml", says="--scenario"),
     "bench schedulers zero": run_case("bench", "--schedulers", "0", says="--schedulers"),

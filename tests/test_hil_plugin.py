@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import re
 import subprocess
 import sys
@@ -114,6 +115,37 @@ def test_a_dead_node_process_fails_the_test_with_its_exit_status(hil_factory):
     ecu.process.wait()
     with pytest.raises(RuntimeError, match=r"ECU process died with exit status -9"):
         loop.advance(0.5)
+
+
+def test_a_dead_hub_fails_the_test_with_its_exit_status(hil_factory):
+    loop = hil_factory(processes=True)
+    loop.advance(0.05)
+    hub = next(child for child in loop._backend.children if child.name == "hub")
+    hub.process.kill()
+    with pytest.raises(RuntimeError, match=r"hub process died with exit status -9"):
+        loop.advance(0.5)
+
+
+def test_a_user_bus_carries_one_loop_at_a_time(hil_factory):
+    from etv_hil.tools.runtime.bus import BusSettings
+
+    from .conftest import etv_hil_process
+
+    hub = etv_hil_process("hub", "--port", "0")
+    try:
+        channel = json.loads(hub.stdout.readline())["channel"]
+        bus = BusSettings(interface="etvhub", channel=channel)
+        first = hil_factory(bus=bus)
+        with pytest.raises(RuntimeError, match=f"a loop already runs on etvhub {channel}"):
+            hil_factory(bus=bus)
+        first.close()
+        second = hil_factory(bus=bus)  # free again once the first is closed
+        second.advance(0.02)
+        assert second.where == f"etvhub {channel}"
+        second.close()
+    finally:
+        hub.terminate()
+        hub.wait(timeout=10)
 
 
 OPTION_TEST = """

@@ -147,8 +147,8 @@ def test_an_ecu_locked_to_the_sensor_frame_runs_in_real_time(tmp_path):
     ecu = result.metrics["process_statistics"]["ECU"]
     assert ecu["steps"] > 500 and ecu["loop_latency"]["count"] > 500
     # the ECU's own view of its position frames, which judges a PositionTimeout (host_verdict)
-    assert ecu["max_trigger_gap_s"] > 0.0005
-    assert result.metrics["host"]["ecu_max_position_gap_s"] == ecu["max_trigger_gap_s"]
+    assert ecu["max_trigger_gap_s"] >= ecu["max_trigger_gap_before_limp_home_s"] > 0.0005
+    assert result.metrics["host"]["ecu_max_position_gap_s"] == ecu["max_trigger_gap_before_limp_home_s"]
     # ECU_Status.DeadlineMisses is the scheduler's own count (the last frame may precede the last
     # misses, never exceed them)
     database = load_database()

@@ -175,3 +175,28 @@ def test_a_locked_nodes_time_follows_the_clock_through_jittery_frames_and_silenc
     run_locked(TimedBus(clock, arrivals), node, PERIOD_S, stop, clock=clock)
     periods = node.step_index  # the node's time, in periods since the start
     assert abs(periods - clock.now / PERIOD_S) <= 1.0
+
+
+class LimpingSensorNode(SensorNode):
+    """Goes to limp-home at its 10th step, as the ECU does after a reception timeout; every frame
+    is a trigger (its sensor frame)."""
+
+    def on_frame(self, frame: can.Message) -> bool:  # type: ignore[override]
+        super().on_frame(frame)
+        return True
+
+    @property
+    def in_limp_home(self) -> bool:
+        return self.step_index >= 10
+
+
+def test_only_the_position_gaps_before_the_limp_home_can_explain_it():
+    from etv_hil.tools.runtime.schedulers import run_locked
+
+    clock = FakeClock()
+    stop = threading.Event()
+    node = LimpingSensorNode(clock, stop, steps=95)
+    arrivals = [0.001 * k for k in range(1, 12)] + [0.061 + 0.001 * k for k in range(30)]  # 50 ms late
+    stats = run_locked(TimedBus(clock, arrivals), node, PERIOD_S, stop, clock=clock)
+    assert stats.max_trigger_gap_s == pytest_approx(0.05)
+    assert stats.max_trigger_gap_before_limp_home_s == pytest_approx(0.001)

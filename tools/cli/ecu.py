@@ -78,7 +78,7 @@ def register(commands: argparse._SubParsersAction) -> None:
         "--own-clock",
         dest="own_clock",
         action="store_true",
-        help="real time: step on the ECU's own 1 ms clock with the latest frames instead",
+        help="real time: step on the ECU's own clock (the calibration's period) with the latest frames",
     )
     ecu.add_argument(
         "--no-setpoint-barrier",

@@ -97,6 +97,7 @@ class NodeProcess:
             if self.process.poll() is not None:
                 raise RunError(
                     f"{self.name} process exited with status {self.process.returncode} while starting"
+                    f"{self._last_log_line()}"
                 )
             try:
                 event = self.events.get(timeout=0.1)
@@ -105,6 +106,15 @@ class NodeProcess:
             if event.get("event") == "ready":
                 return event
         raise RunError(f"{self.name} process did not get ready within {timeout_s:g} s")
+
+    def _last_log_line(self) -> str:
+        """``: <its last line of stderr>`` (the reason a node gives), or nothing."""
+        self._log.flush()
+        try:
+            lines = [line for line in Path(self._log.name).read_text(errors="replace").splitlines() if line]
+        except OSError:
+            return ""
+        return f": {lines[-1]}" if lines else ""
 
     def stop(self, grace_s: float = 0.0) -> int:
         """Stop the process (after ``grace_s`` to exit on its own) and its group; its exit status."""
@@ -328,7 +338,9 @@ def run_processes(
         }
         if bench_stats is not None:
             gaps["bench"] = bench_stats.max_lateness_s
-        ecu_gap = (result.metrics["process_statistics"].get("ECU") or {}).get("max_trigger_gap_s")
+        ecu_gap = (result.metrics["process_statistics"].get("ECU") or {}).get(
+            "max_trigger_gap_before_limp_home_s"
+        )
         result.metrics["host"] = host_verdict(
             result.table, bench.com.database, scenario.control_period_s, gaps, ecu_gap
         )
@@ -352,7 +364,8 @@ def host_verdict(
     """Real time on a host without a real-time kernel: was a timeout limp-home the host's doing?
 
     ``position_gap_s`` is the ECU's longest time between two ``TB_Sensors`` frames as it received
-    them (``SchedulerStatistics.max_trigger_gap_s``; None for an ECU that is not this host's): the
+    them, of the gaps that began before its first limp-home (``SchedulerStatistics.
+    max_trigger_gap_before_limp_home_s``; None for an ECU that is not this host's): the
     plant sends one every period, so a gap beyond the timeout is the host's (a process not
     scheduled, the hub late), and a ``PositionTimeout`` without one is the ECU's own, spurious.
     Without it (an external ECU), and for a ``SetpointTimeout``, the longest scheduling gap of any

@@ -76,7 +76,8 @@ def check_settings(settings: BusSettings) -> None:
             raise BusSettingsError(f"--bus-config {settings.config_file}: {what}")
     if settings.bitrate is not None and settings.bitrate <= 0:
         raise BusSettingsError(f"--bitrate {settings.bitrate}: expected a positive bit rate in bit/s")
-    if settings.interface == "etvhub" and settings.channel is not None:
+    # The hub's channel, named or the fallback when nothing else names an interface.
+    if settings.channel is not None and (settings.interface == "etvhub" or not names_a_bus(settings)):
         try:
             parse_hub_channel(settings.channel)
         except ValueError as exc:

@@ -78,6 +78,9 @@ class SchedulerStatistics:
     hub, this process not being scheduled)."""
     max_trigger_gap_at_s: float | None = None
     """When that gap ended, from the first trigger frame."""
+    max_trigger_gap_before_limp_home_s: float = 0.0
+    """The longest of those gaps that began before the node first went to limp-home (a node that
+    has one, the ECU): the gaps that can explain a reception-timeout limp-home, not those after."""
 
     def to_json(self) -> dict[str, object]:
         return {
@@ -86,6 +89,7 @@ class SchedulerStatistics:
             "max_lateness_s": self.max_lateness_s,
             "max_trigger_gap_s": self.max_trigger_gap_s,
             "max_trigger_gap_at_s": self.max_trigger_gap_at_s,
+            "max_trigger_gap_before_limp_home_s": self.max_trigger_gap_before_limp_home_s,
             "loop_latency": self.loop_latency.summary(),
             "response_latency": self.response_latency.summary(),
         }
@@ -101,6 +105,7 @@ class _Timing:
         self.sent_at: float | None = None
         self.last_trigger_at: float | None = None
         self.first_trigger_at: float | None = None
+        self.limp_home_seen = False
 
     def frame(self, node: Node, frame: can.Message) -> None:
         if not node.on_frame(frame):
@@ -108,9 +113,16 @@ class _Timing:
         now = self.clock()
         if self.last_trigger_at is None:
             self.first_trigger_at = now
-        elif now - self.last_trigger_at > self.stats.max_trigger_gap_s:
-            self.stats.max_trigger_gap_s = now - self.last_trigger_at
-            self.stats.max_trigger_gap_at_s = now - (self.first_trigger_at or now)
+        else:
+            gap = now - self.last_trigger_at
+            if gap > self.stats.max_trigger_gap_s:
+                self.stats.max_trigger_gap_s = gap
+                self.stats.max_trigger_gap_at_s = now - (self.first_trigger_at or now)
+            if not self.limp_home_seen:  # as of the gap's start: the gap that led to it counts
+                self.stats.max_trigger_gap_before_limp_home_s = max(
+                    self.stats.max_trigger_gap_before_limp_home_s, gap
+                )
+        self.limp_home_seen = self.limp_home_seen or bool(getattr(node, "in_limp_home", False))
         self.last_trigger_at = now
         if self.trigger_at is None:
             self.trigger_at = now

@@ -30,6 +30,7 @@ from __future__ import annotations
 import math
 import tempfile
 import threading
+import time
 import uuid
 from collections import deque
 from collections.abc import Callable
@@ -42,7 +43,7 @@ from etv_hil.plant_emulator.node import PlantNode
 from etv_hil.tools.design.store import scenario_calibration
 from etv_hil.tools.runs.processes import STALL_TIMEOUT_S, NodeProcess, start_nodes
 from etv_hil.tools.runtime.assembly import build_ecu, build_plant
-from etv_hil.tools.runtime.bus import BusSettings
+from etv_hil.tools.runtime.bus import BusSettings, resolve_config
 from etv_hil.tools.runtime.schedulers import BusLockstep, DeadlockError, InProcessLockstep
 from etv_hil.tools.runtime.transports.direct import DirectBus
 from etv_hil.tools.testbench.node import TestBench
@@ -130,6 +131,12 @@ class _InProcess:
             bus.shutdown()
 
 
+_BUSES_IN_USE: set[str] = set()
+"""The user's buses a loop of this process runs on: a bus carries one loop, since every ECU on it
+takes every plant's frames (two loops on one channel would steer each other's throttle). The
+embedded hub is the loop's own; loops in several processes (pytest-xdist) need a channel each."""
+
+
 class _Processes:
     """The ECU and the plant as processes (``tools.runs.processes``), on the embedded hub or on
     ``bus``; the bench here, stepped by ``BusLockstep``. A process that dies fails the test."""
@@ -144,6 +151,17 @@ class _Processes:
         folder: Path,
         bus: BusSettings | None,
     ) -> None:
+        self._claimed: str | None = None
+        if bus is not None:
+            config = resolve_config(bus)
+            claim = f"{config.get('interface')} {config.get('channel')}"
+            if claim in _BUSES_IN_USE:
+                raise RuntimeError(
+                    f"a loop already runs on {claim}: a bus carries one loop (its ECU would take this "
+                    "loop's plant frames); close that loop first, or give this one another channel"
+                )
+            _BUSES_IN_USE.add(claim)
+            self._claimed = claim
         scenario_path = folder / "scenario.toml"
         scenario_path.write_text(scenario.text)
         self.folder = folder
@@ -162,6 +180,7 @@ class _Processes:
             )
         except BaseException:
             self._stop_children()
+            _BUSES_IN_USE.discard(self._claimed or "")
             raise
         self._driver = BusLockstep(self._bus, bench, STALL_TIMEOUT_S)
         self._died = threading.Event()
@@ -179,18 +198,33 @@ class _Processes:
             self._driver.run_until(until, self._died)
         except DeadlockError as exc:
             raise RuntimeError(f"{exc}; the processes' logs are in {self.folder}") from exc
+        except Exception as exc:  # the bus to a dead hub fails in backend-specific ways
+            if not self._dead():
+                raise
+            raise RuntimeError(f"the loop's {self._dead()}; its log is in {self.folder}") from exc
         if not until():
-            dead = [
-                f"{child.name} process died with exit status {child.process.returncode}"
-                for child in self.children
-                if child.process.poll() is not None
-            ]
-            raise RuntimeError(f"the loop's {', '.join(dead)}; its log is in {self.folder}")
+            raise RuntimeError(f"the loop's {self._dead()}; its log is in {self.folder}")
+
+    def _dead(self) -> str:
+        # Let a process that is going (the others after a dead hub) finish going.
+        deadline = time.monotonic() + 1.0
+        while time.monotonic() < deadline and not any(c.process.poll() is not None for c in self.children):
+            time.sleep(0.05)
+        return ", ".join(
+            f"{child.name} process died with exit status {child.process.returncode}"
+            for child in self.children
+            if child.process.poll() is not None
+        )
 
     def close(self) -> None:
         self._closed.set()
-        self._bus.shutdown()
-        self._stop_children()
+        try:
+            self._bus.shutdown()
+        except Exception:  # a bus whose hub is gone may fail to say goodbye; nothing is lost
+            can.BusABC.shutdown(self._bus)
+        finally:
+            self._stop_children()
+            _BUSES_IN_USE.discard(self._claimed or "")
 
     def _stop_children(self) -> None:
         for child in reversed(self.children):

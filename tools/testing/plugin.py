@@ -89,10 +89,10 @@ def hil_factory(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Call
     def make(scenario: Any = None, **options: Any) -> HilLoop:
         from etv_hil.tools.testing.loop import HilLoop
 
-        folder = tmp_path / f"etv-hil-run-{len(loops) + 1}"
+        folder = tmp_path / f"etv-hil-run-{len(folders) + 1}"
+        folders.append(folder)  # before the loop: a loop that fails to start is reported with its logs
         loop = HilLoop(scenario, folder=folder, **{**where, **options})
         loops.append(loop)
-        folders.append(folder)
         return loop
 
     yield make
