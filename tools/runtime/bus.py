@@ -74,6 +74,8 @@ def check_settings(settings: BusSettings) -> None:
         if not path.is_file():
             what = "is a folder" if path.is_dir() else "no such file"
             raise BusSettingsError(f"--bus-config {settings.config_file}: {what}")
+    if settings.context is not None:
+        _check_context(settings)
     if settings.bitrate is not None and settings.bitrate <= 0:
         raise BusSettingsError(f"--bitrate {settings.bitrate}: expected a positive bit rate in bit/s")
     # The hub's channel, named or the fallback when nothing else names an interface.
@@ -82,6 +84,29 @@ def check_settings(settings: BusSettings) -> None:
             parse_hub_channel(settings.channel)
         except ValueError as exc:
             raise BusSettingsError(f"--channel {settings.channel!r}: {exc}") from None
+
+
+def _check_context(settings: BusSettings) -> None:
+    """A context (section) no configuration file holds: python-can would ignore it silently and the
+    node would go on the hub instead of the bus the user meant."""
+    import configparser
+    import os
+
+    files = (
+        [settings.config_file]
+        if settings.config_file is not None
+        else [os.path.expanduser(path) for path in can.util.CONFIG_FILES]
+    )
+    config = configparser.ConfigParser()
+    try:
+        read = config.read(files)
+    except (configparser.Error, UnicodeDecodeError) as exc:
+        raise BusSettingsError(
+            f"--bus-context {settings.context}: cannot read {', '.join(files)}: {exc}"
+        ) from None
+    if not config.has_section(settings.context or ""):
+        where = ", ".join(read) if read else f"no configuration file ({', '.join(files)})"
+        raise BusSettingsError(f"--bus-context {settings.context}: no such section in {where}")
 
 
 def resolve_config(settings: BusSettings) -> dict[str, object]:
