@@ -179,7 +179,11 @@ def test_a_position_timeout_is_the_hosts_only_if_the_ecu_went_without_a_position
     # An external ECU reports no reception gap: the processes here are all there is to judge by.
     external = host_verdict(_limp_home_table(1), database, 0.001, {"plant": 0.009})
     assert external["limp_home_caused_by_host"] is True
-    setpoint = host_verdict(_limp_home_table(2), database, 0.001, {"bench": 0.002}, position_gap_s=0.01)
+    # A SetpointTimeout against the setpoint's own timeout (5 cycles of 10 ms), not the position's.
+    setpoint = host_verdict(_limp_home_table(2), database, 0.001, {"bench": 0.04}, position_gap_s=0.01)
     assert setpoint["limp_home_cause"] == "SetpointTimeout" and setpoint["limp_home_caused_by_host"] is False
+    assert setpoint["setpoint_timeout_s"] == pytest.approx(0.05)
+    late = host_verdict(_limp_home_table(2), database, 0.001, {"bench": 0.09}, position_gap_s=0.001)
+    assert late["limp_home_caused_by_host"] is True
     held = host_verdict(_limp_home_table(0) | {"mode": np.ones(100)}, database, 0.001, late_bench, 0.01)
     assert held["limp_home_cause"] is None and held["limp_home_caused_by_host"] is False

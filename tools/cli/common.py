@@ -280,7 +280,10 @@ def print_summary(result: RunResult) -> None:
         print("no step was recorded: no frame of the plant arrived (is it on this bus?)")
     host = m.get("host")
     if isinstance(host, dict) and host["limp_home_cause"] is not None:
-        timeout = f"the {host['position_timeout_s'] * 1e3:g} ms position timeout"
+        if host["limp_home_cause"] == "SetpointTimeout":
+            timeout = f"the {host['setpoint_timeout_s'] * 1e3:g} ms setpoint timeout"
+        else:
+            timeout = f"the {host['position_timeout_s'] * 1e3:g} ms position timeout"
         position_gap = host.get("ecu_max_position_gap_s")
         if host["limp_home_cause"] == "PositionTimeout" and position_gap is not None:
             why = f"the ECU went {position_gap * 1e3:.1f} ms without a position frame"

@@ -351,9 +351,6 @@ def run_processes(
     return result
 
 
-TIMEOUT_CAUSES = ("PositionTimeout", "SetpointTimeout")
-
-
 def host_verdict(
     table: dict[str, np.ndarray],
     database: Database,
@@ -368,14 +365,17 @@ def host_verdict(
     max_trigger_gap_before_limp_home_s``; None for an ECU that is not this host's): the
     plant sends one every period, so a gap beyond the timeout is the host's (a process not
     scheduled, the hub late), and a ``PositionTimeout`` without one is the ECU's own, spurious.
-    Without it (an external ECU), and for a ``SetpointTimeout``, the longest scheduling gap of any
-    process here (``gaps_s``) beyond the timeout is taken as the host's."""
-    sensors = database.get_message_by_name("TB_Sensors")
-    timeout_s = (
-        steps_per_transmission(sensors, period_s)
-        * int(message_attribute(sensors, "RxTimeoutCycles"))
-        * period_s
-    )
+    Without it (an external ECU), and for a ``SetpointTimeout`` (against the setpoint's own timeout),
+    the longest scheduling gap of any process here (``gaps_s``, over the whole run) beyond the
+    message's timeout is taken as the host's."""
+
+    def reception_timeout_s(name: str) -> float:
+        message = database.get_message_by_name(name)
+        cycles = int(message_attribute(message, "RxTimeoutCycles"))
+        return steps_per_transmission(message, period_s) * cycles * period_s
+
+    timeout_s = reception_timeout_s("TB_Sensors")
+    setpoint_timeout_s = reception_timeout_s("Bench_Setpoint")
     causes = {value: name for name, value in choice_names(database, "ECU_Status", "LimpHomeCause").items()}
     limp = choice_names(database, "ECU_Status", "OperatingMode")["LimpHome"]
     modes, cause_values = table["mode"], table["limp_home_cause"]
@@ -384,12 +384,15 @@ def host_verdict(
     worst = max((gap for gap in gaps_s.values() if gap is not None), default=0.0)
     if cause == "PositionTimeout" and position_gap_s is not None:
         by_host = position_gap_s > timeout_s
+    elif cause == "PositionTimeout":
+        by_host = worst > timeout_s
     else:
-        by_host = cause in TIMEOUT_CAUSES and worst > timeout_s
+        by_host = cause == "SetpointTimeout" and worst > setpoint_timeout_s
     return {
         "max_scheduling_gap_s": gaps_s,
         "ecu_max_position_gap_s": position_gap_s,
         "position_timeout_s": timeout_s,
+        "setpoint_timeout_s": setpoint_timeout_s,
         "limp_home_at_s": float(table["time_s"][entered[0]]) if entered.size else None,
         "limp_home_cause": cause,
         "limp_home_caused_by_host": bool(by_host),
