@@ -279,7 +279,8 @@ def print_summary(result: RunResult) -> None:
     if m["steps_recorded"] == 0:
         print("no step was recorded: no frame of the plant arrived (is it on this bus?)")
     host = m.get("host")
-    if isinstance(host, dict) and host["limp_home_cause"] is not None:
+    # Only a reception timeout can be the host's; a jam or a sensor fault is the ECU's verdict.
+    if isinstance(host, dict) and host["limp_home_cause"] in ("PositionTimeout", "SetpointTimeout"):
         if host["limp_home_cause"] == "SetpointTimeout":
             timeout = f"the {host['setpoint_timeout_s'] * 1e3:g} ms setpoint timeout"
         else:
