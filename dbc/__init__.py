@@ -94,6 +94,14 @@ def steps_per_transmission(message: Message, period_s: float) -> int:
     return max(1, round(cycle_ms * 1e-3 / period_s))
 
 
+def rx_timeout_steps(message: Message, period_s: float) -> int | None:
+    """Control periods after the last valid frame at which a received cyclic message has timed out:
+    ``RxTimeoutCycles`` of its cycles (None: no deadline, an event message or no attribute)."""
+    steps = steps_per_transmission(message, period_s)
+    cycles = int(message_attribute(message, "RxTimeoutCycles"))
+    return steps * cycles if steps and cycles else None
+
+
 @dataclass(frozen=True)
 class PositionSensorCharacteristic:
     """Linear TPS transfer function from the DBC signal attributes (ratiometric 12-bit ADC).

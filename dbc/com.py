@@ -22,7 +22,13 @@ from dataclasses import dataclass, field
 import can
 from cantools.database.can import Database, Message
 from e2e.p01 import e2e_p01_check, e2e_p01_protect
-from etv_hil.dbc import e2e_profile, load_database, message_attribute, steps_per_transmission
+from etv_hil.dbc import (
+    e2e_profile,
+    load_database,
+    message_attribute,
+    rx_timeout_steps,
+    steps_per_transmission,
+)
 from etv_hil.dbc.codec import MessageCodec
 
 E2E_COUNTER_MODULO = 15
@@ -127,12 +133,10 @@ class Com:
                     MessageCodec(message),
                 )
             if any(node in signal.receivers for signal in message.signals):
-                steps = steps_per_transmission(message, period_s)
-                cycles = int(message_attribute(message, "RxTimeoutCycles"))
                 channel = RxChannel(
                     message=message,
-                    steps_per_cycle=steps,
-                    timeout_steps=steps * cycles if steps and cycles else None,
+                    steps_per_cycle=steps_per_transmission(message, period_s),
+                    timeout_steps=rx_timeout_steps(message, period_s),
                     protected=protected,
                     data_id=data_id,
                     max_delta_counter=int(message_attribute(message, "E2EMaxDeltaCounter")),

@@ -23,7 +23,7 @@ from pathlib import Path
 import can
 import numpy as np
 from cantools.database import Database
-from etv_hil.dbc import choice_names, message_attribute, steps_per_transmission
+from etv_hil.dbc import choice_names, rx_timeout_steps
 from etv_hil.tools.design.store import scenario_calibration
 from etv_hil.tools.runs.folder import (
     Progress,
@@ -370,9 +370,9 @@ def host_verdict(
     message's timeout is taken as the host's."""
 
     def reception_timeout_s(name: str) -> float:
-        message = database.get_message_by_name(name)
-        cycles = int(message_attribute(message, "RxTimeoutCycles"))
-        return steps_per_transmission(message, period_s) * cycles * period_s
+        steps = rx_timeout_steps(database.get_message_by_name(name), period_s)
+        assert steps is not None, f"{name} has a reception deadline in the DBC"
+        return steps * period_s
 
     timeout_s = reception_timeout_s("TB_Sensors")
     setpoint_timeout_s = reception_timeout_s("Bench_Setpoint")
