@@ -37,7 +37,7 @@ from etv_hil.tools.runs.folder import (
     write_partial,
 )
 from etv_hil.tools.runtime import interruption
-from etv_hil.tools.runtime.bus import BusSettings, node_arguments, open_bus, resolve_config
+from etv_hil.tools.runtime.bus import BusSettings, bus_name, node_arguments, open_bus
 from etv_hil.tools.runtime.schedulers import (
     DeadlockError,
     SchedulerStatistics,
@@ -166,8 +166,7 @@ def start_nodes(
         ready = hub.wait_ready(START_TIMEOUT_S)
         bus = BusSettings(interface=str(ready["interface"]), channel=str(ready["channel"]))
     else:
-        config = resolve_config(bus)
-        where = f"{config.get('interface')} {config.get('channel')}"
+        where = bus_name(bus)
     common = ["--mode", mode, "--period", repr(period_s), *node_arguments(bus), "--announce"]
     if "ecu" not in external:
         ecu_arguments = ["ecu", "--controller", controller, "--arith", arith]

@@ -19,7 +19,7 @@ from etv_hil.ecu.calibration import EcuCalibration
 from etv_hil.ecu.node import EcuNode
 from etv_hil.plant_emulator.emulator import ThrottleEmulator
 from etv_hil.plant_emulator.node import PlantNode
-from etv_hil.tools.runtime.bus import BusOpenError, BusSettings, open_bus, resolve_config
+from etv_hil.tools.runtime.bus import BusOpenError, BusSettings, bus_name, open_bus
 from etv_hil.tools.runtime.interruption import SIGNALS
 from etv_hil.tools.runtime.schedulers import SchedulerStatistics, run_locked, run_lockstep, run_realtime
 from etv_hil.tools.runtime.timing import CpuMeter
@@ -72,8 +72,7 @@ def serve(
         stop.set()
 
     previous = {s: signal.signal(s, request_stop) for s in SIGNALS}
-    config = resolve_config(settings)
-    where = f"{config.get('interface')} {config.get('channel')}"
+    where = bus_name(settings)
     bus = open_bus(settings)
     cpu = CpuMeter()
     scheduler_name = (

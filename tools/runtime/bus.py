@@ -132,6 +132,13 @@ def resolve_config(settings: BusSettings) -> dict[str, object]:
     )
 
 
+def bus_name(settings: BusSettings) -> str:
+    """``interface channel`` as the settings resolve (options, python-can's configuration and
+    environment, else the hub): how a node's start line and a run's summary name the bus."""
+    config = resolve_config(settings)
+    return f"{config.get('interface')} {config.get('channel')}"
+
+
 def names_a_bus(settings: BusSettings) -> bool:
     """True if the options, python-can's configuration files or its environment variables name an
     interface: a run then puts its nodes on that bus instead of starting the embedded hub."""

@@ -43,7 +43,7 @@ from etv_hil.plant_emulator.node import PlantNode
 from etv_hil.tools.design.store import scenario_calibration
 from etv_hil.tools.runs.processes import STALL_TIMEOUT_S, NodeProcess, start_nodes
 from etv_hil.tools.runtime.assembly import build_ecu, build_plant
-from etv_hil.tools.runtime.bus import BusSettings, resolve_config
+from etv_hil.tools.runtime.bus import BusSettings, bus_name
 from etv_hil.tools.runtime.schedulers import BusLockstep, DeadlockError, InProcessLockstep
 from etv_hil.tools.runtime.transports.direct import DirectBus
 from etv_hil.tools.testbench.node import TestBench
@@ -153,8 +153,7 @@ class _Processes:
     ) -> None:
         self._claimed: str | None = None
         if bus is not None:
-            config = resolve_config(bus)
-            claim = f"{config.get('interface')} {config.get('channel')}"
+            claim = bus_name(bus)
             if claim in _BUSES_IN_USE:
                 raise RuntimeError(
                     f"a loop already runs on {claim}: a bus carries one loop (its ECU would take this "
