@@ -174,6 +174,7 @@ def test_a_position_timeout_is_the_hosts_only_if_the_ecu_went_without_a_position
     assert spurious["limp_home_cause"] == "PositionTimeout" and spurious["limp_home_at_s"] == 0.04
     assert spurious["position_timeout_s"] == pytest.approx(0.003)
     assert spurious["limp_home_caused_by_host"] is False
+    assert spurious["evidence"] == {"gap": "ecu_position", "gap_s": 0.0021, "timeout_s": pytest.approx(0.003)}
     starved = host_verdict(_limp_home_table(1), database, 0.001, late_bench, position_gap_s=0.0045)
     assert starved["limp_home_caused_by_host"] is True
     # An external ECU reports no reception gap: the processes here are all there is to judge by.
@@ -183,7 +184,9 @@ def test_a_position_timeout_is_the_hosts_only_if_the_ecu_went_without_a_position
     setpoint = host_verdict(_limp_home_table(2), database, 0.001, {"bench": 0.04}, position_gap_s=0.01)
     assert setpoint["limp_home_cause"] == "SetpointTimeout" and setpoint["limp_home_caused_by_host"] is False
     assert setpoint["setpoint_timeout_s"] == pytest.approx(0.05)
+    assert setpoint["evidence"] == {"gap": "scheduling", "gap_s": 0.04, "timeout_s": pytest.approx(0.05)}
     late = host_verdict(_limp_home_table(2), database, 0.001, {"bench": 0.09}, position_gap_s=0.001)
     assert late["limp_home_caused_by_host"] is True
     held = host_verdict(_limp_home_table(0) | {"mode": np.ones(100)}, database, 0.001, late_bench, 0.01)
     assert held["limp_home_cause"] is None and held["limp_home_caused_by_host"] is False
+    assert held["evidence"] is None

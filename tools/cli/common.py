@@ -279,18 +279,16 @@ def print_summary(result: RunResult) -> None:
     if m["steps_recorded"] == 0:
         print("no step was recorded: no frame of the plant arrived (is it on this bus?)")
     host = m.get("host")
-    # Only a reception timeout can be the host's; a jam or a sensor fault is the ECU's verdict.
-    if isinstance(host, dict) and host["limp_home_cause"] in ("PositionTimeout", "SetpointTimeout"):
-        if host["limp_home_cause"] == "SetpointTimeout":
-            timeout = f"the {host['setpoint_timeout_s'] * 1e3:g} ms setpoint timeout"
+    # Only a reception timeout is judged against the host (a jam or a sensor fault is the ECU's).
+    evidence = host.get("evidence") if isinstance(host, dict) else None
+    if isinstance(host, dict) and isinstance(evidence, dict):
+        cause, gap_ms = host["limp_home_cause"], evidence["gap_s"] * 1e3
+        kind = "setpoint" if cause == "SetpointTimeout" else "position"
+        timeout = f"the {evidence['timeout_s'] * 1e3:g} ms {kind} timeout"
+        if evidence["gap"] == "ecu_position":
+            why = f"the ECU went {gap_ms:.1f} ms without a position frame"
         else:
-            timeout = f"the {host['position_timeout_s'] * 1e3:g} ms position timeout"
-        position_gap = host.get("ecu_max_position_gap_s")
-        if host["limp_home_cause"] == "PositionTimeout" and position_gap is not None:
-            why = f"the ECU went {position_gap * 1e3:.1f} ms without a position frame"
-        else:
-            gap = max((g for g in host["max_scheduling_gap_s"].values() if g is not None), default=0.0)
-            why = f"a process here was {gap * 1e3:.1f} ms late"
+            why = f"a process here was {gap_ms:.1f} ms late"
         if host["limp_home_caused_by_host"]:
             print(f"limp-home ({host['limp_home_cause']}) caused by this host: {why}, beyond {timeout}")
         else:

@@ -381,12 +381,15 @@ def host_verdict(
     entered = np.flatnonzero(modes == limp)
     cause = causes.get(int(cause_values[entered[0]])) if entered.size else None
     worst = max((gap for gap in gaps_s.values() if gap is not None), default=0.0)
+    # The evidence a timeout limp-home is judged on: which gap, against which timeout.
+    evidence: dict[str, object] | None = None
     if cause == "PositionTimeout" and position_gap_s is not None:
-        by_host = position_gap_s > timeout_s
+        evidence = {"gap": "ecu_position", "gap_s": position_gap_s, "timeout_s": timeout_s}
     elif cause == "PositionTimeout":
-        by_host = worst > timeout_s
-    else:
-        by_host = cause == "SetpointTimeout" and worst > setpoint_timeout_s
+        evidence = {"gap": "scheduling", "gap_s": worst, "timeout_s": timeout_s}
+    elif cause == "SetpointTimeout":
+        evidence = {"gap": "scheduling", "gap_s": worst, "timeout_s": setpoint_timeout_s}
+    by_host = evidence is not None and evidence["gap_s"] > evidence["timeout_s"]  # type: ignore[operator]
     return {
         "max_scheduling_gap_s": gaps_s,
         "ecu_max_position_gap_s": position_gap_s,
@@ -395,6 +398,7 @@ def host_verdict(
         "limp_home_at_s": float(table["time_s"][entered[0]]) if entered.size else None,
         "limp_home_cause": cause,
         "limp_home_caused_by_host": bool(by_host),
+        "evidence": evidence,
     }
 
 
