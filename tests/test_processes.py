@@ -190,3 +190,37 @@ def test_a_position_timeout_is_the_hosts_only_if_the_ecu_went_without_a_position
     held = host_verdict(_limp_home_table(0) | {"mode": np.ones(100)}, database, 0.001, late_bench, 0.01)
     assert held["limp_home_cause"] is None and held["limp_home_caused_by_host"] is False
     assert held["evidence"] is None
+
+
+def test_a_real_time_summary_states_the_evidence_of_its_host_verdict(tmp_path, capsys):
+    from etv_hil.tools.cli.common import print_summary
+
+    result = run_in_process(step_scenario(duration_s=0.1), tmp_path, figures=False)
+    database = load_database()
+    cases = (
+        (
+            1,
+            0.0045,
+            "caused by this host: the ECU went 4.5 ms without a position frame, "
+            "beyond the 3 ms position timeout",
+        ),
+        (
+            1,
+            0.0021,
+            "NOT explained by this host: the ECU went 2.1 ms without a position frame, within the 3 ms",
+        ),
+        (
+            2,
+            0.0010,
+            "caused by this host: a process here was 90.0 ms late, beyond the 50 ms setpoint timeout",
+        ),
+    )
+    for cause, position_gap_s, expected in cases:
+        result.metrics["host"] = host_verdict(
+            _limp_home_table(cause), database, 0.001, {"bench": 0.09}, position_gap_s
+        )
+        print_summary(result)
+        assert expected in capsys.readouterr().out
+    result.metrics["host"] = host_verdict(_limp_home_table(5), database, 0.001, {"bench": 0.09}, 0.01)
+    print_summary(result)
+    assert "this host" not in capsys.readouterr().out  # a jam is the ECU's verdict, not the host's
