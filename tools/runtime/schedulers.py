@@ -130,6 +130,14 @@ class _Timing:
                 self.stats.response_latency.add(self.trigger_at - self.sent_at)
                 self.sent_at = None
 
+    def step(self, bus: can.BusABC, node: Node, on_step: Callable[[Node], None] | None) -> None:
+        """Run the node's step, send its frames and count it (every scheduler's step)."""
+        _send_all(bus, node.step())
+        self.stepped()
+        self.stats.steps += 1
+        if on_step is not None:
+            on_step(node)
+
     def stepped(self) -> None:
         self.sent_at = self.clock()
         if self.trigger_at is not None:
@@ -187,11 +195,7 @@ class BusLockstep:
             last_frame = time.monotonic()
             self._timing.frame(node, frame)
             while node.ready() and not node.finished:
-                _send_all(self.bus, node.step())
-                self._timing.stepped()
-                self.stats.steps += 1
-                if on_step is not None:
-                    on_step(node)
+                self._timing.step(self.bus, node, on_step)
         return self.stats
 
 
@@ -210,11 +214,11 @@ def run_lockstep(
 
 
 class InProcessLockstep:
-    """Several lockstep nodes in one thread on in-process buses (python-can ``virtual``), run in
-    slices: ``run_until`` may be called again and the nodes go on where they stood (a test that
-    advances simulated time step by step).
+    """Several lockstep nodes in one thread on in-process buses (``DirectBus``, python-can's
+    ``virtual``), run in slices: ``run_until`` may be called again and the nodes go on where they
+    stood (a test that advances simulated time step by step).
 
-    Frames sent on a virtual bus are queued at the others at once, so if a full round delivers no
+    Frames sent on an in-process bus are queued at the others at once, so if a full round delivers no
     frame and runs no step while ``until`` is still false, the nodes are deadlocked.
     """
 
@@ -297,11 +301,7 @@ def run_realtime(
         stats.max_lateness_s = max(stats.max_lateness_s, lateness)
         if missed:
             node.skip(missed)
-        _send_all(bus, node.step())
-        timing.stepped()
-        stats.steps += 1
-        if on_step is not None:
-            on_step(node)
+        timing.step(bus, node, on_step)
     return stats
 
 
@@ -347,7 +347,7 @@ def run_locked(
             timing.frame(node, pending)
         # The node's time (its step index) follows this clock: whole periods since the last step,
         # the remainder carried to the next, so that neither jittery frames (1.6 ms then 0.4 ms)
-        # nor watchdog steps (1.5 periods apart) make it run fast: a reception timeout of N
+        # nor watchdog steps (2.5 periods apart) make it run fast: a reception timeout of N
         # periods then means N periods of silence, as on the ECU's own clock.
         carried_s += now - last_step
         elapsed_periods = max(1, int(carried_s / period_s + 1e-9))
@@ -358,10 +358,6 @@ def run_locked(
             lateness = now - frame_arrival
             stats.max_lateness_s = max(stats.max_lateness_s, lateness)
             _deadline_missed(node, stats, int(lateness // period_s))
-        _send_all(bus, node.step())
-        timing.stepped()
-        stats.steps += 1
         last_step, frame_arrival = now, None
-        if on_step is not None:
-            on_step(node)
+        timing.step(bus, node, on_step)
     return stats
