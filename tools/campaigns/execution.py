@@ -34,11 +34,10 @@ from etv_hil.tools.campaigns.results import (
 from etv_hil.tools.campaigns.sampling import CampaignRun
 from etv_hil.tools.campaigns.spec import Campaign, CampaignError
 from etv_hil.tools.design.store import scenario_calibration
-from etv_hil.tools.runs.folder import RunError, RunTimeoutError
+from etv_hil.tools.runs.folder import RunError, RunTimeoutError, terminal_bar
 from etv_hil.tools.runs.in_process import run_in_process
 from etv_hil.tools.runs.pool import run_unordered
 from etv_hil.tools.runtime.interruption import RunInterruptedError
-from tqdm import tqdm
 
 CAMPAIGN_COPY = "campaign.toml"
 """The campaign file as it ran, beside its table: ``--resume`` continues only the same campaign."""
@@ -127,18 +126,7 @@ class CampaignProgress:
         self.started = time.perf_counter()
         self.shown = 0
         # made now, not at the first run's end, so that its elapsed time and ETA count from the start
-        self._bar = self._terminal_bar() if self.interactive else None
-
-    def _terminal_bar(self) -> tqdm:
-        return tqdm(
-            total=self.total,
-            file=self.stream,
-            # a terminal that reports no size (a pty, some IDEs) gets shutil's 80 x 24, not none:
-            # tqdm would hide a bar below row 0 of a screen of height 0
-            ncols=shutil.get_terminal_size().columns or 80,
-            nrows=shutil.get_terminal_size().lines or 24,
-            bar_format=BAR_FORMAT,
-        )
+        self._bar = terminal_bar(self.total, self.stream, BAR_FORMAT) if self.interactive else None
 
     def counts(self) -> str:
         return f"{self.failed} failed, {self.errors} errors or timeouts"

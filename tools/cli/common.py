@@ -5,14 +5,13 @@ from __future__ import annotations
 import argparse
 import math
 import os
-import shutil
 import sys
 from pathlib import Path
 from typing import NoReturn
 
 from etv_hil.dbc import DBC_PATH
 from etv_hil.ecu.laws import ARITHMETIC, CONTROLLERS
-from etv_hil.tools.runs.folder import RunResult
+from etv_hil.tools.runs.folder import RunResult, terminal_bar
 from etv_hil.tools.runtime.assembly import MODES
 from etv_hil.tools.runtime.bus import BusSettings, add_bus_arguments, names_a_bus, settings_from_args
 from etv_hil.tools.runtime.timing import MAX_CONTROL_PERIOD_S, MIN_CONTROL_PERIOD_S
@@ -228,15 +227,7 @@ class Progress:
     def __call__(self, step: int, total: int, bench: TestBench) -> None:
         if self.interactive:
             if self._bar is None:
-                size = shutil.get_terminal_size()
-                self._bar = tqdm(
-                    total=round(total * bench.period_s, 3),
-                    file=sys.stderr,
-                    # a terminal that reports no size (a pty, some IDEs) gets 80 columns, not none
-                    ncols=size.columns or 80,
-                    nrows=size.lines or 24,
-                    bar_format=BAR_FORMAT,
-                )
+                self._bar = terminal_bar(round(total * bench.period_s, 3), sys.stderr, BAR_FORMAT)
             if step % 100 == 0 or step == total:
                 self._bar.n = round(step * bench.period_s, 3)
                 self._bar.refresh()

@@ -8,10 +8,12 @@
 from __future__ import annotations
 
 import json
+import shutil
 from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
+from typing import TextIO
 
 import numpy as np
 from etv_hil.dbc import choice_names
@@ -21,10 +23,21 @@ from etv_hil.tools.analysis.metrics import RunMetrics, evaluate
 from etv_hil.tools.testbench.node import TestBench
 from etv_hil.tools.testbench.recorder import BASE_MESSAGE, SignalsCsv
 from etv_hil.tools.testbench.scenario import Scenario
+from tqdm import tqdm
 
 Progress = Callable[[int, int, TestBench], None]
 ANGLE_SOURCES = {"true_angle_rad": "TB_Truth.TrueAngle", "tps1_angle_rad": "TB_Sensors.TPS1_Raw"}
 """What the metrics judge as the plate's angle: the emulator's truth, or a real rig's first TPS."""
+
+
+def terminal_bar(total: float, stream: TextIO, bar_format: str) -> tqdm:
+    """The progress bar of a run or a campaign on a terminal (plain lines elsewhere are the
+    caller's). A terminal that reports no size (a pty, some IDEs) gets 80 x 24, not none: tqdm
+    would hide a bar below row 0 of a screen of height 0."""
+    size = shutil.get_terminal_size()
+    return tqdm(
+        total=total, file=stream, ncols=size.columns or 80, nrows=size.lines or 24, bar_format=bar_format
+    )
 
 
 class RunError(RuntimeError):
