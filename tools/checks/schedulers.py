@@ -1,13 +1,14 @@
 """The ECU's real-time scheduler, chosen by measurement: its own clock or locked to the sensor frame.
 
 ``compare_schedulers`` runs one scenario (default: the paper's) in real time across processes,
-alternately with the ECU on its own 1 ms clock (``run_realtime``) and locked to each
-``TB_Sensors`` frame (``run_locked``), so that both see the same host over the same minutes. Each
-run reports what a user of a real-time run cares about: did the ECU go to limp-home, for what and
-when, was the host to blame (its longest scheduling gap against the position frame's timeout,
-``tools.runs.processes.host_verdict``), how well it tracked, false fault detections, and the
-latency from the sensor frame to the command. A limp-home that the host's gaps do not explain is
-**spurious**: the scheduler's fault, and the one thing a default must not have.
+alternately with the ECU on its own clock (``run_realtime``, the calibration's period) and locked
+to each ``TB_Sensors`` frame (``run_locked``), so that both see the same host over the same
+minutes. Each run reports what a user of a real-time run cares about: did the ECU go to limp-home,
+for what and when, was the host to blame (``tools.runs.processes.host_verdict``: for a
+``PositionTimeout``, the ECU's own longest time without a position frame against the timeout),
+how well it tracked, false fault detections, and the latency from the sensor frame to the
+command. A limp-home the host does not explain is **spurious**: the scheduler's fault, and the one
+thing a default must not have.
 """
 
 from __future__ import annotations

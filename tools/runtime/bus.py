@@ -10,6 +10,8 @@ connect to the embedded loopback hub (``etv-hil hub``, python-can interface ``et
 from __future__ import annotations
 
 import argparse
+import configparser
+import os
 import socket
 from dataclasses import dataclass
 from pathlib import Path
@@ -89,9 +91,6 @@ def check_settings(settings: BusSettings) -> None:
 def _check_context(settings: BusSettings) -> None:
     """A context (section) no configuration file holds: python-can would ignore it silently and the
     node would go on the hub instead of the bus the user meant."""
-    import configparser
-    import os
-
     files = (
         [settings.config_file]
         if settings.config_file is not None

@@ -131,8 +131,9 @@ class Recorder:
         self.sinks: list[Sink] = []
         self.decimation = max(1, math.ceil(max_steps / RETAINED_ROWS)) if max_steps else 1
         """The recorder keeps every ``decimation``-th row (``table``)."""
-        # The kept rows in one array allocated once at its final size: growing arrays (joined
-        # again and again) fragmented the heap by some 30 MB over an hour at 1 ms.
+        # The kept rows in one array allocated once at its final size, not joined again at every
+        # chunk. (Suspected of the 1 h run's excess memory, it was not: that was the figures'
+        # rendering, tools.analysis.figures.)
         capacity = math.ceil(max_steps / self.decimation) + 1 if max_steps else CHUNK_ROWS
         self._kept = np.empty((capacity, len(TABLE_COLUMNS)))
         self._kept_rows = 0
