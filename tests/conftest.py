@@ -85,10 +85,14 @@ def etv_hil(*arguments: object, timeout: float = 120) -> subprocess.CompletedPro
 
 def etv_hil_process(*arguments: str, stderr: int = subprocess.DEVNULL) -> subprocess.Popen[str]:
     """``etv-hil ARGUMENTS --announce`` started in the background: its stdout carries the JSON
-    ready and stopped lines."""
+    ready and stopped lines. It dies with the test process, as the orchestrator's children do
+    (a killed pytest leaves no hub or node behind)."""
+    from etv_hil.tools.runtime import interruption
+
     return subprocess.Popen(
         [sys.executable, "-m", "etv_hil.tools", *arguments, "--announce"],
         stdout=subprocess.PIPE,
         stderr=stderr,
         text=True,
+        env=interruption.child_environment(),
     )
