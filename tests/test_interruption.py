@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import os
@@ -129,3 +130,30 @@ def test_a_signal_ends_a_soak_with_its_report(tmp_path):
     assert command.finish() == 129
     written = json.loads(report.read_text())
     assert written["interrupted"] == "SIGHUP" and written["ecu_steps"] > 0 and written["crashes"] == 0
+
+
+@pytest.mark.parametrize(
+    "arguments",
+    [("hub", "--port", "0"), ("ecu", "--interface", "virtual", "--channel", "burst")],
+    ids=["hub", "ecu"],
+)
+def test_a_burst_of_signals_stops_a_node_and_never_hangs_it(arguments):
+    """A signal handler that set a threading.Event deadlocked on the Event's own lock when the main
+    thread held it (inside its wait, or a first signal's set): the hub hung in 8 of 10 bursts."""
+    for _ in range(3):
+        process = subprocess.Popen(
+            [sys.executable, "-m", "etv_hil.tools", *arguments, "--announce"],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.DEVNULL,
+            text=True,
+        )
+        try:
+            assert '"ready"' in process.stdout.readline()
+            for _ in range(200):
+                with contextlib.suppress(ProcessLookupError):
+                    process.send_signal(signal.SIGTERM)
+            assert process.wait(timeout=10) in (0, -signal.SIGTERM)
+        finally:
+            if process.poll() is None:
+                process.kill()
+                process.wait()

@@ -12,9 +12,9 @@ import ipaddress
 import json
 import signal
 import sys
-import threading
 
 from etv_hil.tools.cli.common import EXIT_FAILURE, UsageError, port, positive_int
+from etv_hil.tools.runtime.interruption import StopRequest
 from etv_hil.tools.runtime.timing import CpuMeter
 from etv_hil.tools.runtime.transports import DEFAULT_HUB_PORT, LOOPBACK_HOST, REMOTE_VIRTUAL_CHANNEL
 from etv_hil.tools.runtime.transports.etvhub import DEFAULT_MAX_CLIENTS, EtvHub
@@ -100,7 +100,7 @@ def run(args: argparse.Namespace) -> int:
 
 def serve(hub: RemoteHub | EtvHub, interface: str, channel: str, announce: bool) -> int:
     """Relay until SIGINT or SIGTERM; exit 1 if the hub's thread dies."""
-    stop = threading.Event()
+    stop = StopRequest()  # set by a signal handler: no lock (interruption.StopRequest)
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda *_: stop.set())
     hub.start()

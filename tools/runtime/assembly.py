@@ -10,7 +10,6 @@ import contextlib
 import json
 import signal
 import sys
-import threading
 from typing import TextIO
 
 import can
@@ -20,7 +19,7 @@ from etv_hil.ecu.node import EcuNode
 from etv_hil.plant_emulator.emulator import ThrottleEmulator
 from etv_hil.plant_emulator.node import PlantNode
 from etv_hil.tools.runtime.bus import BusOpenError, BusSettings, bus_name, open_bus
-from etv_hil.tools.runtime.interruption import SIGNALS
+from etv_hil.tools.runtime.interruption import SIGNALS, StopRequest
 from etv_hil.tools.runtime.schedulers import SchedulerStatistics, run_locked, run_lockstep, run_realtime
 from etv_hil.tools.runtime.timing import CpuMeter
 from etv_hil.tools.testbench.scenario import Scenario
@@ -66,7 +65,7 @@ def serve(
 ) -> dict[str, object]:
     """Run one node until SIGINT, SIGTERM or SIGHUP; with ``announce``, JSON ready/stopped lines go
     to ``out``."""
-    stop = threading.Event()
+    stop = StopRequest()  # set by a signal handler: no lock (interruption.StopRequest)
 
     def request_stop(signum: int, _frame: object) -> None:
         stop.set()

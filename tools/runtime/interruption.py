@@ -20,12 +20,44 @@ import os
 import signal
 import sys
 import threading
+import time
 from collections.abc import Iterator
 
 SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 PARENT_ENV = "ETV_HIL_PARENT_PID"
 """Set by the orchestrator in its children's environment: the process they must not outlive."""
 _PR_SET_PDEATHSIG = 1
+
+
+class StopRequest:
+    """A stop request a signal handler can make: a plain flag, never a lock.
+
+    A Python signal handler runs in the main thread between two bytecodes, also in the middle of
+    ``threading.Event``'s own code: setting an Event there deadlocks when the main thread already
+    holds the Event's lock (inside its ``wait``, or inside the ``set`` of a first signal when a
+    second arrives). ``etv-hil hub`` hung so in 8 of 10 bursts of SIGTERM, and a node once outlived
+    its killed orchestrator so. ``is_set`` and ``wait`` (which polls) are what the loops use."""
+
+    POLL_S = 0.01
+
+    def __init__(self) -> None:
+        self._set = False
+
+    def set(self) -> None:
+        self._set = True
+
+    def clear(self) -> None:
+        self._set = False
+
+    def is_set(self) -> bool:
+        return self._set
+
+    def wait(self, timeout_s: float) -> bool:
+        """True once set, else False after ``timeout_s``."""
+        deadline = time.monotonic() + timeout_s
+        while not self._set and (left := deadline - time.monotonic()) > 0:
+            time.sleep(min(left, self.POLL_S))
+        return self._set
 
 
 class RunInterruptedError(Exception):
@@ -41,7 +73,7 @@ class RunInterruptedError(Exception):
         return 128 + self.signum
 
 
-_requested = threading.Event()
+_requested = StopRequest()
 _signum: int | None = None
 _graceful = 0
 
@@ -51,7 +83,7 @@ def requested() -> bool:
     return _requested.is_set()
 
 
-def stop_event() -> threading.Event:
+def stop_event() -> StopRequest:
     """The event a signal sets: a scheduler's ``stop`` for runs that have no other reason to stop."""
     return _requested
 

@@ -19,7 +19,6 @@ the ECU's command).
 
 from __future__ import annotations
 
-import threading
 import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
@@ -57,6 +56,13 @@ class Node(Protocol):
 
     @property
     def finished(self) -> bool: ...
+
+
+class Stop(Protocol):
+    """What ends a scheduler's loop: a ``threading.Event`` set by a thread, or an
+    ``interruption.StopRequest`` set by a signal handler."""
+
+    def is_set(self) -> bool: ...
 
 
 class DeadlockError(RuntimeError):
@@ -179,7 +185,7 @@ class BusLockstep:
     def run_until(
         self,
         until: Callable[[], bool],
-        stop: threading.Event | None = None,
+        stop: Stop | None = None,
         on_step: Callable[[Node], None] | None = None,
     ) -> SchedulerStatistics:
         node = self.node
@@ -202,7 +208,7 @@ class BusLockstep:
 def run_lockstep(
     bus: can.BusABC,
     node: Node,
-    stop: threading.Event,
+    stop: Stop,
     on_step: Callable[[Node], None] | None = None,
     stall_timeout_s: float | None = None,
 ) -> SchedulerStatistics:
@@ -277,7 +283,7 @@ def run_realtime(
     bus: can.BusABC,
     node: Node,
     period_s: float,
-    stop: threading.Event,
+    stop: Stop,
     on_step: Callable[[Node], None] | None = None,
     clock: Callable[[], float] = time.perf_counter,
 ) -> SchedulerStatistics:
@@ -317,7 +323,7 @@ def run_locked(
     bus: can.BusABC,
     node: Node,
     period_s: float,
-    stop: threading.Event,
+    stop: Stop,
     on_step: Callable[[Node], None] | None = None,
     clock: Callable[[], float] = time.perf_counter,
 ) -> SchedulerStatistics:
