@@ -43,7 +43,7 @@ from etv_hil.ecu.model.ts_model import (
 )
 
 FORMAT = "etv-hil/ecu-calibration"
-VERSION = 4
+VERSION = 5
 SHIPPED_DIR = Path(__file__).with_name("calibration_files")
 BOUND_TOLERANCE = 1e-6
 """Non-strict LMIs (ellipsoid, input bound) are active at the optimum; they may read -1e-9 or so."""
@@ -150,9 +150,31 @@ class FftcSettings:
     breakaway_limit: float
     """... up to this multiple of the Coulomb voltage."""
     detect_on_v: float
+    """What the fault estimate must exceed beyond the adaptive threshold (the part's tolerances) to
+    count: the current sensor's noise in the estimate."""
     detect_on_s: float
     detect_off_v: float
     detect_off_s: float
+    identification_time_s: float
+    """Time constant of the resistance and motor-constant identification (at unit normalised
+    excitation): far slower than a fault's onset, which the detector sees in a few ms."""
+    identification_clean_v: float
+    """The identification learns only while the error bound's unidentifiable part (inductance,
+    speed error, backlash) is below this."""
+    identified_resistance_ohm: float
+    """Once identified, the resistance is taken to be known within this ..."""
+    identified_motor_constant: float
+    """... and the motor constant within this share."""
+    identification_current_a2s: float
+    """``integral i^2 dt`` of clean data after which the resistance counts as identified ..."""
+    identification_emf_v2s: float
+    """... and ``integral (Kv w)^2 dt`` for the motor constant."""
+    speed_error_filter_s: float
+    """The speed estimate's error in a transient is taken as the inertia's tolerance times the
+    speed's change over this (the mechanics observer's time constant)."""
+    backlash_window_s: float
+    """After the motor current reverses, the motor crosses the gear's backlash within this: its
+    back-EMF then differs from the plate's by up to ``Kv backlash / window``."""
     residual_filter_s: float
     """Low-pass of the one-step current residual of the paper variant's detector: 2 ms let the stop
     impacts through as false detections on the paper's run, 5 ms do not (measured)."""
@@ -172,6 +194,72 @@ class FftcSettings:
     """The stops as the ECU's stop handling knows them."""
     stop_zone_rad: float
     """Within this of a mechanical stop the plate may be pressed against it."""
+
+
+@dataclass(frozen=True)
+class ToleranceCalibration:
+    """The spread of healthy parts the fault diagnosis is designed for: a part within these ranges
+    must not be reported faulty (ecu/DESIGN.md, "Robust fault diagnosis"). The armature's ranges
+    (``R``, ``L``, the motor constant ``Kt = Kv``) and the largest backlash set the detector's
+    adaptive threshold and bound the identification; the inertia's sets the allowance for the
+    speed estimate's error in a transient. Friction, damping, spring and preload never enter the
+    armature's equation (the mechanics' disturbance estimate takes them); their ranges state what
+    the design was validated over."""
+
+    resistance_min_ohm: float
+    resistance_max_ohm: float
+    inductance_min_h: float
+    inductance_max_h: float
+    motor_constant_min: float
+    """Torque constant in N m/A, equal to the back-EMF constant in V s/rad (SI)."""
+    motor_constant_max: float
+    inertia_min_kg_m2: float
+    inertia_max_kg_m2: float
+    damping_min_nm_s_per_rad: float
+    damping_max_nm_s_per_rad: float
+    coulomb_friction_min_nm: float
+    coulomb_friction_max_nm: float
+    spring_rate_min_nm_per_rad: float
+    spring_rate_max_nm_per_rad: float
+    preload_min_nm: float
+    preload_max_nm: float
+    backlash_max_rad: float
+    """Total gear backlash referred to the plate."""
+
+
+TOLERANCE_RANGES = (
+    ("resistance_min_ohm", "resistance_max_ohm", "resistance_ohm"),
+    ("inductance_min_h", "inductance_max_h", "inductance_h"),
+    ("motor_constant_min", "motor_constant_max", "back_emf_v_s_per_rad"),
+    ("inertia_min_kg_m2", "inertia_max_kg_m2", "inertia_kg_m2"),
+    ("damping_min_nm_s_per_rad", "damping_max_nm_s_per_rad", "viscous_damping_nm_s_per_rad"),
+    ("coulomb_friction_min_nm", "coulomb_friction_max_nm", "coulomb_friction_nm"),
+    ("spring_rate_min_nm_per_rad", "spring_rate_max_nm_per_rad", "spring_rate_nm_per_rad"),
+    ("preload_min_nm", "preload_max_nm", "limp_home_preload_nm"),
+)
+"""Each range of ``ToleranceCalibration`` and the ``throttle`` field it must contain."""
+
+
+def _check_tolerances(tolerances: ToleranceCalibration, throttle: ThrottleModel, source: str) -> None:
+    for low_field, high_field, nominal_field in TOLERANCE_RANGES:
+        low, high = getattr(tolerances, low_field), getattr(tolerances, high_field)
+        nominal = getattr(throttle, nominal_field)
+        _require(
+            0 <= low <= nominal <= high,
+            source,
+            f"tolerances.{low_field}, {high_field}: expected 0 <= {low:g} <= the throttle's "
+            f"{nominal_field} {nominal:g} <= {high:g}",
+        )
+    _require(
+        tolerances.resistance_min_ohm > 0 and tolerances.inductance_min_h > 0,
+        source,
+        "tolerances: the resistance and inductance ranges must stay above 0",
+    )
+    _require(
+        0 <= tolerances.backlash_max_rad < 0.2,
+        source,
+        f"tolerances.backlash_max_rad: expected 0 to 0.2 rad, got {tolerances.backlash_max_rad:g}",
+    )
 
 
 @dataclass(frozen=True)
@@ -215,6 +303,7 @@ class EcuCalibration:
     safety: SafetyCalibration
     pid: PidCalibration
     fftc: FftcCalibration
+    tolerances: ToleranceCalibration
     sha256: str
     supply_voltage_v: float
 
@@ -280,6 +369,8 @@ def verify(document: dict, source: str) -> EcuCalibration:
     throttle = _section(ThrottleModel, document.get("throttle"), "throttle", source)
     safety = _section(SafetyCalibration, document.get("safety"), "safety", source)
     pid = _section(PidCalibration, document.get("pid"), "pid", source)
+    tolerances = _section(ToleranceCalibration, document.get("tolerances"), "tolerances", source)
+    _check_tolerances(tolerances, throttle, source)
     period = document.get("period_s")
     _require(
         isinstance(period, int | float) and not isinstance(period, bool) and 0 < period < 1,
@@ -295,6 +386,7 @@ def verify(document: dict, source: str) -> EcuCalibration:
         safety=safety,
         pid=pid,
         fftc=fftc,
+        tolerances=tolerances,
         sha256=str(document["sha256"]),
         supply_voltage_v=throttle.supply_voltage_v,
     )

@@ -47,3 +47,104 @@ class HysteresisDetector:
 
     def reset(self) -> None:
         self.detected, self._count = False, 0
+
+
+class ThresholdFilter:
+    """The adaptive threshold: the armature observer's own fault channel applied to a bound of the
+    model's error (ecu/DESIGN.md, "Robust fault diagnosis").
+
+    A part that is not the calibrated one (``R'``, ``L'``, ``Kv'``), a speed estimate that is off
+    and a gear backlash all enter the armature's equation exactly where an additive fault does,
+    as an equivalent input error ``e``. The fault estimate is then ``f_hat = H (f + e)``, ``H`` the
+    linear map from that input to the estimate, whose impulse response ``h`` the ECU computes from
+    its certified gains (``impulse_response``). Where ``h >= 0`` (checked on load),
+    ``|H e| <= H |e| <= H b`` for any bound ``b >= |e|``: running the same filter on ``b`` gives at
+    every period the part of ``|f_hat|`` the part's tolerances can explain, and the detector
+    watches what exceeds it. The state is the true current under ``b`` and the observer's copy:
+    three numbers. ``update`` takes the bound of the period that has just ended (the current
+    measured now tells it) and returns the bound of the estimate made now: the estimate made at
+    ``k`` first sees the error of period ``k - 1``, so the filter is on time."""
+
+    def __init__(self, a: tuple[float, ...], input_gain: float, gains: tuple[float, float]) -> None:
+        self.a, self.input_gain, self.gains = a, input_gain, gains
+        self.reset()
+
+    def reset(self) -> None:
+        self.current = self.current_estimate = self.fault_estimate = 0.0
+
+    def update(self, bound_v: float) -> float:
+        a, (l0, l1) = self.a, self.gains
+        self.current = a[0] * self.current + self.input_gain * bound_v
+        innovation = self.current - self.current_estimate
+        self.current_estimate, self.fault_estimate = (
+            a[0] * self.current_estimate + a[1] * self.fault_estimate + l0 * innovation,
+            a[2] * self.current_estimate + a[3] * self.fault_estimate + l1 * innovation,
+        )
+        return self.fault_estimate
+
+
+def impulse_response(
+    a: tuple[float, ...], input_gain: float, gains: tuple[float, float], steps: int
+) -> list[float]:
+    """The fault estimate's response, period by period, to a unit input error in the first one."""
+    response = ThresholdFilter(a, input_gain, gains)
+    return [response.update(1.0 if step == 0 else 0.0) for step in range(steps)]
+
+
+OFFSET_REGRESSOR = 0.25
+"""The constant's regressor, against 1 A of current: holds draw nearly the same current, so that a
+constant and a resistance error look alike over a few seconds; at a quarter, the constant takes
+about 5 % of what the two share and learns only what persists uncorrelated with the current."""
+
+
+@dataclass
+class ArmatureIdentification:
+    """Slow identification of the winding resistance and the motor constant while no fault is
+    detected: normalised least mean squares of the fault estimate on ``[1, i, Kv w]``.
+
+    With the observer fed ``u - dR i`` and ``Kv (1 + dk) w``, what is left of a resistance error is
+    ``-(R' - R - dR) i`` and of a motor-constant error ``-(Kv' - Kv (1 + dk)) w``: they follow the
+    current and the speed, an additive fault does neither, and the constant ``c`` takes it (and is
+    not compensated: it is what a fault is). Each estimate is bounded to the calibration's
+    tolerance; the caller updates only on clean data (no detection, the unidentifiable part of the
+    error bound small). ``excitation_*`` integrate ``i^2`` and ``(Kv w)^2`` over the data used: the
+    parameters count as identified past the calibration's amounts."""
+
+    step: float
+    resistance_range: tuple[float, float]
+    constant_range: tuple[float, float]
+    offset_limit_v: float
+    current_amount: float
+    """``integral i^2 dt`` (A^2 s) of clean data after which the resistance counts as identified."""
+    speed_amount: float
+    """``integral (Kv w)^2 dt`` (V^2 s) after which the motor constant does."""
+    offset_v: float = 0.0
+    resistance_error_ohm: float = 0.0
+    constant_error: float = 0.0
+    excitation_current: float = 0.0
+    excitation_speed: float = 0.0
+
+    def reset(self) -> None:
+        self.offset_v = self.resistance_error_ohm = self.constant_error = 0.0
+        self.excitation_current = self.excitation_speed = 0.0
+
+    def update(self, fault_v: float, current_a: float, emf_v: float, period_s: float) -> None:
+        error = fault_v - self.offset_v
+        w = OFFSET_REGRESSOR
+        gain = self.step * error / (w * w + current_a * current_a + emf_v * emf_v)
+        low, high = self.resistance_range
+        self.resistance_error_ohm = min(max(self.resistance_error_ohm - gain * current_a, low), high)
+        low, high = self.constant_range
+        self.constant_error = min(max(self.constant_error - gain * emf_v, low), high)
+        limit = self.offset_limit_v
+        self.offset_v = min(max(self.offset_v + w * w * gain, -limit), limit)
+        self.excitation_current = min(self.excitation_current + current_a * current_a * period_s, self.current_amount)
+        self.excitation_speed = min(self.excitation_speed + emf_v * emf_v * period_s, self.speed_amount)
+
+    @property
+    def resistance_identified(self) -> bool:
+        return self.excitation_current >= self.current_amount
+
+    @property
+    def constant_identified(self) -> bool:
+        return self.excitation_speed >= self.speed_amount

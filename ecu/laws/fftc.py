@@ -37,9 +37,10 @@ The algebra is written out in scalars: this runs every millisecond.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 from etv_hil.ecu.calibration import EcuCalibration, FftcCalibration, ObserverGains
-from etv_hil.ecu.laws.fault_detection import HysteresisDetector
+from etv_hil.ecu.laws.fault_detection import ArmatureIdentification, HysteresisDetector, ThresholdFilter
 from etv_hil.ecu.laws.interface import ControlInputs, ControlOutputs
 from etv_hil.ecu.model.ts_model import back_emf_speed_share
 
@@ -170,6 +171,82 @@ class EffectivenessFit:
         return self.covariance() ** 2 / (self.variance() * residual_variance)
 
 
+@dataclass(frozen=True)
+class RobustDiagnosis:
+    """What the calibration's tolerances allow the armature's model to be off by, as the constants
+    of the error bound ``b >= |e|`` the adaptive threshold filters (ecu/DESIGN.md, "Robust fault
+    diagnosis"). Over a period of constant voltage the true part ``(R', L')`` gives
+    ``i_k = a' i_k-1 + g' v`` (ZOH exact, ``g = (1 - a) / R``, ``a = exp(-R Ts / L)``); the model
+    ``(R, L)`` with the identified ``R_hat = R + dR`` gives the same current with the input error
+
+        e = (1/g - 1/g') (i_k - i_k-1) - (R' - R_hat) i_k-1
+
+    exactly. ``1/g' = R' / (1 - exp(-R' Ts / L'))`` grows with ``R'`` and with ``L'``: its extremes
+    over the tolerance box are at its corners. The back-EMF adds ``-(Kv' - Kv_hat) w`` and
+    ``-Kv' (w - w_hat)``."""
+
+    inductive_ohm: float
+    """``kappa = max |1/g - 1/g'|`` over the corners of the tolerance box."""
+    resistance_ohm: float
+    """``max |R' - R|`` before the resistance is identified ..."""
+    identified_resistance_ohm: float
+    """... and after."""
+    motor_constant: float
+    """``max |Kv' - Kv|`` (V s/rad) before the motor constant is identified ..."""
+    identified_motor_constant: float
+    """... and after."""
+    motor_constant_max: float
+    resistance_range_ohm: tuple[float, float]
+    """``R' - R`` the identification may reach."""
+    constant_range: tuple[float, float]
+    """``Kv' / Kv - 1`` the identification may reach."""
+    inertia_share: float
+    """The inertia's largest relative error: the share of the speed's recent change its estimate
+    may be off by."""
+    speed_weight: float
+    backlash_speed_rad_s: float
+    """The motor's speed beyond the plate's while it crosses the backlash."""
+    backlash_periods: int
+    reversal_current_a: float
+    """A reversal of the motor torque is a current beyond this, of the other sign."""
+
+    @classmethod
+    def of(cls, calibration: EcuCalibration) -> RobustDiagnosis:
+        throttle, tolerances, s = calibration.throttle, calibration.tolerances, calibration.fftc.settings
+        period = calibration.period_s
+        r, kv, j = throttle.resistance_ohm, throttle.back_emf_v_s_per_rad, throttle.inertia_kg_m2
+
+        def inverse_gain(resistance: float, inductance: float) -> float:
+            return resistance / (1.0 - math.exp(-resistance * period / inductance))
+
+        nominal = inverse_gain(r, throttle.inductance_h)
+        corners = [
+            nominal - inverse_gain(resistance, inductance)
+            for resistance in (tolerances.resistance_min_ohm, tolerances.resistance_max_ohm)
+            for inductance in (tolerances.inductance_min_h, tolerances.inductance_max_h)
+        ]
+        backlash = tolerances.backlash_max_rad
+        return cls(
+            inductive_ohm=max(abs(corner) for corner in corners),
+            resistance_ohm=max(tolerances.resistance_max_ohm - r, r - tolerances.resistance_min_ohm),
+            identified_resistance_ohm=s.identified_resistance_ohm,
+            motor_constant=max(tolerances.motor_constant_max - kv, kv - tolerances.motor_constant_min),
+            identified_motor_constant=s.identified_motor_constant * kv,
+            motor_constant_max=tolerances.motor_constant_max,
+            resistance_range_ohm=(tolerances.resistance_min_ohm - r, tolerances.resistance_max_ohm - r),
+            constant_range=(tolerances.motor_constant_min / kv - 1.0, tolerances.motor_constant_max / kv - 1.0),
+            inertia_share=max(tolerances.inertia_max_kg_m2 / j - 1.0, 1.0 - tolerances.inertia_min_kg_m2 / j),
+            speed_weight=period / (s.speed_error_filter_s + period),
+            backlash_speed_rad_s=backlash / s.backlash_window_s,
+            backlash_periods=round(s.backlash_window_s / period) if backlash > 0 else 0,
+            reversal_current_a=REVERSAL_CURRENT_A,
+        )
+
+
+REVERSAL_CURRENT_A = 0.1
+"""Beyond the current sensor's noise (0.04 A at most in the tolerance campaign)."""
+
+
 class FftcController:
     """The FFTC control law behind the ECU's control-task interface (``ecu.laws.interface``)."""
 
@@ -227,6 +304,17 @@ class FftcController:
         self._residual_weight = self.period_s / (s.residual_filter_s + self.period_s)
         self._breakaway_debounce = max(1, round(s.breakaway_debounce_s / self.period_s))
         self._fit_settle = max(1, round(s.effectiveness_settle_s / self.period_s))
+        robust = RobustDiagnosis.of(calibration)
+        self._robust = robust
+        self.threshold = ThresholdFilter(self._r.ea, self._r.ea[1], (self._r.el[0], self._r.el[1]))
+        self.identification = ArmatureIdentification(
+            step=self.period_s / s.identification_time_s,
+            resistance_range=robust.resistance_range_ohm,
+            constant_range=robust.constant_range,
+            offset_limit_v=s.detect_off_v,
+            current_amount=s.identification_current_a2s,
+            speed_amount=s.identification_emf_v2s,
+        )
         self.reset(self._r.theta0)
 
     def reset(self, angle_rad: float) -> None:
@@ -248,6 +336,14 @@ class FftcController:
         self.fit.reset()
         self.target.reset()
         self.residual_v = 0.0
+        self.threshold_v = 0.0
+        self.threshold.reset()
+        self.identification.reset()
+        self._slow_speed = 0.0
+        self._current_sign = 0
+        self._reversal_periods = 0
+        self._last_period = (0.0, 0.0, 0.0)
+        """Measured current, back-EMF speed and speed error bound of the last period."""
         self._previous: tuple[float, float, float] | None = None
         """Current, applied voltage and estimated speed of the previous period (paper variant)."""
 
@@ -344,7 +440,7 @@ class FftcController:
         else:
             self._cascade(mu, y, inputs.motor_current_a, applied, low, high, correction)
             self._friction(z_t, v_t)
-            detected = self.detector.update(abs(self.residual_v))
+            detected = self.detector.update(self.residual_v)
             self._faults(detected, u_n)
         self._advance_reference(mu_ref, u_r, low, high)
         return ControlOutputs(
@@ -358,6 +454,9 @@ class FftcController:
             estimated_effectiveness=self.effectiveness,
             estimated_disturbance_v=self.disturbance_v,
             fault_residual_v=self.residual_v,
+            detection_threshold_v=self.threshold_v,
+            identified_resistance_ohm=self._resistance_ohm + self.identification.resistance_error_ohm,
+            identified_motor_constant=self._back_emf * (1.0 + self.identification.constant_error),
         )
 
     def _pressed(self, y: float, predicted: float, low: float, high: float) -> int:
@@ -383,12 +482,18 @@ class FftcController:
         r = self._r
         z1, z2 = self.estimate
         d, i_hat, f = self.disturbance_v, self.current_a, self.additive_fault_v
+        identified = self.identification
+        # The identified part (ecu/DESIGN.md, "Robust fault diagnosis"): the resistance's error as
+        # a known input of the armature, the motor constant in its back-EMF and torque.
+        resistive_v = identified.resistance_error_ohm * current_a
+        constant = 1.0 + identified.constant_error
+        emf = self._back_emf * constant
         # The mechanics see the current's mean over the period: from the measured current towards
         # its steady value under the applied voltage (the armature's exact solution).
-        steady = (self.effectiveness * applied + f - self._back_emf * z2) / self._resistance_ohm
+        steady = (self.effectiveness * applied + f - emf * z2 - resistive_v) / self._resistance_ohm
         mean_current = steady + (current_a - steady) * self._current_average
         # The contact's extra torque, in the current that would make it (volts / R).
-        driving_current = mean_current - correction_v / self._resistance_ohm
+        driving_current = constant * mean_current - correction_v / self._resistance_ohm
         innovation = y - z1
         n1 = n2 = n3 = 0.0
         for weight, a, b, gain in zip(mu, r.ma, r.mb, r.ml, strict=True):
@@ -400,7 +505,7 @@ class FftcController:
         # The armature's model of the actuator includes its identified effectiveness: f is then what
         # is left, the additive part.
         speed = z2 + self._speed_share * (n2 - z2)
-        drive = self.effectiveness * applied - self._back_emf * speed
+        drive = self.effectiveness * applied - emf * speed - resistive_v
         next_current = ea[0] * i_hat + ea[1] * f + eb[0] * drive + el[0] * current_innovation
         next_fault = ea[2] * i_hat + ea[3] * f + eb[1] * drive + el[1] * current_innovation
         pressed = self._pressed(y, n1, low, high)
@@ -414,9 +519,53 @@ class FftcController:
         self.estimate = [n1, n2]
         self.disturbance_v = n3
         self.current_a, self.additive_fault_v = next_current, next_fault
-        # The fault as the terminal voltage error it makes now: what the detector watches.
+        # The fault as the terminal voltage error it makes now.
         self.fault_estimate_v = next_fault + (self.effectiveness - 1.0) * applied
-        self.residual_v = self.fault_estimate_v
+        unidentified_v = self._update_threshold(current_a)
+        if not (pressed or self.detector.detected) and unidentified_v < self.settings.identification_clean_v:
+            # The estimate made now sees the error of the period that has just ended.
+            previous_current, previous_speed, _ = self._last_period
+            identified.update(next_fault, previous_current, self._back_emf * previous_speed, self.period_s)
+        self._last_period = (current_a, speed, self._speed_error(z2))
+        # What the detector watches: the estimate beyond what the part's tolerances explain.
+        self.residual_v = abs(self.fault_estimate_v) - self.threshold_v
+
+    def _speed_error(self, z2: float) -> float:
+        """A bound of the error of the speed estimate ``z2`` the back-EMF is computed from: the
+        inertia's tolerance times the speed's recent change, and while the motor crosses the gear's
+        backlash after its current reversed, the motor's speed beyond the plate's."""
+        robust = self._robust
+        error = robust.inertia_share * abs(z2 - self._slow_speed)
+        self._slow_speed += robust.speed_weight * (z2 - self._slow_speed)
+        return error + (robust.backlash_speed_rad_s if self._reversal_periods else 0.0)
+
+    def _update_threshold(self, current_a: float) -> float:
+        """Advance the adaptive threshold by the error bound of the period that has just ended,
+        ``kappa |i_k - i_k-1| + dR |i_k-1| + dKv |w| + Kv_max |w - w_hat|`` (``RobustDiagnosis``);
+        return the part of it that no identification removes."""
+        robust, identified = self._robust, self.identification
+        # The motor current reversed: the motor crosses the gear's backlash (its flank changes).
+        limit = robust.reversal_current_a
+        sign = 1 if current_a > limit else -1 if current_a < -limit else 0
+        if self._reversal_periods:
+            self._reversal_periods -= 1
+        if sign and sign != self._current_sign:
+            if self._current_sign:
+                self._reversal_periods = robust.backlash_periods
+            self._current_sign = sign
+        previous_current, previous_speed, speed_error = self._last_period
+        unidentified = (
+            robust.inductive_ohm * abs(current_a - previous_current) + robust.motor_constant_max * speed_error
+        )
+        resistance = (
+            robust.identified_resistance_ohm if identified.resistance_identified else robust.resistance_ohm
+        )
+        constant = (
+            robust.identified_motor_constant if identified.constant_identified else robust.motor_constant
+        )
+        bound = unidentified + resistance * abs(previous_current) + constant * abs(previous_speed)
+        self.threshold_v = self.threshold.update(bound)
+        return unidentified
 
     def _friction(self, z_t: float, v_t: float) -> None:
         """The disturbance compensation ``d_c`` for the next period (ecu/DESIGN.md, "Friction")."""

@@ -14,6 +14,8 @@ accelerations (rad/s^2)        Q16     +-32768 rad/s^2 / 1.5e-5 rad/s^2
 voltages, faults (V)           Q24     +-128 V / 6e-8 V
 currents (A)                   Q24     +-128 A / 6e-8 A
 memberships, effectiveness     Q30     [0, 2) / 1e-9
+identified resistance error    Q24     +-128 ohm / 6e-8 ohm
+identification excitations     Q24     +-128 A^2 s, V^2 s
 fit moments (V^2)              Q20     +-2048 V^2 / 1e-6 V^2
 ADC counts                     Q0      raw 12-bit TPS readings, the inputs
 duty                           Q0      0.01 % steps, the DBC's raw DutyCycle, the output
@@ -40,7 +42,8 @@ import numpy as np
 from etv_hil.dbc import PositionSensorCharacteristic
 from etv_hil.ecu.calibration import EcuCalibration, FftcCalibration, ObserverGains, certificate_checks
 from etv_hil.ecu.laws.fault_detection import HysteresisDetector
-from etv_hil.ecu.laws.fftc import MIN_EFFECTIVENESS, OBSERVERS
+from etv_hil.ecu.laws.fault_detection import OFFSET_REGRESSOR
+from etv_hil.ecu.laws.fftc import MIN_EFFECTIVENESS, OBSERVERS, RobustDiagnosis
 from etv_hil.ecu.laws.fixed_point import (
     Coefficient,
     coefficient,
@@ -61,6 +64,8 @@ V = 24
 I = 24  # noqa: E741 - the current's format, named like the others
 MU = 30
 M2 = 20
+R = 24
+X = 24
 CURVE_POINTS = 513
 """Axis points of each calibration curve: 129 left 0.9 % duty between fixed and float on the paper
 run (interpolation error of the sharp membership peaks), 513 leave 0.3 % (measured, 25 s run)."""
@@ -244,6 +249,75 @@ class _Fit:
         return covariance * covariance >= bound
 
 
+class _Threshold:
+    """``ecu.laws.fault_detection.ThresholdFilter`` in integers: currents Q24 (A), the fault Q24 (V)."""
+
+    def __init__(self, a: list[Coefficient], gains: list[Coefficient]) -> None:
+        self.a, self.gains = a, gains
+        self.reset()
+
+    def reset(self) -> None:
+        self.current = self.current_estimate = self.fault_estimate = 0
+
+    def update(self, bound: int) -> int:
+        a, (l0, l1) = self.a, self.gains
+        self.current = mac([(self.current, I, a[0].raw, a[0].frac), (bound, V, a[1].raw, a[1].frac)], I)
+        innovation = saturate32(self.current - self.current_estimate)
+        ih, fh = self.current_estimate, self.fault_estimate
+        self.current_estimate = mac(
+            [(ih, I, a[0].raw, a[0].frac), (fh, V, a[1].raw, a[1].frac), (innovation, I, l0.raw, l0.frac)], I
+        )
+        self.fault_estimate = mac(
+            [(ih, I, a[2].raw, a[2].frac), (fh, V, a[3].raw, a[3].frac), (innovation, I, l1.raw, l1.frac)], V
+        )
+        return self.fault_estimate
+
+
+class _Identification:
+    """``ecu.laws.fault_detection.ArmatureIdentification`` in integers: the resistance error and
+    the offset in Q24 (ohm, V), the motor constant's relative error in Q30, the excitations in Q24
+    (A^2 s, V^2 s), the normalisation in Q20 (``M2``)."""
+
+    def __init__(self, robust: RobustDiagnosis, settings: object, period_s: float) -> None:
+        s = settings
+        self.step = coefficient(period_s / s.identification_time_s)  # type: ignore[attr-defined]
+        self.period = coefficient(period_s)
+        self.weight_squared = to_fixed(OFFSET_REGRESSOR**2, M2)
+        self.offset_share = coefficient(OFFSET_REGRESSOR**2)
+        self.resistance_range = tuple(to_fixed(v, R) for v in robust.resistance_range_ohm)
+        self.constant_range = tuple(to_fixed(v, MU) for v in robust.constant_range)
+        self.offset_limit = to_fixed(s.detect_off_v, V)  # type: ignore[attr-defined]
+        self.current_amount = to_fixed(s.identification_current_a2s, X)  # type: ignore[attr-defined]
+        self.speed_amount = to_fixed(s.identification_emf_v2s, X)  # type: ignore[attr-defined]
+        self.reset()
+
+    def reset(self) -> None:
+        self.offset = self.resistance_error = self.constant_error = 0
+        self.excitation_current = self.excitation_speed = 0
+
+    def update(self, fault: int, current: int, emf: int) -> None:
+        error = saturate32(fault - self.offset)
+        current_squared = product(current, I, current, I, M2)
+        emf_squared = product(emf, V, emf, V, M2)
+        norm = max(self.weight_squared + current_squared + emf_squared, 1)
+        step = self.step
+        gain = saturate32(_divide(product(error, V, step.raw, step.frac, V) << M2, norm))
+        low, high = self.resistance_range
+        self.resistance_error = min(max(self.resistance_error - product(gain, V, current, I, R), low), high)
+        low, high = self.constant_range
+        self.constant_error = min(max(self.constant_error - product(gain, V, emf, V, MU), low), high)
+        share, limit = self.offset_share, self.offset_limit
+        self.offset = min(max(self.offset + product(gain, V, share.raw, share.frac, V), -limit), limit)
+        period = self.period
+        self.excitation_current = min(
+            self.excitation_current + product(current_squared, M2, period.raw, period.frac, X),
+            self.current_amount,
+        )
+        self.excitation_speed = min(
+            self.excitation_speed + product(emf_squared, M2, period.raw, period.frac, X), self.speed_amount
+        )
+
+
 class FixedPointFftcController:
     """The FFTC control law in integers, behind the control-task interface of ``ecu.laws.interface``."""
 
@@ -379,6 +453,25 @@ class FixedPointFftcController:
         self.ea = [coefficient(float(v)) for v in electrical.a[0].ravel()]
         self.eb = [coefficient(float(v)) for v in electrical.b[0].ravel()]
         self.el = [coefficient(float(v)) for v in electrical.gains[0].ravel()]
+
+        # Robust diagnosis (FftcController._update_threshold, RobustDiagnosis)
+        robust = RobustDiagnosis.of(calibration)
+        self.robust = robust
+        self.threshold = _Threshold(self.ea, self.el)
+        self.identification = _Identification(robust, s, self.period_s)
+        self._inductive = coefficient(robust.inductive_ohm)
+        self._resistance_tolerance = coefficient(robust.resistance_ohm)
+        self._identified_resistance = coefficient(robust.identified_resistance_ohm)
+        self._constant_tolerance = coefficient(robust.motor_constant)
+        self._identified_constant = coefficient(robust.identified_motor_constant)
+        self._constant_max = coefficient(robust.motor_constant_max)
+        self._inertia_share = coefficient(robust.inertia_share)
+        self._speed_weight = coefficient(robust.speed_weight)
+        self._backlash_speed = to_fixed(robust.backlash_speed_rad_s, W)
+        self._backlash_periods = robust.backlash_periods
+        self._reversal_current = to_fixed(robust.reversal_current_a, I)
+        self._clean = to_fixed(s.identification_clean_v, V)
+        self._resistance_nominal = coefficient(resistance)
         self.reset(model.theta0_rad)
 
     # --- state -----------------------------------------------------------------------------------
@@ -404,6 +497,14 @@ class FixedPointFftcController:
         self._breaking_away = False
         self._since_detection = 0
         self._previous: tuple[int, int, int] | None = None
+        self.threshold_v = 0
+        self.threshold.reset()
+        self.identification.reset()
+        self._slow_speed = 0
+        self._current_sign = 0
+        self._reversal_periods = 0
+        self._last_period = (0, 0, 0)
+        """Measured current (Q24), back-EMF speed (Q20) and speed error bound (Q20) of the last period."""
 
     def memberships(self, z1: int, z2: int) -> tuple[int, int, int, int]:
         """``mu_1 .. mu_4`` in Q30 from the two interpolated partitions (eq. 17-18, 26)."""
@@ -539,7 +640,7 @@ class FixedPointFftcController:
         else:
             self._cascade(mu, y, current_raw, applied, correction)
             self._friction_compensation(z_t, v_t)
-            detected = self.detector.update(abs(self.residual))
+            detected = self.detector.update(self.residual)
             self._faults(detected, u_n)
 
         ref1, ref2 = self._advance(mu_ref, xr, u_r)
@@ -572,15 +673,17 @@ class FixedPointFftcController:
         z1, z2 = self.estimate
         d, i_hat, f = self.disturbance, self.current, self.additive
         lsb, emf = self._current_lsb, self._back_emf
+        identified = self.identification
         current = product(current_raw, 0, lsb.raw, lsb.frac, I)
-        driven = saturate32(
-            product(self.effectiveness, MU, applied, V, V) - product(z2, W, emf.raw, emf.frac, V)
-        )
+        resistive = product(identified.resistance_error, R, current, I, V)
+        constant = (1 << MU) + identified.constant_error
+        back_emf = product(constant, MU, product(z2, W, emf.raw, emf.frac, V), V, V)
+        driven = saturate32(product(self.effectiveness, MU, applied, V, V) - back_emf - resistive)
         conductance, average = self._conductance, self._current_average
         steady = product(saturate32(driven + f), V, conductance.raw, conductance.frac, I)
         mean_current = saturate32(steady + product(current - steady, I, average.raw, average.frac, I))
         contact = product(correction, V, conductance.raw, conductance.frac, I)
-        driving_current = saturate32(mean_current - contact)
+        driving_current = saturate32(product(constant, MU, mean_current, I, I) - contact)
         innovation = y - z1
         a, b, gain = _matrix(self.ma, mu), _matrix(self.mb, mu), _matrix(self.ml, mu)
         rows = []
@@ -603,9 +706,8 @@ class FixedPointFftcController:
         # The back-EMF at the speed a share of the way through the period (FftcController._cascade).
         share = self._speed_share
         speed = saturate32(z2 + product(n2 - z2, W, share.raw, share.frac, W))
-        driven = saturate32(
-            product(self.effectiveness, MU, applied, V, V) - product(speed, W, emf.raw, emf.frac, V)
-        )
+        back_emf = product(constant, MU, product(speed, W, emf.raw, emf.frac, V), V, V)
+        driven = saturate32(product(self.effectiveness, MU, applied, V, V) - back_emf - resistive)
         next_current = mac(
             [
                 (i_hat, I, ea[0].raw, ea[0].frac),
@@ -633,7 +735,62 @@ class FixedPointFftcController:
         self.current, self.additive = next_current, next_fault
         loss = product(self.effectiveness - (1 << MU), MU, applied, V, V)
         self.fault = saturate32(next_fault + loss)
-        self.residual = self.fault
+        unidentified = self._update_threshold(current)
+        if not (pressed or self.detector.detected) and unidentified < self._clean:
+            previous_current, previous_speed, _ = self._last_period
+            identified.update(next_fault, previous_current, product(previous_speed, W, emf.raw, emf.frac, V))
+        self._last_period = (current, speed, self._speed_error(z2))
+        self.residual = saturate32(abs(self.fault) - self.threshold_v)
+
+    def _speed_error(self, z2: int) -> int:
+        """``FftcController._speed_error`` in Q20."""
+        share, weight = self._inertia_share, self._speed_weight
+        error = product(abs(z2 - self._slow_speed), W, share.raw, share.frac, W)
+        self._slow_speed = saturate32(self._slow_speed + product(z2 - self._slow_speed, W, weight.raw, weight.frac, W))
+        return saturate32(error + (self._backlash_speed if self._reversal_periods else 0))
+
+    def _update_threshold(self, current: int) -> int:
+        """``FftcController._update_threshold`` in integers (V, Q24)."""
+        limit = self._reversal_current
+        sign = 1 if current > limit else -1 if current < -limit else 0
+        if self._reversal_periods:
+            self._reversal_periods -= 1
+        if sign and sign != self._current_sign:
+            if self._current_sign:
+                self._reversal_periods = self._backlash_periods
+            self._current_sign = sign
+        previous_current, previous_speed, speed_error = self._last_period
+        inductive, constant_max = self._inductive, self._constant_max
+        unidentified = mac(
+            [
+                (abs(current - previous_current), I, inductive.raw, inductive.frac),
+                (speed_error, W, constant_max.raw, constant_max.frac),
+            ],
+            V,
+        )
+        identified = self.identification
+        resistance = (
+            self._identified_resistance
+            if identified.excitation_current >= identified.current_amount
+            else self._resistance_tolerance
+        )
+        constant = (
+            self._identified_constant
+            if identified.excitation_speed >= identified.speed_amount
+            else self._constant_tolerance
+        )
+        bound = saturate32(
+            unidentified
+            + mac(
+                [
+                    (abs(previous_current), I, resistance.raw, resistance.frac),
+                    (abs(previous_speed), W, constant.raw, constant.frac),
+                ],
+                V,
+            )
+        )
+        self.threshold_v = self.threshold.update(bound)
+        return unidentified
 
     def _friction_compensation(self, z_t: int, v_t: int) -> None:
         z1, z2 = self.estimate
@@ -746,7 +903,17 @@ class FixedPointFftcController:
             effectiveness_raw=self.effectiveness,
             detected=self.fault_detected,
             kind=self.fault_kind,
+            threshold_raw=self.threshold_v,
+            **self.identified(self.identification.resistance_error, self.identification.constant_error),
         )
+
+    def identified(self, resistance_error_raw: int, constant_error_raw: int) -> dict[str, float]:
+        """The identified resistance and motor constant from the law's integers."""
+        throttle = self.calibration.throttle
+        return {
+            "identified_resistance_ohm": throttle.resistance_ohm + to_float(resistance_error_raw, R),
+            "identified_motor_constant": throttle.back_emf_v_s_per_rad * (1.0 + to_float(constant_error_raw, MU)),
+        }
 
     # --- the gains as the integers hold them -----------------------------------------------------
 
@@ -820,6 +987,9 @@ def control_outputs(
     effectiveness_raw: int,
     detected: bool,
     kind: str,
+    threshold_raw: int = 0,
+    identified_resistance_ohm: float = 0.0,
+    identified_motor_constant: float = 0.0,
 ) -> ControlOutputs:
     """One period's outputs from the integers of the law (the estimate the period started from, the
     fault estimates it ended with), for the Python law and its generated C alike."""
@@ -834,4 +1004,7 @@ def control_outputs(
         estimated_effectiveness=to_float(effectiveness_raw, MU),
         estimated_disturbance_v=to_float(disturbance_raw, V),
         fault_residual_v=to_float(residual_raw, V),
+        detection_threshold_v=to_float(threshold_raw, V),
+        identified_resistance_ohm=identified_resistance_ohm,
+        identified_motor_constant=identified_motor_constant,
     )

@@ -47,7 +47,13 @@ class ControlOutputs:
     estimated_disturbance_v: float = 0.0
     """Mechanical disturbance (friction, spring and preload errors) as the voltage that cancels it."""
     fault_residual_v: float = 0.0
-    """The detector's residual."""
+    """The detector's residual: for the FFTC's cascade, ``|f_hat|`` beyond the adaptive threshold."""
+    detection_threshold_v: float = 0.0
+    """The adaptive threshold: the part of ``|f_hat|`` the part's tolerances can explain now."""
+    identified_resistance_ohm: float = 0.0
+    """The winding resistance as identified (0 for laws that do not identify it)."""
+    identified_motor_constant: float = 0.0
+    """The motor constant as identified, V s/rad (0 for laws that do not identify it)."""
 
 
 class ControlLaw(Protocol):

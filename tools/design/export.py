@@ -10,7 +10,12 @@ from pathlib import Path
 import numpy as np
 from etv_hil.ecu.calibration import FORMAT, VERSION, content_hash, section_document
 from etv_hil.tools.design.synthesis import Design, ObserverDesign, StateFeedbackDesign
-from etv_hil.tools.design.tuning import fftc_settings, pid_calibration, safety_calibration
+from etv_hil.tools.design.tuning import (
+    fftc_settings,
+    pid_calibration,
+    safety_calibration,
+    tolerance_calibration,
+)
 
 GENERATOR = "etv-hil design"
 
@@ -110,7 +115,7 @@ def calibration_document(design: Design) -> dict[str, object]:
     throttle model it was designed on, the safety values, the PID's tuning and the FFTC."""
     safety = safety_calibration(design.throttle)
     fftc = fftc_section(design)
-    fftc["settings"] = section_document(fftc_settings(safety))
+    fftc["settings"] = section_document(fftc_settings(safety, design.throttle))
     document: dict[str, object] = {
         "format": FORMAT,
         "version": VERSION,
@@ -121,6 +126,7 @@ def calibration_document(design: Design) -> dict[str, object]:
         "safety": section_document(safety),
         "pid": section_document(pid_calibration(design.throttle, safety.duty_limit_pct)),
         "fftc": fftc,
+        "tolerances": section_document(tolerance_calibration(design.throttle)),
     }
     document["sha256"] = content_hash(document)
     return document

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 
 from etv_hil.dbc import travel_rad
-from etv_hil.ecu.calibration import FftcSettings, PidCalibration, SafetyCalibration
+from etv_hil.ecu.calibration import FftcSettings, PidCalibration, SafetyCalibration, ToleranceCalibration
 from etv_hil.ecu.model.throttle import ThrottleModel
 from etv_hil.plant_emulator.profiles import ThrottleParameters
 
@@ -124,7 +124,40 @@ def pid_calibration(
     )
 
 
-def fftc_settings(safety: SafetyCalibration) -> FftcSettings:
+IDENTIFIED_RESISTANCE_SHARE = 0.03
+"""The resistance once identified is known within 3 % (the identification's noise and the data's
+remaining bias, measured on the wide tolerance campaign)."""
+
+
+def tolerance_calibration(model: ThrottleModel) -> ToleranceCalibration:
+    """The spread of healthy parts the ECU's fault diagnosis is designed for, around the data sheet:
+    the winding resistance from -40 to +110 degC (copper, 0.39 %/K from 25 degC: -20 % / +27 %, the
+    DV-E5's 1.2-1.9 ohm), the inductance +-50 %, the motor constant +-10 % (magnet temperature and
+    spread), inertia and damping +-50 %, friction +-30 % (wear, temperature), the spring +-20 % and
+    its preload +-15 %, and up to 1.5 deg of gear backlash (a worn gear train)."""
+    m = model
+    return ToleranceCalibration(
+        resistance_min_ohm=0.8 * m.resistance_ohm,
+        resistance_max_ohm=1.27 * m.resistance_ohm,
+        inductance_min_h=0.5 * m.inductance_h,
+        inductance_max_h=1.5 * m.inductance_h,
+        motor_constant_min=0.9 * m.back_emf_v_s_per_rad,
+        motor_constant_max=1.1 * m.back_emf_v_s_per_rad,
+        inertia_min_kg_m2=0.5 * m.inertia_kg_m2,
+        inertia_max_kg_m2=1.5 * m.inertia_kg_m2,
+        damping_min_nm_s_per_rad=0.5 * m.viscous_damping_nm_s_per_rad,
+        damping_max_nm_s_per_rad=1.5 * m.viscous_damping_nm_s_per_rad,
+        coulomb_friction_min_nm=0.7 * m.coulomb_friction_nm,
+        coulomb_friction_max_nm=1.3 * m.coulomb_friction_nm,
+        spring_rate_min_nm_per_rad=0.8 * m.spring_rate_nm_per_rad,
+        spring_rate_max_nm_per_rad=1.2 * m.spring_rate_nm_per_rad,
+        preload_min_nm=0.85 * m.limp_home_preload_nm,
+        preload_max_nm=1.15 * m.limp_home_preload_nm,
+        backlash_max_rad=math.radians(1.5),
+    )
+
+
+def fftc_settings(safety: SafetyCalibration, model: ThrottleModel) -> FftcSettings:
     """The FFTC's settings beyond its gains; the reasons are in ``FftcSettings``' field notes and
     ecu/DESIGN.md ("The reference model", "Friction", "Faults")."""
     return FftcSettings(
@@ -152,6 +185,20 @@ def fftc_settings(safety: SafetyCalibration) -> FftcSettings:
         detect_on_s=0.002,
         detect_off_v=0.3,
         detect_off_s=0.05,
+        # 0.3 s: a fault's onset (the estimate settles in 3-5 ms) is a hundred times faster, and
+        # the current's noise averages out over a few hundred samples.
+        identification_time_s=0.3,
+        identification_clean_v=0.1,
+        identified_resistance_ohm=IDENTIFIED_RESISTANCE_SHARE * model.resistance_ohm,
+        identified_motor_constant=0.02,
+        # About half a second of holds (1 A), or four full-travel slews.
+        identification_current_a2s=0.5,
+        identification_emf_v2s=2.0,
+        # The mechanics observer's decay (>= 51 1/s, ecu/DESIGN.md "The fault observer").
+        speed_error_filter_s=0.02,
+        # A 0.75 deg half gap crossed from rest at the motor side's acceleration under 1 A takes
+        # 5-10 ms on the DV-E5 (half the inertia on the motor side).
+        backlash_window_s=0.01,
         residual_filter_s=0.005,
         effectiveness_settle_s=0.05,
         effectiveness_window_s=0.5,
