@@ -78,6 +78,9 @@ def python_trace(law: FixedPointFftcController, rows: np.ndarray) -> tuple[np.nd
             law.effectiveness,
             int(law.fault_detected),
             FAULT_KINDS.index(law.fault_kind),
+            law.threshold_v,
+            law.identification.resistance_error,
+            law.identification.constant_error,
         )
         states[k] = [get(law) for get in getters]
     return outputs, states

@@ -158,6 +158,7 @@ class NativeFftcController:
         self, calibration: EcuCalibration, controller: str = "fftc", library: Path | None = None
     ) -> None:
         law = reference_law(calibration, controller)
+        self._law = law
         self.controller_type = law.controller_type
         self.period_s = calibration.period_s
         self._variant = VARIANTS[controller]
@@ -207,6 +208,8 @@ class NativeFftcController:
             effectiveness_raw=o[7],
             detected=bool(o[8]),
             kind=FAULT_KINDS[o[9]],
+            threshold_raw=o[10],
+            **self._law.identified(o[11], o[12]),
         )
 
 

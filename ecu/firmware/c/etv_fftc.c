@@ -499,22 +499,96 @@ static int pressed(int64_t y, int64_t predicted) {
 
 /* fftc_fixed._cascade: the mechanical observer on the mean driving current, then the electrical
  * observer of the current and the additive fault. */
+/* fftc_fixed._Threshold.update: the observer's fault channel on the error bound. */
+static int32_t threshold_update(etv_fftc_state *s, int32_t bound) {
+    const int32_t ih = s->threshold_current_estimate, fh = s->threshold_fault;
+    int32_t innovation;
+    s->threshold_current = MAC(ETV_I, T(s->threshold_current, ETV_I, cal->ea[0]), T(bound, ETV_V, cal->ea[1]));
+    innovation = saturate32((int64_t)s->threshold_current - ih);
+    s->threshold_current_estimate =
+        MAC(ETV_I, T(ih, ETV_I, cal->ea[0]), T(fh, ETV_V, cal->ea[1]), T(innovation, ETV_I, cal->el[0]));
+    s->threshold_fault =
+        MAC(ETV_V, T(ih, ETV_I, cal->ea[2]), T(fh, ETV_V, cal->ea[3]), T(innovation, ETV_I, cal->el[1]));
+    return s->threshold_fault;
+}
+
+/* fftc_fixed._Identification.update: normalised LMS of the fault estimate on [1, i, Kv w]. */
+static void identification_update(etv_fftc_state *s, int32_t fault, int32_t current, int32_t emf) {
+    const int32_t error = saturate32((int64_t)fault - s->offset);
+    const int32_t current_squared = product(current, ETV_I, current, ETV_I, ETV_M2);
+    const int32_t emf_squared = product(emf, ETV_V, emf, ETV_V, ETV_M2);
+    const int64_t norm = max64((int64_t)cal->offset_weight_squared + current_squared + emf_squared, 1);
+    const int32_t gain = saturate32(
+        divide((int64_t)product_q(error, ETV_V, cal->identification_step, ETV_V) * ((int64_t)1 << ETV_M2), norm));
+    s->resistance_error = (int32_t)clamp64((int64_t)s->resistance_error - product(gain, ETV_V, current, ETV_I, ETV_R),
+                                           cal->resistance_error_min, cal->resistance_error_max);
+    s->constant_error = (int32_t)clamp64((int64_t)s->constant_error - product(gain, ETV_V, emf, ETV_V, ETV_MU),
+                                         cal->constant_error_min, cal->constant_error_max);
+    s->offset = (int32_t)clamp64((int64_t)s->offset + product_q(gain, ETV_V, cal->offset_share, ETV_V),
+                                 -(int64_t)cal->offset_limit_v, cal->offset_limit_v);
+    s->excitation_current = (int32_t)min64(
+        (int64_t)s->excitation_current + product_q(current_squared, ETV_M2, cal->identification_period_s, ETV_X),
+        cal->current_amount);
+    s->excitation_speed = (int32_t)min64(
+        (int64_t)s->excitation_speed + product_q(emf_squared, ETV_M2, cal->identification_period_s, ETV_X),
+        cal->speed_amount);
+}
+
+/* fftc_fixed._speed_error: a bound of the speed estimate's error (Q(ETV_W)). */
+static int32_t speed_error(etv_fftc_state *s, int32_t z2) {
+    const int32_t error = product_q(abs64((int64_t)z2 - s->slow_speed), ETV_W, cal->inertia_share, ETV_W);
+    s->slow_speed =
+        saturate32((int64_t)s->slow_speed + product_q((int64_t)z2 - s->slow_speed, ETV_W, cal->speed_weight, ETV_W));
+    return saturate32((int64_t)error + (s->reversal_periods ? cal->backlash_speed_rad_s : 0));
+}
+
+/* fftc_fixed._update_threshold: the error bound of the period that has just ended into the
+ * threshold; returns its part that no identification removes (Q(ETV_V)). */
+static int32_t update_threshold(etv_fftc_state *s, int32_t current) {
+    const int32_t limit = cal->reversal_current_a;
+    const int sign = current > limit ? 1 : current < -limit ? -1 : 0;
+    int32_t unidentified, bound;
+    etv_q resistance, constant;
+    if (s->reversal_periods) {
+        s->reversal_periods -= 1;
+    }
+    if (sign && sign != s->current_sign) {
+        if (s->current_sign) {
+            s->reversal_periods = cal->backlash_periods;
+        }
+        s->current_sign = sign;
+    }
+    unidentified = MAC(ETV_V, T(abs64((int64_t)current - s->last_current), ETV_I, cal->inductive_ohm),
+                       T(s->last_speed_error, ETV_W, cal->constant_max));
+    resistance = s->excitation_current >= cal->current_amount ? cal->identified_resistance_ohm
+                                                              : cal->resistance_tolerance_ohm;
+    constant = s->excitation_speed >= cal->speed_amount ? cal->identified_constant : cal->constant_tolerance;
+    bound = saturate32((int64_t)unidentified + MAC(ETV_V, T(abs64(s->last_current), ETV_I, resistance),
+                                                     T(abs64(s->last_speed), ETV_W, constant)));
+    s->threshold_v = threshold_update(s, bound);
+    return unidentified;
+}
+
 static void cascade(etv_fftc_state *s, const memberships *mu, int64_t y, int32_t current_raw, int64_t applied,
                     int32_t correction) {
     const int32_t z1 = s->estimate[0], z2 = s->estimate[1], d = s->disturbance, i_hat = s->current,
                   f = s->additive;
     const int32_t current = product_q(current_raw, 0, cal->current_lsb_a, ETV_I);
-    int32_t driven = saturate32((int64_t)product(s->effectiveness, ETV_MU, applied, ETV_V, ETV_V) -
-                                product_q(z2, ETV_W, cal->back_emf_v_s_per_rad, ETV_V));
+    const int32_t resistive = product(s->resistance_error, ETV_R, current, ETV_I, ETV_V);
+    const int64_t constant = ETV_ONE + (int64_t)s->constant_error;
+    int32_t back_emf = product(constant, ETV_MU, product_q(z2, ETV_W, cal->back_emf_v_s_per_rad, ETV_V), ETV_V, ETV_V);
+    int32_t driven =
+        saturate32((int64_t)product(s->effectiveness, ETV_MU, applied, ETV_V, ETV_V) - back_emf - resistive);
     const int32_t steady = product_q(saturate32((int64_t)driven + f), ETV_V, cal->conductance_s, ETV_I);
     const int32_t mean_current =
         saturate32((int64_t)steady + product_q((int64_t)current - steady, ETV_I, cal->current_average, ETV_I));
     const int32_t contact = product_q(correction, ETV_V, cal->conductance_s, ETV_I);
-    const int32_t driving_current = saturate32((int64_t)mean_current - contact);
+    const int32_t driving_current =
+        saturate32((int64_t)product(constant, ETV_MU, mean_current, ETV_I, ETV_I) - contact);
     const int64_t innovation = y - z1;
     const int64_t current_innovation = (int64_t)current - i_hat;
     const int32_t outs[3] = {ETV_Z, ETV_W, ETV_V};
-    int32_t rows[3], next_current, next_fault, speed, loss;
+    int32_t rows[3], next_current, next_fault, speed, loss, unidentified;
     etv_q a[9], b[3], gain[3];
     int row, side;
     blend_all(cal->ma, 9, mu, a);
@@ -527,8 +601,8 @@ static void cascade(etv_fftc_state *s, const memberships *mu, int64_t y, int32_t
     }
     /* the back-EMF at the speed a share of the way through the period */
     speed = saturate32((int64_t)z2 + product_q((int64_t)rows[1] - z2, ETV_W, cal->speed_share, ETV_W));
-    driven = saturate32((int64_t)product(s->effectiveness, ETV_MU, applied, ETV_V, ETV_V) -
-                        product_q(speed, ETV_W, cal->back_emf_v_s_per_rad, ETV_V));
+    back_emf = product(constant, ETV_MU, product_q(speed, ETV_W, cal->back_emf_v_s_per_rad, ETV_V), ETV_V, ETV_V);
+    driven = saturate32((int64_t)product(s->effectiveness, ETV_MU, applied, ETV_V, ETV_V) - back_emf - resistive);
     next_current = MAC(ETV_I, T(i_hat, ETV_I, cal->ea[0]), T(f, ETV_V, cal->ea[1]), T(driven, ETV_V, cal->eb[0]),
                        T(current_innovation, ETV_I, cal->el[0]));
     next_fault = MAC(ETV_V, T(i_hat, ETV_I, cal->ea[2]), T(f, ETV_V, cal->ea[3]), T(driven, ETV_V, cal->eb[1]),
@@ -549,7 +623,15 @@ static void cascade(etv_fftc_state *s, const memberships *mu, int64_t y, int32_t
     s->additive = next_fault;
     loss = product((int64_t)s->effectiveness - ETV_ONE, ETV_MU, applied, ETV_V, ETV_V);
     s->fault = saturate32((int64_t)next_fault + loss);
-    s->residual = s->fault;
+    unidentified = update_threshold(s, current);
+    if (!(side || s->detected) && unidentified < cal->clean_v) {
+        identification_update(s, next_fault, s->last_current,
+                              product_q(s->last_speed, ETV_W, cal->back_emf_v_s_per_rad, ETV_V));
+    }
+    s->last_current = current;
+    s->last_speed = speed;
+    s->last_speed_error = speed_error(s, z2);
+    s->residual = saturate32(abs64(s->fault) - s->threshold_v);
 }
 
 /* fftc_fixed._friction_compensation: the disturbance compensated in motion; at rest, nothing
@@ -710,7 +792,7 @@ void etv_fftc_step(etv_fftc_state *s, const etv_fftc_inputs *in, etv_fftc_output
     } else {
         cascade(s, &mu, y, in->current_raw, applied, correction);
         friction_compensation(s, target[0], target[1]);
-        detected = detector_update(s, abs64(s->residual));
+        detected = detector_update(s, s->residual);
         classify_fault(s, detected, u_n);
     }
 
@@ -729,4 +811,7 @@ void etv_fftc_step(etv_fftc_state *s, const etv_fftc_inputs *in, etv_fftc_output
     out->effectiveness = s->effectiveness;
     out->fault_detected = s->detected;
     out->fault_kind = s->fault_kind;
+    out->threshold_v = s->threshold_v;
+    out->resistance_error = s->resistance_error;
+    out->constant_error = s->constant_error;
 }

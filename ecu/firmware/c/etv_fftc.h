@@ -75,6 +75,17 @@ typedef struct {
     /* Rule matrices: reduced model Ad, Bd (eq. 25), gains F, G, observer K, L, cascade observer */
     etv_rule_entry a[4], b[2], f[2], g[2], k[2], l[1], ma[9], mb[3], ml[3];
     etv_q ea[4], eb[2], el[2];
+    /* Robust diagnosis: the adaptive threshold's error bound and the identification of R and Kv */
+    etv_q inductive_ohm, resistance_tolerance_ohm, identified_resistance_ohm;
+    etv_q constant_tolerance, identified_constant, constant_max;
+    etv_q inertia_share, speed_weight;
+    int32_t backlash_speed_rad_s, backlash_periods, reversal_current_a, clean_v;
+    etv_q identification_step, identification_period_s, offset_share;
+    int32_t offset_weight_squared; /* Q(ETV_M2) */
+    int32_t resistance_error_min, resistance_error_max; /* Q(ETV_R) */
+    int32_t constant_error_min, constant_error_max; /* Q(ETV_MU) */
+    int32_t offset_limit_v; /* Q(ETV_V) */
+    int32_t current_amount, speed_amount; /* Q(ETV_X) */
 } etv_fftc_calibration;
 
 extern const etv_fftc_calibration etv_fftc_calibration_table;
@@ -111,6 +122,11 @@ typedef struct {
     int32_t target_speed, target_acceleration, since_frame, last_rate;
     /* effectiveness fit */
     int32_t fit_started, mean_u, mean_f, mean_uu, mean_uf, mean_ff;
+    /* robust diagnosis: the threshold filter, the identification, the speed error and backlash */
+    int32_t threshold_v, threshold_current, threshold_current_estimate, threshold_fault;
+    int32_t offset, resistance_error, constant_error, excitation_current, excitation_speed;
+    int32_t slow_speed, current_sign, reversal_periods;
+    int32_t last_current, last_speed, last_speed_error;
 } etv_fftc_state;
 
 /* One period's raw inputs, as the DBC carries them. */
@@ -131,6 +147,9 @@ typedef struct {
     int32_t fault_v, additive_v, disturbance_v, residual_v; /* Q(ETV_V) */
     int32_t effectiveness; /* Q(ETV_MU) */
     int32_t fault_detected, fault_kind;
+    int32_t threshold_v; /* Q(ETV_V) */
+    int32_t resistance_error; /* Q(ETV_R), ohm */
+    int32_t constant_error; /* Q(ETV_MU) */
 } etv_fftc_outputs;
 
 /* Start from a plate at rest at angle_rad (Q(ETV_Z), absolute). */

@@ -8,10 +8,11 @@
 #include "etv_fftc.h"
 
 size_t etv_fftc_state_fields(void);
+size_t etv_fftc_output_fields(void);
 void etv_fftc_run(etv_fftc_state *s, const int32_t *inputs, size_t periods, int64_t *outputs, int64_t *states);
 
 #define INPUTS_PER_PERIOD (sizeof(etv_fftc_inputs) / sizeof(int32_t))
-#define OUTPUTS_PER_PERIOD 10
+#define OUTPUTS_PER_PERIOD etv_fftc_output_fields()
 
 int main(int argc, char **argv) {
     etv_fftc_state state;

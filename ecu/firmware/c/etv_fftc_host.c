@@ -9,12 +9,15 @@
 
 size_t etv_fftc_state_size(void);
 size_t etv_fftc_state_fields(void);
+size_t etv_fftc_output_fields(void);
 void etv_fftc_state_vector(const etv_fftc_state *s, int64_t *out);
 void etv_fftc_run(etv_fftc_state *s, const int32_t *inputs, size_t periods, int64_t *outputs, int64_t *states);
 
 size_t etv_fftc_state_size(void) { return sizeof(etv_fftc_state); }
 
 size_t etv_fftc_state_fields(void) { return ETV_FFTC_STATE_FIELDS; }
+
+size_t etv_fftc_output_fields(void) { return ETV_FFTC_OUTPUT_FIELDS; }
 
 void etv_fftc_state_vector(const etv_fftc_state *s, int64_t *out) {
 @STATE@
