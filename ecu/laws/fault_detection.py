@@ -22,10 +22,14 @@ from dataclasses import dataclass
 
 @dataclass
 class HysteresisDetector:
-    """On after ``on_steps`` samples above ``on``, off after ``off_steps`` below ``off``.
+    """On after ``on_steps`` samples above ``on`` plus the sample's ``allowance``, off after
+    ``off_steps`` below ``off``.
 
-    The values may be floats or fixed-point integers, as long as the thresholds are in the same unit.
-    """
+    The allowance is the adaptive threshold (``ThresholdFilter``): what the part's tolerances can
+    explain at this instant must not raise a detection, but it does not clear one either. A fault
+    that has ended leaves the estimate back within the noise band whatever the part; a threshold
+    that grows in a transient must not clear a fault that is still there (it would also forget
+    the fault's kind). The values may be floats or fixed-point integers, in one unit."""
 
     on: float
     off: float
@@ -34,9 +38,9 @@ class HysteresisDetector:
     detected: bool = False
     _count: int = 0
 
-    def update(self, magnitude: float) -> bool:
+    def update(self, magnitude: float, allowance: float = 0) -> bool:
         if not self.detected:
-            self._count = self._count + 1 if magnitude > self.on else 0
+            self._count = self._count + 1 if magnitude - allowance > self.on else 0
             if self._count >= self.on_steps:
                 self.detected, self._count = True, 0
         else:
@@ -138,7 +142,9 @@ class ArmatureIdentification:
         self.constant_error = min(max(self.constant_error - gain * emf_v, low), high)
         limit = self.offset_limit_v
         self.offset_v = min(max(self.offset_v + w * w * gain, -limit), limit)
-        self.excitation_current = min(self.excitation_current + current_a * current_a * period_s, self.current_amount)
+        self.excitation_current = min(
+            self.excitation_current + current_a * current_a * period_s, self.current_amount
+        )
         self.excitation_speed = min(self.excitation_speed + emf_v * emf_v * period_s, self.speed_amount)
 
     @property

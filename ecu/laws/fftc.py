@@ -234,7 +234,10 @@ class RobustDiagnosis:
             identified_motor_constant=s.identified_motor_constant * kv,
             motor_constant_max=tolerances.motor_constant_max,
             resistance_range_ohm=(tolerances.resistance_min_ohm - r, tolerances.resistance_max_ohm - r),
-            constant_range=(tolerances.motor_constant_min / kv - 1.0, tolerances.motor_constant_max / kv - 1.0),
+            constant_range=(
+                tolerances.motor_constant_min / kv - 1.0,
+                tolerances.motor_constant_max / kv - 1.0,
+            ),
             inertia_share=max(tolerances.inertia_max_kg_m2 / j - 1.0, 1.0 - tolerances.inertia_min_kg_m2 / j),
             speed_weight=period / (s.speed_error_filter_s + period),
             backlash_speed_rad_s=backlash / s.backlash_window_s,
@@ -440,7 +443,7 @@ class FftcController:
         else:
             self._cascade(mu, y, inputs.motor_current_a, applied, low, high, correction)
             self._friction(z_t, v_t)
-            detected = self.detector.update(self.residual_v)
+            detected = self.detector.update(abs(self.fault_estimate_v), self.threshold_v)
             self._faults(detected, u_n)
         self._advance_reference(mu_ref, u_r, low, high)
         return ControlOutputs(

@@ -41,8 +41,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from etv_hil.dbc import PositionSensorCharacteristic
 from etv_hil.ecu.calibration import EcuCalibration, FftcCalibration, ObserverGains, certificate_checks
-from etv_hil.ecu.laws.fault_detection import HysteresisDetector
-from etv_hil.ecu.laws.fault_detection import OFFSET_REGRESSOR
+from etv_hil.ecu.laws.fault_detection import OFFSET_REGRESSOR, HysteresisDetector
 from etv_hil.ecu.laws.fftc import MIN_EFFECTIVENESS, OBSERVERS, RobustDiagnosis
 from etv_hil.ecu.laws.fixed_point import (
     Coefficient,
@@ -640,7 +639,7 @@ class FixedPointFftcController:
         else:
             self._cascade(mu, y, current_raw, applied, correction)
             self._friction_compensation(z_t, v_t)
-            detected = self.detector.update(self.residual)
+            detected = self.detector.update(abs(self.fault), self.threshold_v)
             self._faults(detected, u_n)
 
         ref1, ref2 = self._advance(mu_ref, xr, u_r)
@@ -746,7 +745,9 @@ class FixedPointFftcController:
         """``FftcController._speed_error`` in Q20."""
         share, weight = self._inertia_share, self._speed_weight
         error = product(abs(z2 - self._slow_speed), W, share.raw, share.frac, W)
-        self._slow_speed = saturate32(self._slow_speed + product(z2 - self._slow_speed, W, weight.raw, weight.frac, W))
+        self._slow_speed = saturate32(
+            self._slow_speed + product(z2 - self._slow_speed, W, weight.raw, weight.frac, W)
+        )
         return saturate32(error + (self._backlash_speed if self._reversal_periods else 0))
 
     def _update_threshold(self, current: int) -> int:
@@ -912,7 +913,8 @@ class FixedPointFftcController:
         throttle = self.calibration.throttle
         return {
             "identified_resistance_ohm": throttle.resistance_ohm + to_float(resistance_error_raw, R),
-            "identified_motor_constant": throttle.back_emf_v_s_per_rad * (1.0 + to_float(constant_error_raw, MU)),
+            "identified_motor_constant": throttle.back_emf_v_s_per_rad
+            * (1.0 + to_float(constant_error_raw, MU)),
         }
 
     # --- the gains as the integers hold them -----------------------------------------------------

@@ -404,9 +404,9 @@ void etv_fftc_reset(etv_fftc_state *s, etv_variant variant, int32_t angle_rad) {
 }
 
 /* fault_detection.HysteresisDetector.update */
-static int detector_update(etv_fftc_state *s, int64_t magnitude_v) {
+static int detector_update(etv_fftc_state *s, int64_t magnitude_v, int64_t allowance_v) {
     if (!s->detected) {
-        s->detector_count = magnitude_v > cal->detect_on_v ? s->detector_count + 1 : 0;
+        s->detector_count = magnitude_v - allowance_v > cal->detect_on_v ? s->detector_count + 1 : 0;
         if (s->detector_count >= cal->detect_on_periods) {
             s->detected = 1;
             s->detector_count = 0;
@@ -787,12 +787,12 @@ void etv_fftc_step(etv_fftc_state *s, const etv_fftc_inputs *in, etv_fftc_output
 
     if (s->paper_observer) {
         paper_observer(s, &mu, y, applied, in->current_raw);
-        detected = detector_update(s, abs64(s->residual));
+        detected = detector_update(s, abs64(s->residual), 0);
         s->fault_kind = detected ? ETV_FAULT_ADDITIVE : ETV_FAULT_NONE;
     } else {
         cascade(s, &mu, y, in->current_raw, applied, correction);
         friction_compensation(s, target[0], target[1]);
-        detected = detector_update(s, s->residual);
+        detected = detector_update(s, abs64(s->fault), s->threshold_v);
         classify_fault(s, detected, u_n);
     }
 
