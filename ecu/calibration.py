@@ -165,10 +165,6 @@ class FftcSettings:
     """Once identified, the resistance is taken to be known within this ..."""
     identified_motor_constant: float
     """... and the motor constant within this share."""
-    identification_current_a2s: float
-    """``integral i^2 dt`` of clean data after which the resistance counts as identified ..."""
-    identification_emf_v2s: float
-    """... and ``integral (Kv w)^2 dt`` for the motor constant."""
     speed_error_filter_s: float
     """The speed estimate's error in a transient is taken as the inertia's tolerance times the
     speed's change over this (the mechanics observer's time constant)."""

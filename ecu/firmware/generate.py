@@ -123,7 +123,6 @@ TABLE: tuple[tuple[str, Callable[[Law], object], str], ...] = (
     ("reversal_current_a", lambda law: law._reversal_current, "Q(ETV_I)"),
     ("clean_v", lambda law: law._clean, "Q(ETV_V)"),
     ("identification_step", lambda law: law.identification.step, "Ts / identification time"),
-    ("identification_period_s", lambda law: law.identification.period, "Ts"),
     ("offset_share", lambda law: law.identification.offset_share, "the offset's regressor squared"),
     ("offset_weight_squared", lambda law: law.identification.weight_squared, "Q(ETV_M2)"),
     ("resistance_error_min", lambda law: law.identification.resistance_range[0], "Q(ETV_R)"),
@@ -298,7 +297,7 @@ def config_header(law: Law) -> str:
         "ETV_MU": (fftc_fixed.MU, "memberships, effectiveness, shares"),
         "ETV_M2": (fftc_fixed.M2, "fit moments (V^2)"),
         "ETV_R": (fftc_fixed.R, "identified resistance error (ohm)"),
-        "ETV_X": (fftc_fixed.X, "identification excitations (A^2 s, V^2 s)"),
+        "ETV_X": (fftc_fixed.X, "identification contractions"),
         "ETV_MAC_FRAC": (mac_frac, "the 64-bit accumulator of a multiply-accumulate"),
         "ETV_FFTC_RULES": (len(law.a[0].raws), "fuzzy rules (eq. 26)"),
     }

@@ -119,9 +119,11 @@ class ArmatureIdentification:
     constant_range: tuple[float, float]
     offset_limit_v: float
     current_amount: float
-    """``integral i^2 dt`` (A^2 s) of clean data after which the resistance counts as identified."""
+    """The resistance counts as identified once its error has contracted by ``exp(-amount)``: each
+    update contracts the error along the current's regressor by ``step i^2 / norm``, and
+    ``excitation_current`` adds those up (an approximation: the three estimates share the data)."""
     speed_amount: float
-    """``integral (Kv w)^2 dt`` (V^2 s) after which the motor constant does."""
+    """The same for the motor constant, along ``Kv w``."""
     offset_v: float = 0.0
     resistance_error_ohm: float = 0.0
     constant_error: float = 0.0
@@ -132,10 +134,11 @@ class ArmatureIdentification:
         self.offset_v = self.resistance_error_ohm = self.constant_error = 0.0
         self.excitation_current = self.excitation_speed = 0.0
 
-    def update(self, fault_v: float, current_a: float, emf_v: float, period_s: float) -> None:
+    def update(self, fault_v: float, current_a: float, emf_v: float) -> None:
         error = fault_v - self.offset_v
         w = OFFSET_REGRESSOR
-        gain = self.step * error / (w * w + current_a * current_a + emf_v * emf_v)
+        step_share = self.step / (w * w + current_a * current_a + emf_v * emf_v)
+        gain = step_share * error
         low, high = self.resistance_range
         self.resistance_error_ohm = min(max(self.resistance_error_ohm - gain * current_a, low), high)
         low, high = self.constant_range
@@ -143,9 +146,9 @@ class ArmatureIdentification:
         limit = self.offset_limit_v
         self.offset_v = min(max(self.offset_v + w * w * gain, -limit), limit)
         self.excitation_current = min(
-            self.excitation_current + current_a * current_a * period_s, self.current_amount
+            self.excitation_current + step_share * current_a * current_a, self.current_amount
         )
-        self.excitation_speed = min(self.excitation_speed + emf_v * emf_v * period_s, self.speed_amount)
+        self.excitation_speed = min(self.excitation_speed + step_share * emf_v * emf_v, self.speed_amount)
 
     @property
     def resistance_identified(self) -> bool:

@@ -196,6 +196,12 @@ class RobustDiagnosis:
     identified_motor_constant: float
     """... and after."""
     motor_constant_max: float
+    resistance_amount: float
+    """The identification's contraction (``ArmatureIdentification.current_amount``) after which
+    the resistance is known within its identified tolerance: ``ln(2 dR / dR_identified)``, the
+    whole range's error shrunk to half the identified tolerance (the other half for the noise)."""
+    constant_amount: float
+    """The same for the motor constant."""
     resistance_range_ohm: tuple[float, float]
     """``R' - R`` the identification may reach."""
     constant_range: tuple[float, float]
@@ -226,13 +232,17 @@ class RobustDiagnosis:
             for inductance in (tolerances.inductance_min_h, tolerances.inductance_max_h)
         ]
         backlash = tolerances.backlash_max_rad
+        resistance = max(tolerances.resistance_max_ohm - r, r - tolerances.resistance_min_ohm)
+        constant = max(tolerances.motor_constant_max - kv, kv - tolerances.motor_constant_min)
         return cls(
             inductive_ohm=max(abs(corner) for corner in corners),
-            resistance_ohm=max(tolerances.resistance_max_ohm - r, r - tolerances.resistance_min_ohm),
+            resistance_ohm=resistance,
             identified_resistance_ohm=s.identified_resistance_ohm,
-            motor_constant=max(tolerances.motor_constant_max - kv, kv - tolerances.motor_constant_min),
+            motor_constant=constant,
             identified_motor_constant=s.identified_motor_constant * kv,
             motor_constant_max=tolerances.motor_constant_max,
+            resistance_amount=_contraction(resistance, s.identified_resistance_ohm),
+            constant_amount=_contraction(constant, s.identified_motor_constant * kv),
             resistance_range_ohm=(tolerances.resistance_min_ohm - r, tolerances.resistance_max_ohm - r),
             constant_range=(
                 tolerances.motor_constant_min / kv - 1.0,
@@ -244,6 +254,10 @@ class RobustDiagnosis:
             backlash_periods=round(s.backlash_window_s / period) if backlash > 0 else 0,
             reversal_current_a=REVERSAL_CURRENT_A,
         )
+
+
+def _contraction(tolerance: float, identified: float) -> float:
+    return math.log(max(2.0 * tolerance / identified, 1.0))
 
 
 REVERSAL_CURRENT_A = 0.1
@@ -315,8 +329,8 @@ class FftcController:
             resistance_range=robust.resistance_range_ohm,
             constant_range=robust.constant_range,
             offset_limit_v=s.detect_off_v,
-            current_amount=s.identification_current_a2s,
-            speed_amount=s.identification_emf_v2s,
+            current_amount=robust.resistance_amount,
+            speed_amount=robust.constant_amount,
         )
         self.reset(self._r.theta0)
 
@@ -528,7 +542,7 @@ class FftcController:
         if not (pressed or self.detector.detected) and unidentified_v < self.settings.identification_clean_v:
             # The estimate made now sees the error of the period that has just ended.
             previous_current, previous_speed, _ = self._last_period
-            identified.update(next_fault, previous_current, self._back_emf * previous_speed, self.period_s)
+            identified.update(next_fault, previous_current, self._back_emf * previous_speed)
         self._last_period = (current_a, speed, self._speed_error(z2))
         # What the detector watches: the estimate beyond what the part's tolerances explain.
         self.residual_v = abs(self.fault_estimate_v) - self.threshold_v

@@ -15,7 +15,7 @@ voltages, faults (V)           Q24     +-128 V / 6e-8 V
 currents (A)                   Q24     +-128 A / 6e-8 A
 memberships, effectiveness     Q30     [0, 2) / 1e-9
 identified resistance error    Q24     +-128 ohm / 6e-8 ohm
-identification excitations     Q24     +-128 A^2 s, V^2 s
+identification contractions   Q24     [0, 128)
 fit moments (V^2)              Q20     +-2048 V^2 / 1e-6 V^2
 ADC counts                     Q0      raw 12-bit TPS readings, the inputs
 duty                           Q0      0.01 % steps, the DBC's raw DutyCycle, the output
@@ -280,14 +280,13 @@ class _Identification:
     def __init__(self, robust: RobustDiagnosis, settings: object, period_s: float) -> None:
         s = settings
         self.step = coefficient(period_s / s.identification_time_s)  # type: ignore[attr-defined]
-        self.period = coefficient(period_s)
         self.weight_squared = to_fixed(OFFSET_REGRESSOR**2, M2)
         self.offset_share = coefficient(OFFSET_REGRESSOR**2)
         self.resistance_range = tuple(to_fixed(v, R) for v in robust.resistance_range_ohm)
         self.constant_range = tuple(to_fixed(v, MU) for v in robust.constant_range)
         self.offset_limit = to_fixed(s.detect_off_v, V)  # type: ignore[attr-defined]
-        self.current_amount = to_fixed(s.identification_current_a2s, X)  # type: ignore[attr-defined]
-        self.speed_amount = to_fixed(s.identification_emf_v2s, X)  # type: ignore[attr-defined]
+        self.current_amount = to_fixed(robust.resistance_amount, X)
+        self.speed_amount = to_fixed(robust.constant_amount, X)
         self.reset()
 
     def reset(self) -> None:
@@ -307,13 +306,14 @@ class _Identification:
         self.constant_error = min(max(self.constant_error - product(gain, V, emf, V, MU), low), high)
         share, limit = self.offset_share, self.offset_limit
         self.offset = min(max(self.offset + product(gain, V, share.raw, share.frac, V), -limit), limit)
-        period = self.period
+        # the contraction of each error: step i^2 / norm, step (Kv w)^2 / norm (Q24)
         self.excitation_current = min(
-            self.excitation_current + product(current_squared, M2, period.raw, period.frac, X),
+            self.excitation_current + product(_divide(current_squared << X, norm), X, step.raw, step.frac, X),
             self.current_amount,
         )
         self.excitation_speed = min(
-            self.excitation_speed + product(emf_squared, M2, period.raw, period.frac, X), self.speed_amount
+            self.excitation_speed + product(_divide(emf_squared << X, norm), X, step.raw, step.frac, X),
+            self.speed_amount,
         )
 
 

@@ -107,6 +107,40 @@ class _Step:
         }
 
 
+class _Delays:
+    """For each rising edge of a condition (a fault applied, a fault ended), the time until a
+    response (detected, cleared) while the condition lasts; None if it ends first. Chunk by chunk:
+    an edge still waiting at a chunk's end is carried."""
+
+    def __init__(self, initially: bool = False) -> None:
+        self.previous = initially
+        """The condition before the first sample: a run that starts without a fault has not just
+        seen one end."""
+        self.pending_s: float | None = None
+        self.delays: list[float | None] = []
+
+    def update(self, time_s: np.ndarray, condition: np.ndarray, response: np.ndarray) -> None:
+        edges = np.flatnonzero(condition & ~_previous(condition, self.previous))
+        pending = ([0] if self.pending_s is not None else []) + edges.tolist()
+        for index, start in enumerate(pending):
+            carried = index == 0 and self.pending_s is not None
+            since_s = self.pending_s if carried else float(time_s[start])
+            self.pending_s = None
+            ends = np.flatnonzero(~condition[start:])
+            end = start + int(ends[0]) if ends.size else time_s.size
+            hits = np.flatnonzero(response[start:end])
+            if hits.size:
+                self.delays.append(float(time_s[start + hits[0]]) - since_s)  # type: ignore[operator]
+            elif ends.size:
+                self.delays.append(None)
+            else:
+                self.pending_s = since_s
+        self.previous = bool(condition[-1])
+
+    def result(self) -> list[float | None]:
+        return [*self.delays, *([None] if self.pending_s is not None else [])]
+
+
 class RunMetrics:
     """Every metric of the module docstring, accumulated over a run's table chunk by chunk.
 
@@ -140,11 +174,13 @@ class RunMetrics:
         self._previous_fault_v = 0.0
         self._previous_loss = 0.0
         self._previous_effectiveness = False
-        self._previous_faulty = False
         self._previous_detected = False
-        self._onset_s: float | None = None
-        """The onset of the fault being applied, while it is not yet detected."""
-        self._delays: list[float | None] = []
+        self._detections = _Delays()
+        """From each onset of an actuator fault to its detection."""
+        self._additive_detections = _Delays()
+        """The same for the additive faults alone."""
+        self._clearings = _Delays(initially=True)
+        """From each end of the actuator faults to the end of the detection."""
         self._false_detections = 0
         self._edges_s: list[float] = []
         self._edge_peaks: list[float | None] = []
@@ -262,25 +298,14 @@ class RunMetrics:
         faulty = additive | effectiveness
         detected = table["mode"] == self.accommodated_mode
         self._accumulate("estimate", (table["est_fault_v"] - _equivalent_fault(table))[hold])
-        # Detection delays: a fault's onset waits for the first detection before the fault ends.
-        onsets = np.flatnonzero(faulty & ~_previous(faulty, self._previous_faulty))
-        pending = ([0] if self._onset_s is not None else []) + onsets.tolist()
-        for index, start in enumerate(pending):
-            carried = index == 0 and self._onset_s is not None
-            onset_s = self._onset_s if carried else float(time_s[start])
-            self._onset_s = None
-            ends = np.flatnonzero(~faulty[start:])
-            end = start + int(ends[0]) if ends.size else time_s.size
-            hits = np.flatnonzero(detected[start:end])
-            if hits.size:
-                self._delays.append(float(time_s[start + hits[0]]) - onset_s)  # type: ignore[operator]
-            elif ends.size:
-                self._delays.append(None)
-            else:
-                self._onset_s = onset_s
+        # Detection delays: a fault's onset waits for the first detection before the fault ends;
+        # a fault's end for the end of the detection before a fault is applied again.
+        self._detections.update(time_s, faulty, detected)
+        self._additive_detections.update(time_s, additive, detected)
+        self._clearings.update(time_s, ~faulty, ~detected)
         detections = np.flatnonzero(detected & ~_previous(detected, self._previous_detected))
         self._false_detections += int(np.sum(~faulty[detections]))
-        self._previous_faulty, self._previous_detected = bool(faulty[-1]), bool(detected[-1])
+        self._previous_detected = bool(detected[-1])
         # Peak tracking error just after each fault edge, over settled samples.
         for edge in np.flatnonzero(masks["edges"]):
             self._edges_s.append(float(time_s[edge]))
@@ -329,6 +354,9 @@ class RunMetrics:
           equivalent fault; ``fault_estimate_error_v_rms`` its RMS there;
         * ``detection_delay_s``: for each onset of an actuator fault, the time until the ECU reports
           the fault-accommodated mode (None if it does not before the fault ends);
+          ``additive_detection_delay_s`` the same for the additive faults alone;
+        * ``clearing_delay_s``: for each end of the actuator faults, the time until the ECU leaves
+          that mode (None if a fault is applied again first);
         * ``false_detections``: entries into that mode while no actuator fault is applied;
         * ``wrong_kind_reports``: samples where the ECU reports a fault's kind
           (``ActuatorFaultKind``) that is not the applied one, as a share of the samples with a
@@ -340,7 +368,9 @@ class RunMetrics:
         return {
             "fault_estimate_error_v_max": estimate[2] if estimate[1] else None,
             "fault_estimate_error_v_rms": self._rms("estimate"),
-            "detection_delay_s": [*self._delays, *([None] if self._onset_s is not None else [])],
+            "detection_delay_s": self._detections.result(),
+            "additive_detection_delay_s": self._additive_detections.result(),
+            "clearing_delay_s": self._clearings.result(),
             "false_detections": self._false_detections,
             "wrong_kind_reports": self._wrong / self._reported if self._reported else 0.0,
             "fault_edges_s": list(self._edges_s),

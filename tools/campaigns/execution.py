@@ -8,6 +8,7 @@ raises ``RunInterruptedError`` (the runs in flight are lost, and run again by ``
 
 from __future__ import annotations
 
+import math
 import shutil
 import sys
 import time
@@ -19,7 +20,7 @@ from typing import TextIO
 
 from etv_hil.ecu.calibration import EcuCalibration
 from etv_hil.tools.campaigns.report import write_report
-from etv_hil.tools.campaigns.requirements import Requirement
+from etv_hil.tools.campaigns.requirements import BASELINE_SUFFIX, Requirement
 from etv_hil.tools.campaigns.results import (
     TABLE_CSV,
     TABLE_PARQUET,
@@ -31,7 +32,7 @@ from etv_hil.tools.campaigns.results import (
     write_csv,
     write_parquet,
 )
-from etv_hil.tools.campaigns.sampling import CampaignRun
+from etv_hil.tools.campaigns.sampling import CampaignRun, draw_index
 from etv_hil.tools.campaigns.spec import Campaign, CampaignError
 from etv_hil.tools.design.store import scenario_calibration
 from etv_hil.tools.runs.folder import RunError, RunTimeoutError, terminal_bar
@@ -56,6 +57,8 @@ class RunTask:
     requirements: tuple[Requirement, ...]
     timeout_s: float | None
     keep_folder: bool
+    baseline: bool = False
+    """A baseline run: the yardstick of the others, judged by no requirement."""
 
 
 def _one_line(exc: BaseException) -> str:
@@ -83,10 +86,14 @@ def execute(task: RunTask) -> dict[str, object]:
         row.update(status="error", error=_one_line(exc))
     else:
         row.update(scalar_metrics(result.metrics, result.table))
-        checks = {requirement.column: requirement.passed(row) for requirement in task.requirements}
-        row.update(checks, status="pass" if all(checks.values()) else "fail", error=None)
+        if task.baseline:
+            row.update(status="baseline", error=None)
+        else:
+            # a paired requirement is judged once the baseline has run too (pair_with_baseline)
+            checks = {r.column: r.passed(row) for r in task.requirements if not r.paired}
+            row.update(checks, status="pass" if all(checks.values()) else "fail", error=None)
     row["wall_time_s"] = time.perf_counter() - started
-    keep = task.keep_folder or row["status"] != "pass"
+    keep = task.keep_folder or row["status"] not in ("pass", "baseline")
     if not keep:
         shutil.rmtree(task.folder, ignore_errors=True)
     row["folder"] = str(task.folder) if keep and task.folder.exists() else None
@@ -94,7 +101,43 @@ def execute(task: RunTask) -> dict[str, object]:
 
 
 def table_columns(campaign: Campaign) -> list[str]:
-    return columns(campaign.parameters, [requirement.column for requirement in campaign.requirements])
+    paired = list(dict.fromkeys(r.metric for r in campaign.requirements if r.paired))
+    return columns(campaign.parameters, [r.column for r in campaign.requirements], paired)
+
+
+def _ratio(value: object, baseline: object) -> float | None:
+    if not isinstance(value, int | float) or not isinstance(baseline, int | float):
+        return None
+    if not (math.isfinite(value) and math.isfinite(baseline)):
+        return None
+    if baseline == 0:
+        return 1.0 if value == 0 else None
+    return value / baseline
+
+
+def pair_with_baseline(campaign: Campaign, rows: list[dict[str, object]]) -> None:
+    """Judge each run's ``metric_vs_baseline`` requirements against the baseline's run on the same
+    draw and with the same other grid values; a run whose baseline did not complete has no ratio
+    (and fails those requirements: it passes on what it showed)."""
+    paired = [r for r in campaign.requirements if r.paired]
+    if not campaign.baseline:
+        return
+    others = [key for key in campaign.grid if key not in campaign.baseline]
+
+    def pairing(row: dict[str, object]) -> tuple[object, ...]:
+        return (draw_index(campaign, int(row["index"])), *(row.get(key) for key in others))  # type: ignore[arg-type]
+
+    baselines = {pairing(row): row for row in rows if row["status"] == "baseline"}
+    for row in rows:
+        if row["status"] not in ("pass", "fail"):
+            continue
+        baseline = baselines.get(pairing(row), {})
+        for requirement in paired:
+            metric = requirement.metric.removesuffix(BASELINE_SUFFIX)
+            row[requirement.metric] = _ratio(row.get(metric), baseline.get(metric))
+            row[requirement.column] = requirement.passed(row)
+        judged = all(row.get(requirement.column) is True for requirement in campaign.requirements)
+        row["status"] = "pass" if judged else "fail"
 
 
 def check_out(campaign: Campaign, out: Path, resume: bool) -> None:
@@ -210,6 +253,7 @@ def run_campaign(
                 campaign.requirements,
                 timeout_s or campaign.run_timeout_s,
                 keep_all,
+                campaign.is_baseline(run.parameters),
             )
         )
     progress = progress or CampaignProgress(len(tasks))
@@ -238,6 +282,7 @@ def run_campaign(
             progress.close()
         writer.close()
         rows = sorted(rows + new_rows, key=lambda row: row["index"])  # type: ignore[arg-type,return-value]
+        pair_with_baseline(campaign, rows)
         write_csv(table, header, rows)
         outputs = [table]
         if write_parquet(out / TABLE_PARQUET, header, rows):

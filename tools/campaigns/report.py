@@ -119,9 +119,17 @@ def summary_markdown(campaign: Campaign, rows: Sequence[Row]) -> str:
         f"Campaign file `{campaign.source}`, seed {campaign.seed}; base scenario `{campaign.base_source}`; "
         f"varied: {varied}.\n\n"
     )
+    judged = len(rows) - counts["baseline"]
     if rows:
-        text += ", ".join(f"{status} {count}" for status, count in counts.items())
-        text += f" (pass rate {100 * counts['pass'] / len(rows):.1f} %).\n\n"
+        text += ", ".join(
+            f"{status} {count}" for status, count in counts.items() if count or status != "baseline"
+        )
+        if judged:
+            text += f" (pass rate {100 * counts['pass'] / judged:.1f} %)"
+        if counts["baseline"]:
+            where = ", ".join(f"{key} = {value}" for key, value in campaign.baseline.items())
+            text += f"; the {counts['baseline']} baseline runs ({where}) are judged by no requirement"
+        text += ".\n\n"
     text += "## Requirements\n\n" + _requirements_section(campaign, completed)
     text += "\n## Metric distributions (runs that completed; inf: a step that never reached 90 %)\n\n"
     text += _distributions(campaign, completed)

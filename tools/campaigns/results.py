@@ -13,6 +13,9 @@ Scalar metrics are the scalars of ``metrics.json`` plus, for the lists, the wors
   whose limit is not reachable in 1 s has no ratio and is left out of it;
 * ``detection_delay_s``: the largest over the faults detected, ``undetected_faults`` the others
   (a fault still on and undetected at the end of the run counts as undetected);
+  ``additive_detection_delay_s`` and ``undetected_additive_faults`` the same for the additive
+  faults; ``clearing_delay_s`` the largest time from a fault's end to the end of its detection,
+  ``uncleared_faults`` the ends never followed by one;
 * ``fault_edge_peak_error_rad``: the largest over the fault edges;
 * ``limp_home``: 1 if the ECU reported limp-home at any recorded step (every step up to
   ``recorder.RETAINED_ROWS``, every n-th beyond: limp-home latches, so it is seen), else 0.
@@ -31,8 +34,9 @@ from etv_hil.dbc import choice_names, load_database
 
 TABLE_CSV = "runs.csv"
 TABLE_PARQUET = "runs.parquet"
-STATUSES = ("pass", "fail", "error", "timeout")
-"""``fail``: ran to its end and missed a requirement; ``error``: raised; ``timeout``: stopped."""
+STATUSES = ("pass", "fail", "error", "timeout", "baseline")
+"""``fail``: ran to its end and missed a requirement; ``error``: raised; ``timeout``: stopped;
+``baseline``: ran to its end as the yardstick of the others (judged by no requirement)."""
 LIMP_HOME_COLUMN = "limp_home"
 TOP_METRICS = (
     "rms_error_rad",
@@ -60,6 +64,10 @@ METRIC_COLUMNS = (
     "steps",
     "detection_delay_s",
     "undetected_faults",
+    "additive_detection_delay_s",
+    "undetected_additive_faults",
+    "clearing_delay_s",
+    "uncleared_faults",
     "fault_edge_peak_error_rad",
     LIMP_HOME_COLUMN,
 )
@@ -88,17 +96,24 @@ def scalar_metrics(metrics: Mapping[str, Any], table: Mapping[str, np.ndarray]) 
             values = [step.get(key) for step in steps]
         row[key] = _largest(values)
     row["steps"] = float(len(steps))
-    delays = metrics.get("detection_delay_s") or []
-    row["detection_delay_s"] = _largest(delays)
-    row["undetected_faults"] = float(sum(delay is None for delay in delays))
+    for name, missed in (
+        ("detection_delay_s", "undetected_faults"),
+        ("additive_detection_delay_s", "undetected_additive_faults"),
+        ("clearing_delay_s", "uncleared_faults"),
+    ):
+        delays = metrics.get(name) or []
+        row[name] = _largest(delays)
+        row[missed] = float(sum(delay is None for delay in delays))
     row["fault_edge_peak_error_rad"] = _largest(metrics.get("fault_edge_peak_error_rad") or [])
     modes = table.get("mode")
     row[LIMP_HOME_COLUMN] = float(modes is not None and bool(np.any(modes == LIMP_HOME_MODE)))
     return row
 
 
-def columns(parameters: Sequence[str], requirement_columns: Sequence[str]) -> list[str]:
-    return [*HEAD_COLUMNS, *parameters, *METRIC_COLUMNS, *requirement_columns, "folder"]
+def columns(
+    parameters: Sequence[str], requirement_columns: Sequence[str], paired_metrics: Sequence[str] = ()
+) -> list[str]:
+    return [*HEAD_COLUMNS, *parameters, *METRIC_COLUMNS, *paired_metrics, *requirement_columns, "folder"]
 
 
 def _cell(value: object) -> str:

@@ -48,9 +48,9 @@ def run_seed(campaign_seed: int, index: int, stream: int = SCENARIO_STREAM) -> i
     return int(state[0] >> np.uint64(1))
 
 
-def draw(rng: np.random.Generator, spec: Draw) -> Scalar:
+def draw(rng: np.random.Generator, spec: Draw) -> Any:
     if spec.kind == "choice":
-        return spec.options[int(rng.integers(len(spec.options)))]
+        return resolve(rng, spec.options[int(rng.integers(len(spec.options)))])
     if spec.kind == "uniform":
         return float(rng.uniform(spec.low, spec.high))
     a, b = (spec.low - spec.mean) / spec.std, (spec.high - spec.mean) / spec.std
@@ -62,7 +62,23 @@ def draw(rng: np.random.Generator, spec: Draw) -> Scalar:
     return min(max(value, spec.low), spec.high)  # the ppf's rounding must not step over a bound
 
 
-def set_path(data: dict[str, Any], key: str, value: Scalar) -> None:
+def resolve(rng: np.random.Generator, value: Any) -> Any:
+    """A chosen option with every draw inside it drawn, in the order it is written."""
+    if isinstance(value, Draw):
+        return draw(rng, value)
+    if isinstance(value, dict):
+        return {key: resolve(rng, v) for key, v in value.items()}
+    if isinstance(value, list):
+        return [resolve(rng, v) for v in value]
+    return value
+
+
+def draw_index(campaign: Campaign, index: int) -> int:
+    """Which draw run ``index`` gets: every grid point runs on the same draws."""
+    return index % campaign.runs_per_point
+
+
+def set_path(data: dict[str, Any], key: str, value: Any) -> None:
     """Set the scenario key ``faults[1].value`` (or ``plant.overrides.x``) in parsed TOML; tables on
     the way are made, list elements must exist (a campaign adds no fault the base does not have)."""
     node: Any = data
@@ -105,17 +121,26 @@ def _scenario(campaign: Campaign, values: dict[str, Scalar], seed: int, source: 
     return scenario_from_data(data, source, campaign.base_dir, to_toml(data))
 
 
-def _values_at(campaign: Campaign, index: int) -> dict[str, Scalar]:
+def _values_at(campaign: Campaign, index: int) -> tuple[dict[str, Any], dict[str, Scalar]]:
+    """The run's values, and its cells of the results table: a structured choice's cell is the
+    number of the option it took."""
     point = index // campaign.runs_per_point
     values: dict[str, Scalar] = {}
     for key, options in reversed(campaign.grid.items()):  # the last key varies fastest
         point, position = divmod(point, len(options))
         values[key] = options[position]
     values = dict(reversed(values.items()))
-    rng = np.random.default_rng(np.random.SeedSequence(campaign.seed, spawn_key=(index, DRAWS_STREAM)))
+    rng = np.random.default_rng(
+        np.random.SeedSequence(campaign.seed, spawn_key=(draw_index(campaign, index), DRAWS_STREAM))
+    )
+    cells: dict[str, Scalar] = dict(values)
     for spec in campaign.draws:
-        values[spec.key] = draw(rng, spec)
-    return values
+        if spec.kind == "choice" and spec.structured:
+            number = int(rng.integers(len(spec.options)))
+            values[spec.key], cells[spec.key] = resolve(rng, spec.options[number]), number
+        else:
+            values[spec.key] = cells[spec.key] = draw(rng, spec)
+    return values, cells
 
 
 def _extremes(campaign: Campaign) -> dict[str, tuple[Scalar, ...]]:
@@ -159,10 +184,10 @@ def plan_campaign(campaign: Campaign, only: set[int] | None = None) -> list[Camp
     for index in range(campaign.runs):
         if only is not None and index not in only:
             continue
-        values = _values_at(campaign, index)
-        seed = run_seed(campaign.seed, index)
+        values, cells = _values_at(campaign, index)
+        seed = run_seed(campaign.seed, draw_index(campaign, index))
         source = f"{campaign.source}: run {index}"
-        runs.append(CampaignRun(index, seed, values, _scenario(campaign, values, seed, source)))
+        runs.append(CampaignRun(index, seed, cells, _scenario(campaign, values, seed, source)))
     return runs
 
 

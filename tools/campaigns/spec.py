@@ -17,6 +17,16 @@ Example (``tools/testbench/campaigns/tolerances.toml``)::
     "plant.overrides.resistance_ohm" = { normal = [2.0, 0.1], low = 1.7, high = 2.3 }
     "faults[1].value" = { choice = [0.5, 1.0, 2.0] }
 
+A ``choice`` may also pick among tables and arrays, whose own numbers may be draws: a fault case, say
+``faults = { choice = [[], [{ kind = "actuator_voltage", start_s = { uniform = [1, 2] }, value = 1.0 }]] }``
+(no fault, or one starting at a drawn time); its column in the table is the option's number. A
+structured option written n times is n times as likely.
+
+Every grid point runs on the same draws (run ``i`` of each point gets draw ``i``, and the same sensor
+noise), so that grid values compare on the same parts. With ``baseline = { "controller.name" =
+"pid" }`` the runs of that grid value are the yardstick: judged by no requirement themselves, each
+other run is compared with the baseline's run on its draw by ``metric_vs_baseline`` requirements.
+
 A key of ``[grid]`` or ``[vary]`` is a scenario key by its dotted path, as a scenario error names it
 (``faults[0].value``, ``plant.overrides.spring_rate_nm_per_rad``, ``controller.arith``). A normal
 draw is truncated to ``[low, high]`` (default: the mean +- 4 standard deviations), so that every
@@ -30,7 +40,7 @@ from __future__ import annotations
 import math
 import re
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -43,7 +53,17 @@ else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
 CAMPAIGN_DIR = Path(__file__).resolve().parent.parent / "testbench" / "campaigns"
-TOP_KEYS = ("name", "seed", "runs", "scenario", "run_timeout_s", "requirements", "grid", "vary")
+TOP_KEYS = (
+    "name",
+    "seed",
+    "runs",
+    "scenario",
+    "run_timeout_s",
+    "requirements",
+    "grid",
+    "vary",
+    "baseline",
+)
 DRAW_KINDS = ("uniform", "normal", "choice")
 NORMAL_DEFAULT_SIGMAS = 4.0
 """A normal draw without bounds is truncated at this many standard deviations from its mean."""
@@ -70,11 +90,45 @@ class Draw:
     high: float = 0.0
     mean: float = 0.0
     std: float = 0.0
-    options: tuple[Scalar, ...] = ()
+    options: tuple[Any, ...] = ()
+    """Scalars, or tables and arrays whose leaves may be ``Draw``s (drawn when the option is)."""
 
-    def extremes(self) -> tuple[Scalar, ...]:
-        """The values a draw can take that bound all others: what the load checks."""
-        return self.options if self.kind == "choice" else (self.low, self.high)
+    def extremes(self) -> tuple[Any, ...]:
+        """The values a draw can take that bound all others: what the load checks. A structured
+        option is checked twice: every draw inside it at its first extreme, then at its last."""
+        if self.kind != "choice":
+            return (self.low, self.high)
+        values: list[Any] = []
+        for option in self.options:
+            values.append(at_extreme(option, 0))
+            if has_draws(option):
+                values.append(at_extreme(option, -1))
+        return tuple(values)
+
+    @property
+    def structured(self) -> bool:
+        return any(isinstance(option, dict | list) for option in self.options)
+
+
+def has_draws(value: object) -> bool:
+    if isinstance(value, Draw):
+        return True
+    if isinstance(value, dict):
+        return any(has_draws(v) for v in value.values())
+    if isinstance(value, list):
+        return any(has_draws(v) for v in value)
+    return False
+
+
+def at_extreme(value: Any, which: int) -> Any:
+    """A structured option with each draw inside it at its first (0) or last (-1) extreme."""
+    if isinstance(value, Draw):
+        return at_extreme(value.extremes()[which], which)
+    if isinstance(value, dict):
+        return {key: at_extreme(v, which) for key, v in value.items()}
+    if isinstance(value, list):
+        return [at_extreme(v, which) for v in value]
+    return value
 
 
 @dataclass(frozen=True)
@@ -94,6 +148,11 @@ class Campaign:
     draws: tuple[Draw, ...]
     requirements: tuple[Requirement, ...]
     run_timeout_s: float | None
+    baseline: dict[str, Scalar] = field(default_factory=dict)
+    """Grid values whose runs are the yardstick of the others (judged by no requirement)."""
+
+    def is_baseline(self, parameters: dict[str, Any]) -> bool:
+        return bool(self.baseline) and all(parameters.get(k) == v for k, v in self.baseline.items())
 
     @property
     def grid_points(self) -> int:
@@ -167,6 +226,34 @@ def _scalars(values: object, source: str, key: str, what: str) -> tuple[Scalar, 
     return tuple(values)
 
 
+def _options(values: object, source: str, where: str, key: str) -> tuple[Any, ...]:
+    """A choice's options: scalars, or tables and arrays (of scalars, tables, arrays and draws)."""
+    if not isinstance(values, list) or not values:
+        raise _fail(source, where, f"expected a non-empty list of options, got {values!r}")
+    if not any(isinstance(value, dict | list) for value in values):
+        return _scalars(values, source, where, "options")
+    # A structured option written n times is n times as likely (no fault in a third of the runs).
+    return tuple(_structure(value, source, f"{where}[{index}]") for index, value in enumerate(values))
+
+
+def _structure(value: object, source: str, where: str) -> Any:
+    if isinstance(value, dict):
+        if (
+            value
+            and all(isinstance(v, list | int | float) for v in value.values())
+            and any(kind in value for kind in DRAW_KINDS)
+        ):
+            return parse_draw(where.removeprefix("vary."), value, source)
+        return {k: _structure(v, source, f"{where}.{k}") for k, v in value.items()}
+    if isinstance(value, list):
+        return [_structure(v, source, f"{where}[{index}]") for index, v in enumerate(value)]
+    if not isinstance(value, str | bool | int | float) or (
+        isinstance(value, float) and not math.isfinite(value)
+    ):
+        raise _fail(source, where, f"expected a string, number, boolean, table or array, got {value!r}")
+    return value
+
+
 def _pair(value: object, source: str, key: str, names: str) -> tuple[float, float]:
     if not (isinstance(value, list) and len(value) == 2 and all(map(_is_number, value))):
         raise _fail(source, key, f"expected [{names}] (two finite numbers), got {value!r}")
@@ -193,7 +280,7 @@ def parse_draw(key: str, spec: object, source: str) -> Draw:
     if unknown:
         raise _fail(source, f"{where}.{unknown[0]}", f"unknown key (a {kind} draw has {', '.join(allowed)})")
     if kind == "choice":
-        return Draw(key, kind, options=_scalars(spec["choice"], source, f"{where}.choice", "options"))
+        return Draw(key, kind, options=_options(spec["choice"], source, f"{where}.choice", key))
     if kind == "uniform":
         low, high = _pair(spec["uniform"], source, f"{where}.uniform", "low, high")
         if not low < high:
@@ -284,6 +371,25 @@ def parse_campaign(text: str, source: str = "<campaign>", base_dir: Path | None 
             parsed.append(parse_requirement(requirement))
         except ValueError as exc:
             raise _fail(source, f"requirements[{index}]", str(exc)) from None
+    baseline = data.get("baseline", {})
+    if not isinstance(baseline, dict):
+        raise _fail(source, "baseline", f"expected a table of grid keys and values, got {baseline!r}")
+    baseline = _leaves(baseline, lambda _: False)
+    for key, value in baseline.items():
+        if key not in grid or value not in grid[key]:
+            raise _fail(
+                source,
+                f"baseline.{key}",
+                f"expected a value of [grid] {key} ({grid.get(key, ())}), got {value!r}",
+            )
+    for key in baseline:
+        if len(grid[key]) < 2:
+            raise _fail(source, f"baseline.{key}", "the grid has no other value to compare with the baseline")
+    for index, requirement in enumerate(parsed):
+        if requirement.paired and not baseline:
+            raise _fail(
+                source, f"requirements[{index}]", f"{requirement.metric}: the campaign has no baseline"
+            )
     base, scenario_dir, base_source = _base(data["scenario"], source, base_dir)
     campaign = Campaign(
         name=name,
@@ -298,6 +404,7 @@ def parse_campaign(text: str, source: str = "<campaign>", base_dir: Path | None 
         draws=draws,
         requirements=tuple(parsed),
         run_timeout_s=None if timeout is None else float(timeout),
+        baseline=baseline,
     )
     if campaign.runs_per_point > MAX_RUNS or campaign.runs > MAX_RUNS:
         raise _fail(source, "runs", f"{campaign.runs} runs in all: at most {MAX_RUNS} in one campaign")

@@ -106,11 +106,14 @@ def run(args: argparse.Namespace) -> int:
             signum = getattr(exc, "signum", signal.SIGINT)
             where = f"the runs that finished are in {out} (--resume to run the others)"
             raise interruption.RunInterruptedError(signum, where) from None
-    counts = {status: sum(row["status"] == status for row in result.rows) for status in ("pass", "fail")}
+    counts = {
+        status: sum(row["status"] == status for row in result.rows) for status in ("pass", "fail", "baseline")
+    }
     others = len(result.rows) - sum(counts.values())
+    baseline = f", {counts['baseline']} baseline" if counts["baseline"] else ""
     print(
         f"{result.ran} runs in {result.wall_time_s:.1f} s; {len(result.rows)} in the table: "
-        f"{counts['pass']} passed, {counts['fail']} failed, {others} errors or timeouts"
+        f"{counts['pass']} passed, {counts['fail']} failed{baseline}, {others} errors or timeouts"
     )
     print(f"table, summary and figures in {out}: " + ", ".join(path.name for path in result.outputs))
     return 0

@@ -181,9 +181,12 @@ def fftc_settings(safety: SafetyCalibration, model: ThrottleModel) -> FftcSettin
         breakaway_debounce_s=0.01,
         breakaway_ramp_v_s=10.0,
         breakaway_limit=2.0,
-        detect_on_v=0.6,
+        # The fault estimate's noise in holds: 0.05 V at most at 0.01 A of current noise, 0.19 V at
+        # 0.04 A and 4 TPS counts (measured); beyond the adaptive threshold, 0.35 V sees a 0.5 V
+        # fault and never the noise (2 samples in a row).
+        detect_on_v=0.35,
         detect_on_s=0.002,
-        detect_off_v=0.3,
+        detect_off_v=0.2,
         detect_off_s=0.05,
         # 0.3 s: a fault's onset (the estimate settles in 3-5 ms) is a hundred times faster, and
         # the current's noise averages out over a few hundred samples.
@@ -191,9 +194,6 @@ def fftc_settings(safety: SafetyCalibration, model: ThrottleModel) -> FftcSettin
         identification_clean_v=0.1,
         identified_resistance_ohm=IDENTIFIED_RESISTANCE_SHARE * model.resistance_ohm,
         identified_motor_constant=0.02,
-        # About half a second of holds (1 A), or four full-travel slews.
-        identification_current_a2s=0.5,
-        identification_emf_v2s=2.0,
         # The mechanics observer's decay (>= 51 1/s, ecu/DESIGN.md "The fault observer").
         speed_error_filter_s=0.02,
         # A 0.75 deg half gap crossed from rest at the motor side's acceleration under 1 A takes

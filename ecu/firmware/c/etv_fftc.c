@@ -526,11 +526,16 @@ static void identification_update(etv_fftc_state *s, int32_t fault, int32_t curr
                                          cal->constant_error_min, cal->constant_error_max);
     s->offset = (int32_t)clamp64((int64_t)s->offset + product_q(gain, ETV_V, cal->offset_share, ETV_V),
                                  -(int64_t)cal->offset_limit_v, cal->offset_limit_v);
+    /* the contraction of each error: step i^2 / norm, step (Kv w)^2 / norm */
     s->excitation_current = (int32_t)min64(
-        (int64_t)s->excitation_current + product_q(current_squared, ETV_M2, cal->identification_period_s, ETV_X),
+        (int64_t)s->excitation_current +
+            product_q(divide((int64_t)current_squared * ((int64_t)1 << ETV_X), norm), ETV_X, cal->identification_step,
+                      ETV_X),
         cal->current_amount);
     s->excitation_speed = (int32_t)min64(
-        (int64_t)s->excitation_speed + product_q(emf_squared, ETV_M2, cal->identification_period_s, ETV_X),
+        (int64_t)s->excitation_speed +
+            product_q(divide((int64_t)emf_squared * ((int64_t)1 << ETV_X), norm), ETV_X, cal->identification_step,
+                      ETV_X),
         cal->speed_amount);
 }
 

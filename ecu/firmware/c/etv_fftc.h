@@ -80,7 +80,7 @@ typedef struct {
     etv_q constant_tolerance, identified_constant, constant_max;
     etv_q inertia_share, speed_weight;
     int32_t backlash_speed_rad_s, backlash_periods, reversal_current_a, clean_v;
-    etv_q identification_step, identification_period_s, offset_share;
+    etv_q identification_step, offset_share;
     int32_t offset_weight_squared; /* Q(ETV_M2) */
     int32_t resistance_error_min, resistance_error_max; /* Q(ETV_R) */
     int32_t constant_error_min, constant_error_max; /* Q(ETV_MU) */
