@@ -221,6 +221,9 @@ class ToleranceCalibration:
     preload_max_nm: float
     backlash_max_rad: float
     """Total gear backlash referred to the plate."""
+    motor_inertia_min_kg_m2: float
+    """The least inertia on the motor's side of the backlash (referred to the plate): how fast the
+    motor may cross the gap."""
 
 
 TOLERANCE_RANGES = (
@@ -250,6 +253,12 @@ def _check_tolerances(tolerances: ToleranceCalibration, throttle: ThrottleModel,
         tolerances.resistance_min_ohm > 0 and tolerances.inductance_min_h > 0,
         source,
         "tolerances: the resistance and inductance ranges must stay above 0",
+    )
+    _require(
+        0 < tolerances.motor_inertia_min_kg_m2 <= tolerances.inertia_min_kg_m2,
+        source,
+        "tolerances.motor_inertia_min_kg_m2: expected above 0 and at most inertia_min_kg_m2, got "
+        f"{tolerances.motor_inertia_min_kg_m2:g}",
     )
     _require(
         0 <= tolerances.backlash_max_rad < 0.2,

@@ -118,7 +118,7 @@ TABLE: tuple[tuple[str, Callable[[Law], object], str], ...] = (
     ("constant_max", lambda law: law._constant_max, "the largest motor constant"),
     ("inertia_share", lambda law: law._inertia_share, "the inertia's largest relative error"),
     ("speed_weight", lambda law: law._speed_weight, "the slow speed's low-pass weight"),
-    ("backlash_speed_rad_s", lambda law: law._backlash_speed, "Q(ETV_W)"),
+    ("backlash_gain", lambda law: law._backlash_gain, "2 backlash Kt_max / J_motor_min"),
     ("backlash_periods", lambda law: law._backlash_periods, "periods"),
     ("reversal_current_a", lambda law: law._reversal_current, "Q(ETV_I)"),
     ("clean_v", lambda law: law._clean, "Q(ETV_V)"),
@@ -177,6 +177,10 @@ STATE_FIELDS: tuple[tuple[str, Callable[[Law], int]], ...] = (
     ("mean_uf", lambda law: law.fit.mean_uf),
     ("mean_ff", lambda law: law.fit.mean_ff),
     ("threshold_v", lambda law: law.threshold_v),
+    ("steady_threshold_v", lambda law: law.steady_threshold_v),
+    ("steady_current", lambda law: law.steady_threshold.current),
+    ("steady_current_estimate", lambda law: law.steady_threshold.current_estimate),
+    ("steady_fault", lambda law: law.steady_threshold.fault_estimate),
     ("threshold_current", lambda law: law.threshold.current),
     ("threshold_current_estimate", lambda law: law.threshold.current_estimate),
     ("threshold_fault", lambda law: law.threshold.fault_estimate),
@@ -284,6 +288,9 @@ def _check_ranges(law: Law) -> None:
         raise FirmwareRangeError("the slew needs a positive friction and delay")
     if len(law.a[0].raws) != 4:
         raise FirmwareRangeError("the C is written for the four rules of eq. 26")
+    if fftc_fixed.I + law._backlash_gain.frac - 2 * fftc_fixed.W <= 0:
+        # speed_error's radicand is rounded by shift_round64, which needs a positive shift
+        raise FirmwareRangeError("the backlash allowance's gain exceeds 2^15 (rad/s)^2 per A")
 
 
 def config_header(law: Law) -> str:

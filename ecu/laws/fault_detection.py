@@ -23,13 +23,14 @@ from dataclasses import dataclass
 @dataclass
 class HysteresisDetector:
     """On after ``on_steps`` samples above ``on`` plus the sample's ``allowance``, off after
-    ``off_steps`` below ``off``.
+    ``off_steps`` below ``off`` plus its ``steady_allowance``.
 
     The allowance is the adaptive threshold (``ThresholdFilter``): what the part's tolerances can
-    explain at this instant must not raise a detection, but it does not clear one either. A fault
-    that has ended leaves the estimate back within the noise band whatever the part; a threshold
-    that grows in a transient must not clear a fault that is still there (it would also forget
-    the fault's kind). The values may be floats or fixed-point integers, in one unit."""
+    explain at this instant must not raise a detection. Only its steady part (the parameters'
+    errors, which last) may keep one from clearing: a fault that has ended leaves the estimate
+    within the noise band plus the part's parameter error, whatever the transient; a threshold
+    grown in a transient must not clear a fault that is still there (it would also forget the
+    fault's kind). The values may be floats or fixed-point integers, in one unit."""
 
     on: float
     off: float
@@ -38,13 +39,13 @@ class HysteresisDetector:
     detected: bool = False
     _count: int = 0
 
-    def update(self, magnitude: float, allowance: float = 0) -> bool:
+    def update(self, magnitude: float, allowance: float = 0, steady_allowance: float = 0) -> bool:
         if not self.detected:
             self._count = self._count + 1 if magnitude - allowance > self.on else 0
             if self._count >= self.on_steps:
                 self.detected, self._count = True, 0
         else:
-            self._count = self._count + 1 if magnitude < self.off else 0
+            self._count = self._count + 1 if magnitude - steady_allowance < self.off else 0
             if self._count >= self.off_steps:
                 self.detected, self._count = False, 0
         return self.detected

@@ -210,8 +210,9 @@ class RobustDiagnosis:
     """The inertia's largest relative error: the share of the speed's recent change its estimate
     may be off by."""
     speed_weight: float
-    backlash_speed_rad_s: float
-    """The motor's speed beyond the plate's while it crosses the backlash."""
+    backlash_gain: float
+    """``2 backlash Kt_max / J_motor_min``: the motor's speed beyond the plate's once it has crossed
+    the whole gap from rest under a current ``i`` is ``sqrt(backlash_gain |i|)``."""
     backlash_periods: int
     reversal_current_a: float
     """A reversal of the motor torque is a current beyond this, of the other sign."""
@@ -250,7 +251,7 @@ class RobustDiagnosis:
             ),
             inertia_share=max(tolerances.inertia_max_kg_m2 / j - 1.0, 1.0 - tolerances.inertia_min_kg_m2 / j),
             speed_weight=period / (s.speed_error_filter_s + period),
-            backlash_speed_rad_s=backlash / s.backlash_window_s,
+            backlash_gain=2.0 * backlash * tolerances.motor_constant_max / tolerances.motor_inertia_min_kg_m2,
             backlash_periods=round(s.backlash_window_s / period) if backlash > 0 else 0,
             reversal_current_a=REVERSAL_CURRENT_A,
         )
@@ -323,7 +324,11 @@ class FftcController:
         self._fit_settle = max(1, round(s.effectiveness_settle_s / self.period_s))
         robust = RobustDiagnosis.of(calibration)
         self._robust = robust
-        self.threshold = ThresholdFilter(self._r.ea, self._r.ea[1], (self._r.el[0], self._r.el[1]))
+        gains = (self._r.el[0], self._r.el[1])
+        self.threshold = ThresholdFilter(self._r.ea, self._r.ea[1], gains)
+        """The transient part of the threshold: inductance, speed error, backlash."""
+        self.steady_threshold = ThresholdFilter(self._r.ea, self._r.ea[1], gains)
+        """Its steady part: the resistance's and the motor constant's errors."""
         self.identification = ArmatureIdentification(
             step=self.period_s / s.identification_time_s,
             resistance_range=robust.resistance_range_ohm,
@@ -354,7 +359,9 @@ class FftcController:
         self.target.reset()
         self.residual_v = 0.0
         self.threshold_v = 0.0
+        self.steady_threshold_v = 0.0
         self.threshold.reset()
+        self.steady_threshold.reset()
         self.identification.reset()
         self._slow_speed = 0.0
         self._current_sign = 0
@@ -457,7 +464,9 @@ class FftcController:
         else:
             self._cascade(mu, y, inputs.motor_current_a, applied, low, high, correction)
             self._friction(z_t, v_t)
-            detected = self.detector.update(abs(self.fault_estimate_v), self.threshold_v)
+            detected = self.detector.update(
+                abs(self.fault_estimate_v), self.threshold_v, self.steady_threshold_v
+            )
             self._faults(detected, u_n)
         self._advance_reference(mu_ref, u_r, low, high)
         return ControlOutputs(
@@ -543,18 +552,21 @@ class FftcController:
             # The estimate made now sees the error of the period that has just ended.
             previous_current, previous_speed, _ = self._last_period
             identified.update(next_fault, previous_current, self._back_emf * previous_speed)
-        self._last_period = (current_a, speed, self._speed_error(z2))
+        self._last_period = (current_a, speed, self._speed_error(z2, current_a))
         # What the detector watches: the estimate beyond what the part's tolerances explain.
         self.residual_v = abs(self.fault_estimate_v) - self.threshold_v
 
-    def _speed_error(self, z2: float) -> float:
+    def _speed_error(self, z2: float, current_a: float) -> float:
         """A bound of the error of the speed estimate ``z2`` the back-EMF is computed from: the
         inertia's tolerance times the speed's recent change, and while the motor crosses the gear's
         backlash after its current reversed, the motor's speed beyond the plate's."""
         robust = self._robust
         error = robust.inertia_share * abs(z2 - self._slow_speed)
         self._slow_speed += robust.speed_weight * (z2 - self._slow_speed)
-        return error + (robust.backlash_speed_rad_s if self._reversal_periods else 0.0)
+        if self._reversal_periods:
+            # the motor's speed when it has crossed the whole gap under the current it draws
+            error += math.sqrt(robust.backlash_gain * abs(current_a))
+        return error
 
     def _update_threshold(self, current_a: float) -> float:
         """Advance the adaptive threshold by the error bound of the period that has just ended,
@@ -567,8 +579,8 @@ class FftcController:
         if self._reversal_periods:
             self._reversal_periods -= 1
         if sign and sign != self._current_sign:
-            if self._current_sign:
-                self._reversal_periods = robust.backlash_periods
+            # from rest too: which flank the gear rests on is not known
+            self._reversal_periods = robust.backlash_periods
             self._current_sign = sign
         previous_current, previous_speed, speed_error = self._last_period
         unidentified = (
@@ -580,8 +592,9 @@ class FftcController:
         constant = (
             robust.identified_motor_constant if identified.constant_identified else robust.motor_constant
         )
-        bound = unidentified + resistance * abs(previous_current) + constant * abs(previous_speed)
-        self.threshold_v = self.threshold.update(bound)
+        steady = resistance * abs(previous_current) + constant * abs(previous_speed)
+        self.steady_threshold_v = self.steady_threshold.update(steady)
+        self.threshold_v = self.threshold.update(unidentified) + self.steady_threshold_v
         return unidentified
 
     def _friction(self, z_t: float, v_t: float) -> None:

@@ -457,6 +457,7 @@ class FixedPointFftcController:
         robust = RobustDiagnosis.of(calibration)
         self.robust = robust
         self.threshold = _Threshold(self.ea, self.el)
+        self.steady_threshold = _Threshold(self.ea, self.el)
         self.identification = _Identification(robust, s, self.period_s)
         self._inductive = coefficient(robust.inductive_ohm)
         self._resistance_tolerance = coefficient(robust.resistance_ohm)
@@ -466,7 +467,7 @@ class FixedPointFftcController:
         self._constant_max = coefficient(robust.motor_constant_max)
         self._inertia_share = coefficient(robust.inertia_share)
         self._speed_weight = coefficient(robust.speed_weight)
-        self._backlash_speed = to_fixed(robust.backlash_speed_rad_s, W)
+        self._backlash_gain = coefficient(robust.backlash_gain)
         self._backlash_periods = robust.backlash_periods
         self._reversal_current = to_fixed(robust.reversal_current_a, I)
         self._clean = to_fixed(s.identification_clean_v, V)
@@ -496,8 +497,9 @@ class FixedPointFftcController:
         self._breaking_away = False
         self._since_detection = 0
         self._previous: tuple[int, int, int] | None = None
-        self.threshold_v = 0
+        self.threshold_v = self.steady_threshold_v = 0
         self.threshold.reset()
+        self.steady_threshold.reset()
         self.identification.reset()
         self._slow_speed = 0
         self._current_sign = 0
@@ -639,7 +641,7 @@ class FixedPointFftcController:
         else:
             self._cascade(mu, y, current_raw, applied, correction)
             self._friction_compensation(z_t, v_t)
-            detected = self.detector.update(abs(self.fault), self.threshold_v)
+            detected = self.detector.update(abs(self.fault), self.threshold_v, self.steady_threshold_v)
             self._faults(detected, u_n)
 
         ref1, ref2 = self._advance(mu_ref, xr, u_r)
@@ -738,17 +740,21 @@ class FixedPointFftcController:
         if not (pressed or self.detector.detected) and unidentified < self._clean:
             previous_current, previous_speed, _ = self._last_period
             identified.update(next_fault, previous_current, product(previous_speed, W, emf.raw, emf.frac, V))
-        self._last_period = (current, speed, self._speed_error(z2))
+        self._last_period = (current, speed, self._speed_error(z2, current))
         self.residual = saturate32(abs(self.fault) - self.threshold_v)
 
-    def _speed_error(self, z2: int) -> int:
+    def _speed_error(self, z2: int, current: int) -> int:
         """``FftcController._speed_error`` in Q20."""
         share, weight = self._inertia_share, self._speed_weight
         error = product(abs(z2 - self._slow_speed), W, share.raw, share.frac, W)
         self._slow_speed = saturate32(
             self._slow_speed + product(z2 - self._slow_speed, W, weight.raw, weight.frac, W)
         )
-        return saturate32(error + (self._backlash_speed if self._reversal_periods else 0))
+        if self._reversal_periods:
+            gain = self._backlash_gain
+            # the motor's speed squared in Q40: |i| (Q24) times the gain, exact in 64 bits
+            error += math.isqrt(shift_round(abs(current) * gain.raw, I + gain.frac - 2 * W))
+        return saturate32(error)
 
     def _update_threshold(self, current: int) -> int:
         """``FftcController._update_threshold`` in integers (V, Q24)."""
@@ -757,8 +763,7 @@ class FixedPointFftcController:
         if self._reversal_periods:
             self._reversal_periods -= 1
         if sign and sign != self._current_sign:
-            if self._current_sign:
-                self._reversal_periods = self._backlash_periods
+            self._reversal_periods = self._backlash_periods
             self._current_sign = sign
         previous_current, previous_speed, speed_error = self._last_period
         inductive, constant_max = self._inductive, self._constant_max
@@ -780,17 +785,15 @@ class FixedPointFftcController:
             if identified.excitation_speed >= identified.speed_amount
             else self._constant_tolerance
         )
-        bound = saturate32(
-            unidentified
-            + mac(
-                [
-                    (abs(previous_current), I, resistance.raw, resistance.frac),
-                    (abs(previous_speed), W, constant.raw, constant.frac),
-                ],
-                V,
-            )
+        steady = mac(
+            [
+                (abs(previous_current), I, resistance.raw, resistance.frac),
+                (abs(previous_speed), W, constant.raw, constant.frac),
+            ],
+            V,
         )
-        self.threshold_v = self.threshold.update(bound)
+        self.steady_threshold_v = self.steady_threshold.update(steady)
+        self.threshold_v = saturate32(self.threshold.update(unidentified) + self.steady_threshold_v)
         return unidentified
 
     def _friction_compensation(self, z_t: int, v_t: int) -> None:

@@ -129,6 +129,11 @@ IDENTIFIED_RESISTANCE_SHARE = 0.03
 remaining bias, measured on the wide tolerance campaign)."""
 
 
+MOTOR_INERTIA_SHARE = 1.0 / 3.0
+"""The inertia on the motor's side of the gear's backlash, as a share of the whole: the plate
+emulator's two-inertia gear puts half there; the ECU allows for as little as a third."""
+
+
 def tolerance_calibration(model: ThrottleModel) -> ToleranceCalibration:
     """The spread of healthy parts the ECU's fault diagnosis is designed for, around the data sheet:
     the winding resistance from -40 to +110 degC (copper, 0.39 %/K from 25 degC: -20 % / +27 %, the
@@ -154,6 +159,8 @@ def tolerance_calibration(model: ThrottleModel) -> ToleranceCalibration:
         preload_min_nm=0.85 * m.limp_home_preload_nm,
         preload_max_nm=1.15 * m.limp_home_preload_nm,
         backlash_max_rad=math.radians(1.5),
+        # the motor and the first gear stage: a third of the lightest part's inertia
+        motor_inertia_min_kg_m2=MOTOR_INERTIA_SHARE * 0.5 * m.inertia_kg_m2,
     )
 
 
@@ -196,9 +203,9 @@ def fftc_settings(safety: SafetyCalibration, model: ThrottleModel) -> FftcSettin
         identified_motor_constant=0.02,
         # The mechanics observer's decay (>= 51 1/s, ecu/DESIGN.md "The fault observer").
         speed_error_filter_s=0.02,
-        # A 0.75 deg half gap crossed from rest at the motor side's acceleration under 1 A takes
-        # 5-10 ms on the DV-E5 (half the inertia on the motor side).
-        backlash_window_s=0.01,
+        # The whole 1.5 deg gap crossed from rest at the motor side's acceleration under 0.5 A takes
+        # 20 ms on the DV-E5 (a third of the inertia on the motor side); a larger current, less.
+        backlash_window_s=0.02,
         residual_filter_s=0.005,
         effectiveness_settle_s=0.05,
         effectiveness_window_s=0.5,

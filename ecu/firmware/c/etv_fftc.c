@@ -404,7 +404,7 @@ void etv_fftc_reset(etv_fftc_state *s, etv_variant variant, int32_t angle_rad) {
 }
 
 /* fault_detection.HysteresisDetector.update */
-static int detector_update(etv_fftc_state *s, int64_t magnitude_v, int64_t allowance_v) {
+static int detector_update(etv_fftc_state *s, int64_t magnitude_v, int64_t allowance_v, int64_t steady_allowance_v) {
     if (!s->detected) {
         s->detector_count = magnitude_v - allowance_v > cal->detect_on_v ? s->detector_count + 1 : 0;
         if (s->detector_count >= cal->detect_on_periods) {
@@ -412,7 +412,7 @@ static int detector_update(etv_fftc_state *s, int64_t magnitude_v, int64_t allow
             s->detector_count = 0;
         }
     } else {
-        s->detector_count = magnitude_v < cal->detect_off_v ? s->detector_count + 1 : 0;
+        s->detector_count = magnitude_v - steady_allowance_v < cal->detect_off_v ? s->detector_count + 1 : 0;
         if (s->detector_count >= cal->detect_off_periods) {
             s->detected = 0;
             s->detector_count = 0;
@@ -499,17 +499,16 @@ static int pressed(int64_t y, int64_t predicted) {
 
 /* fftc_fixed._cascade: the mechanical observer on the mean driving current, then the electrical
  * observer of the current and the additive fault. */
-/* fftc_fixed._Threshold.update: the observer's fault channel on the error bound. */
-static int32_t threshold_update(etv_fftc_state *s, int32_t bound) {
-    const int32_t ih = s->threshold_current_estimate, fh = s->threshold_fault;
+/* fftc_fixed._Threshold.update: the observer's fault channel on the error bound; the filter's
+ * state is the current under the bound, the observer's current and fault. */
+static int32_t threshold_update(int32_t *current, int32_t *current_estimate, int32_t *fault, int32_t bound) {
+    const int32_t ih = *current_estimate, fh = *fault;
     int32_t innovation;
-    s->threshold_current = MAC(ETV_I, T(s->threshold_current, ETV_I, cal->ea[0]), T(bound, ETV_V, cal->ea[1]));
-    innovation = saturate32((int64_t)s->threshold_current - ih);
-    s->threshold_current_estimate =
-        MAC(ETV_I, T(ih, ETV_I, cal->ea[0]), T(fh, ETV_V, cal->ea[1]), T(innovation, ETV_I, cal->el[0]));
-    s->threshold_fault =
-        MAC(ETV_V, T(ih, ETV_I, cal->ea[2]), T(fh, ETV_V, cal->ea[3]), T(innovation, ETV_I, cal->el[1]));
-    return s->threshold_fault;
+    *current = MAC(ETV_I, T(*current, ETV_I, cal->ea[0]), T(bound, ETV_V, cal->ea[1]));
+    innovation = saturate32((int64_t)*current - ih);
+    *current_estimate = MAC(ETV_I, T(ih, ETV_I, cal->ea[0]), T(fh, ETV_V, cal->ea[1]), T(innovation, ETV_I, cal->el[0]));
+    *fault = MAC(ETV_V, T(ih, ETV_I, cal->ea[2]), T(fh, ETV_V, cal->ea[3]), T(innovation, ETV_I, cal->el[1]));
+    return *fault;
 }
 
 /* fftc_fixed._Identification.update: normalised LMS of the fault estimate on [1, i, Kv w]. */
@@ -540,11 +539,17 @@ static void identification_update(etv_fftc_state *s, int32_t fault, int32_t curr
 }
 
 /* fftc_fixed._speed_error: a bound of the speed estimate's error (Q(ETV_W)). */
-static int32_t speed_error(etv_fftc_state *s, int32_t z2) {
-    const int32_t error = product_q(abs64((int64_t)z2 - s->slow_speed), ETV_W, cal->inertia_share, ETV_W);
+static int32_t speed_error(etv_fftc_state *s, int32_t z2, int32_t current) {
+    int64_t error = product_q(abs64((int64_t)z2 - s->slow_speed), ETV_W, cal->inertia_share, ETV_W);
     s->slow_speed =
         saturate32((int64_t)s->slow_speed + product_q((int64_t)z2 - s->slow_speed, ETV_W, cal->speed_weight, ETV_W));
-    return saturate32((int64_t)error + (s->reversal_periods ? cal->backlash_speed_rad_s : 0));
+    if (s->reversal_periods) {
+        /* the motor's speed squared in Q(2 ETV_W): |i| times the gain, exact in 64 bits */
+        const int64_t radicand = shift_round64(abs64(current) * (int64_t)cal->backlash_gain.raw,
+                                               ETV_I + cal->backlash_gain.frac - 2 * ETV_W);
+        error += (int64_t)isqrt64((uint64_t)max64(radicand, 0));
+    }
+    return saturate32(error);
 }
 
 /* fftc_fixed._update_threshold: the error bound of the period that has just ended into the
@@ -552,15 +557,13 @@ static int32_t speed_error(etv_fftc_state *s, int32_t z2) {
 static int32_t update_threshold(etv_fftc_state *s, int32_t current) {
     const int32_t limit = cal->reversal_current_a;
     const int sign = current > limit ? 1 : current < -limit ? -1 : 0;
-    int32_t unidentified, bound;
+    int32_t unidentified, steady;
     etv_q resistance, constant;
     if (s->reversal_periods) {
         s->reversal_periods -= 1;
     }
     if (sign && sign != s->current_sign) {
-        if (s->current_sign) {
-            s->reversal_periods = cal->backlash_periods;
-        }
+        s->reversal_periods = cal->backlash_periods;
         s->current_sign = sign;
     }
     unidentified = MAC(ETV_V, T(abs64((int64_t)current - s->last_current), ETV_I, cal->inductive_ohm),
@@ -568,9 +571,12 @@ static int32_t update_threshold(etv_fftc_state *s, int32_t current) {
     resistance = s->excitation_current >= cal->current_amount ? cal->identified_resistance_ohm
                                                               : cal->resistance_tolerance_ohm;
     constant = s->excitation_speed >= cal->speed_amount ? cal->identified_constant : cal->constant_tolerance;
-    bound = saturate32((int64_t)unidentified + MAC(ETV_V, T(abs64(s->last_current), ETV_I, resistance),
-                                                     T(abs64(s->last_speed), ETV_W, constant)));
-    s->threshold_v = threshold_update(s, bound);
+    steady = MAC(ETV_V, T(abs64(s->last_current), ETV_I, resistance), T(abs64(s->last_speed), ETV_W, constant));
+    s->steady_threshold_v = threshold_update(&s->steady_current, &s->steady_current_estimate, &s->steady_fault, steady);
+    s->threshold_v = saturate32(
+        (int64_t)threshold_update(&s->threshold_current, &s->threshold_current_estimate, &s->threshold_fault,
+                                  unidentified) +
+        s->steady_threshold_v);
     return unidentified;
 }
 
@@ -635,7 +641,7 @@ static void cascade(etv_fftc_state *s, const memberships *mu, int64_t y, int32_t
     }
     s->last_current = current;
     s->last_speed = speed;
-    s->last_speed_error = speed_error(s, z2);
+    s->last_speed_error = speed_error(s, z2, current);
     s->residual = saturate32(abs64(s->fault) - s->threshold_v);
 }
 
@@ -792,12 +798,12 @@ void etv_fftc_step(etv_fftc_state *s, const etv_fftc_inputs *in, etv_fftc_output
 
     if (s->paper_observer) {
         paper_observer(s, &mu, y, applied, in->current_raw);
-        detected = detector_update(s, abs64(s->residual), 0);
+        detected = detector_update(s, abs64(s->residual), 0, 0);
         s->fault_kind = detected ? ETV_FAULT_ADDITIVE : ETV_FAULT_NONE;
     } else {
         cascade(s, &mu, y, in->current_raw, applied, correction);
         friction_compensation(s, target[0], target[1]);
-        detected = detector_update(s, abs64(s->fault), s->threshold_v);
+        detected = detector_update(s, abs64(s->fault), s->threshold_v, s->steady_threshold_v);
         classify_fault(s, detected, u_n);
     }
 
