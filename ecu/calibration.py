@@ -168,9 +168,6 @@ class FftcSettings:
     speed_error_filter_s: float
     """The speed estimate's error in a transient is taken as the inertia's tolerance times the
     speed's change over this (the mechanics observer's time constant)."""
-    backlash_window_s: float
-    """After the motor current reverses, the motor crosses the gear's backlash within this: its
-    back-EMF then differs from the plate's by up to ``Kv backlash / window``."""
     residual_filter_s: float
     """Low-pass of the one-step current residual of the paper variant's detector: 2 ms let the stop
     impacts through as false detections on the paper's run, 5 ms do not (measured)."""

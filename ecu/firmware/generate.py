@@ -118,8 +118,9 @@ TABLE: tuple[tuple[str, Callable[[Law], object], str], ...] = (
     ("constant_max", lambda law: law._constant_max, "the largest motor constant"),
     ("inertia_share", lambda law: law._inertia_share, "the inertia's largest relative error"),
     ("speed_weight", lambda law: law._speed_weight, "the slow speed's low-pass weight"),
-    ("backlash_gain", lambda law: law._backlash_gain, "2 backlash Kt_max / J_motor_min"),
-    ("backlash_periods", lambda law: law._backlash_periods, "periods"),
+    ("backlash_rad", lambda law: law._backlash, "Q(ETV_Z)"),
+    ("backlash_acceleration", lambda law: law._backlash_acceleration, "Kt_max / J_motor_min"),
+    ("backlash_travel_rad", lambda law: law._backlash_travel, "the crossing is over beyond, Q(ETV_Z)"),
     ("reversal_current_a", lambda law: law._reversal_current, "Q(ETV_I)"),
     ("clean_v", lambda law: law._clean, "Q(ETV_V)"),
     ("identification_step", lambda law: law.identification.step, "Ts / identification time"),
@@ -191,7 +192,9 @@ STATE_FIELDS: tuple[tuple[str, Callable[[Law], int]], ...] = (
     ("excitation_speed", lambda law: law.identification.excitation_speed),
     ("slow_speed", lambda law: law._slow_speed),
     ("current_sign", lambda law: law._current_sign),
-    ("reversal_periods", lambda law: law._reversal_periods),
+    ("crossing", lambda law: int(law._crossing)),
+    ("excess_speed", lambda law: law._excess_speed),
+    ("excess_travel", lambda law: law._excess_travel),
     ("last_current", lambda law: law._last_period[0]),
     ("last_speed", lambda law: law._last_period[1]),
     ("last_speed_error", lambda law: law._last_period[2]),
@@ -288,9 +291,6 @@ def _check_ranges(law: Law) -> None:
         raise FirmwareRangeError("the slew needs a positive friction and delay")
     if len(law.a[0].raws) != 4:
         raise FirmwareRangeError("the C is written for the four rules of eq. 26")
-    if fftc_fixed.I + law._backlash_gain.frac - 2 * fftc_fixed.W <= 0:
-        # speed_error's radicand is rounded by shift_round64, which needs a positive shift
-        raise FirmwareRangeError("the backlash allowance's gain exceeds 2^15 (rad/s)^2 per A")
 
 
 def config_header(law: Law) -> str:

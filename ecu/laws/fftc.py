@@ -210,10 +210,12 @@ class RobustDiagnosis:
     """The inertia's largest relative error: the share of the speed's recent change its estimate
     may be off by."""
     speed_weight: float
-    backlash_gain: float
-    """``2 backlash Kt_max / J_motor_min``: the motor's speed beyond the plate's once it has crossed
-    the whole gap from rest under a current ``i`` is ``sqrt(backlash_gain |i|)``."""
-    backlash_periods: int
+    backlash_rad: float
+    backlash_acceleration: float
+    """``Kt_max / J_motor_min``: the motor's largest acceleration beyond the plate's per ampere."""
+    backlash_travel_rad: float
+    """``backlash J_max / J_motor_min``: the fastest motor's travel by the time the slowest one
+    (the whole part's inertia on the motor's side) has crossed the gap; the crossing is over."""
     reversal_current_a: float
     """A reversal of the motor torque is a current beyond this, of the other sign."""
 
@@ -251,8 +253,9 @@ class RobustDiagnosis:
             ),
             inertia_share=max(tolerances.inertia_max_kg_m2 / j - 1.0, 1.0 - tolerances.inertia_min_kg_m2 / j),
             speed_weight=period / (s.speed_error_filter_s + period),
-            backlash_gain=2.0 * backlash * tolerances.motor_constant_max / tolerances.motor_inertia_min_kg_m2,
-            backlash_periods=round(s.backlash_window_s / period) if backlash > 0 else 0,
+            backlash_rad=backlash,
+            backlash_acceleration=tolerances.motor_constant_max / tolerances.motor_inertia_min_kg_m2,
+            backlash_travel_rad=backlash * tolerances.inertia_max_kg_m2 / tolerances.motor_inertia_min_kg_m2,
             reversal_current_a=REVERSAL_CURRENT_A,
         )
 
@@ -365,7 +368,10 @@ class FftcController:
         self.identification.reset()
         self._slow_speed = 0.0
         self._current_sign = 0
-        self._reversal_periods = 0
+        self._crossing = False
+        """The motor may be crossing the gear's backlash: since the current changed sign."""
+        self._excess_speed = 0.0
+        self._excess_travel = 0.0
         self._last_period = (0.0, 0.0, 0.0)
         """Measured current, back-EMF speed and speed error bound of the last period."""
         self._previous: tuple[float, float, float] | None = None
@@ -558,15 +564,31 @@ class FftcController:
 
     def _speed_error(self, z2: float, current_a: float) -> float:
         """A bound of the error of the speed estimate ``z2`` the back-EMF is computed from: the
-        inertia's tolerance times the speed's recent change, and while the motor crosses the gear's
-        backlash after its current reversed, the motor's speed beyond the plate's."""
+        inertia's tolerance times the speed's recent change, and while the motor may be crossing
+        the gear's backlash, its speed beyond the plate's (``_backlash_speed``)."""
         robust = self._robust
         error = robust.inertia_share * abs(z2 - self._slow_speed)
         self._slow_speed += robust.speed_weight * (z2 - self._slow_speed)
-        if self._reversal_periods:
-            # the motor's speed when it has crossed the whole gap under the current it draws
-            error += math.sqrt(robust.backlash_gain * abs(current_a))
-        return error
+        return error + self._backlash_speed(current_a)
+
+    def _backlash_speed(self, current_a: float) -> float:
+        """The motor's speed beyond the plate's while it may cross the backlash after the current
+        changed sign. The fastest motor (the least inertia, ``a = Kt_max |i| / J_motor_min``) would
+        be at ``V = integral a dt`` having travelled ``S = integral V dt``; a motor ``k`` times
+        heavier is at ``V / k`` and crosses the gap when ``S / k`` reaches it: so no motor is faster
+        than ``V min(1, backlash / S)``, and once ``S`` exceeds the slowest one's travel
+        (``backlash_travel_rad``), every motor has crossed."""
+        if not self._crossing:
+            return 0.0
+        robust, period = self._robust, self.period_s
+        self._excess_speed += robust.backlash_acceleration * abs(current_a) * period
+        self._excess_travel += self._excess_speed * period
+        if self._excess_travel > robust.backlash_travel_rad:
+            self._crossing = False
+            return 0.0
+        if self._excess_travel <= robust.backlash_rad:
+            return self._excess_speed
+        return self._excess_speed * robust.backlash_rad / self._excess_travel
 
     def _update_threshold(self, current_a: float) -> float:
         """Advance the adaptive threshold by the error bound of the period that has just ended,
@@ -576,11 +598,10 @@ class FftcController:
         # The motor current reversed: the motor crosses the gear's backlash (its flank changes).
         limit = robust.reversal_current_a
         sign = 1 if current_a > limit else -1 if current_a < -limit else 0
-        if self._reversal_periods:
-            self._reversal_periods -= 1
         if sign and sign != self._current_sign:
             # from rest too: which flank the gear rests on is not known
-            self._reversal_periods = robust.backlash_periods
+            self._crossing = robust.backlash_rad > 0
+            self._excess_speed = self._excess_travel = 0.0
             self._current_sign = sign
         previous_current, previous_speed, speed_error = self._last_period
         unidentified = (

@@ -467,8 +467,9 @@ class FixedPointFftcController:
         self._constant_max = coefficient(robust.motor_constant_max)
         self._inertia_share = coefficient(robust.inertia_share)
         self._speed_weight = coefficient(robust.speed_weight)
-        self._backlash_gain = coefficient(robust.backlash_gain)
-        self._backlash_periods = robust.backlash_periods
+        self._backlash = to_fixed(robust.backlash_rad, Z)
+        self._backlash_acceleration = coefficient(robust.backlash_acceleration)
+        self._backlash_travel = to_fixed(robust.backlash_travel_rad, Z)
         self._reversal_current = to_fixed(robust.reversal_current_a, I)
         self._clean = to_fixed(s.identification_clean_v, V)
         self._resistance_nominal = coefficient(resistance)
@@ -503,7 +504,11 @@ class FixedPointFftcController:
         self.identification.reset()
         self._slow_speed = 0
         self._current_sign = 0
-        self._reversal_periods = 0
+        self._crossing = False
+        self._excess_speed = 0
+        """Q20 (rad/s)"""
+        self._excess_travel = 0
+        """Q24 (rad)"""
         self._last_period = (0, 0, 0)
         """Measured current (Q24), back-EMF speed (Q20) and speed error bound (Q20) of the last period."""
 
@@ -750,20 +755,34 @@ class FixedPointFftcController:
         self._slow_speed = saturate32(
             self._slow_speed + product(z2 - self._slow_speed, W, weight.raw, weight.frac, W)
         )
-        if self._reversal_periods:
-            gain = self._backlash_gain
-            # the motor's speed squared in Q40: |i| (Q24) times the gain, exact in 64 bits
-            error += math.isqrt(shift_round(abs(current) * gain.raw, I + gain.frac - 2 * W))
-        return saturate32(error)
+        return saturate32(error + self._backlash_speed(current))
+
+    def _backlash_speed(self, current: int) -> int:
+        """``FftcController._backlash_speed`` in integers (Q20)."""
+        if not self._crossing:
+            return 0
+        gain, period = self._backlash_acceleration, self._period
+        acceleration = product(abs(current), I, gain.raw, gain.frac, ACC)
+        self._excess_speed = saturate32(
+            self._excess_speed + product(acceleration, ACC, period.raw, period.frac, W)
+        )
+        self._excess_travel = saturate32(
+            self._excess_travel + product(self._excess_speed, W, period.raw, period.frac, Z)
+        )
+        if self._excess_travel > self._backlash_travel:
+            self._crossing = False
+            return 0
+        if self._excess_travel <= self._backlash:
+            return self._excess_speed
+        return saturate32(_divide(self._excess_speed * self._backlash, self._excess_travel))
 
     def _update_threshold(self, current: int) -> int:
         """``FftcController._update_threshold`` in integers (V, Q24)."""
         limit = self._reversal_current
         sign = 1 if current > limit else -1 if current < -limit else 0
-        if self._reversal_periods:
-            self._reversal_periods -= 1
         if sign and sign != self._current_sign:
-            self._reversal_periods = self._backlash_periods
+            self._crossing = self._backlash > 0
+            self._excess_speed = self._excess_travel = 0
             self._current_sign = sign
         previous_current, previous_speed, speed_error = self._last_period
         inductive, constant_max = self._inductive, self._constant_max

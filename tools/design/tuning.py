@@ -203,9 +203,6 @@ def fftc_settings(safety: SafetyCalibration, model: ThrottleModel) -> FftcSettin
         identified_motor_constant=0.02,
         # The mechanics observer's decay (>= 51 1/s, ecu/DESIGN.md "The fault observer").
         speed_error_filter_s=0.02,
-        # The whole 1.5 deg gap crossed from rest at the motor side's acceleration under 0.5 A takes
-        # 20 ms on the DV-E5 (a third of the inertia on the motor side); a larger current, less.
-        backlash_window_s=0.02,
         residual_filter_s=0.005,
         effectiveness_settle_s=0.05,
         effectiveness_window_s=0.5,

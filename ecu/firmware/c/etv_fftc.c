@@ -538,18 +538,32 @@ static void identification_update(etv_fftc_state *s, int32_t fault, int32_t curr
         cal->speed_amount);
 }
 
+/* fftc_fixed._backlash_speed: the motor's speed beyond the plate's while it may cross the
+ * gear's backlash (Q(ETV_W)). */
+static int32_t backlash_speed(etv_fftc_state *s, int32_t current) {
+    int32_t acceleration;
+    if (!s->crossing) {
+        return 0;
+    }
+    acceleration = product_q(abs64(current), ETV_I, cal->backlash_acceleration, ETV_ACC);
+    s->excess_speed = saturate32((int64_t)s->excess_speed + product_q(acceleration, ETV_ACC, cal->period_s, ETV_W));
+    s->excess_travel = saturate32((int64_t)s->excess_travel + product_q(s->excess_speed, ETV_W, cal->period_s, ETV_Z));
+    if (s->excess_travel > cal->backlash_travel_rad) {
+        s->crossing = 0;
+        return 0;
+    }
+    if (s->excess_travel <= cal->backlash_rad) {
+        return s->excess_speed;
+    }
+    return saturate32(divide((int64_t)s->excess_speed * cal->backlash_rad, s->excess_travel));
+}
+
 /* fftc_fixed._speed_error: a bound of the speed estimate's error (Q(ETV_W)). */
 static int32_t speed_error(etv_fftc_state *s, int32_t z2, int32_t current) {
-    int64_t error = product_q(abs64((int64_t)z2 - s->slow_speed), ETV_W, cal->inertia_share, ETV_W);
+    const int64_t error = product_q(abs64((int64_t)z2 - s->slow_speed), ETV_W, cal->inertia_share, ETV_W);
     s->slow_speed =
         saturate32((int64_t)s->slow_speed + product_q((int64_t)z2 - s->slow_speed, ETV_W, cal->speed_weight, ETV_W));
-    if (s->reversal_periods) {
-        /* the motor's speed squared in Q(2 ETV_W): |i| times the gain, exact in 64 bits */
-        const int64_t radicand = shift_round64(abs64(current) * (int64_t)cal->backlash_gain.raw,
-                                               ETV_I + cal->backlash_gain.frac - 2 * ETV_W);
-        error += (int64_t)isqrt64((uint64_t)max64(radicand, 0));
-    }
-    return saturate32(error);
+    return saturate32(error + backlash_speed(s, current));
 }
 
 /* fftc_fixed._update_threshold: the error bound of the period that has just ended into the
@@ -559,11 +573,10 @@ static int32_t update_threshold(etv_fftc_state *s, int32_t current) {
     const int sign = current > limit ? 1 : current < -limit ? -1 : 0;
     int32_t unidentified, steady;
     etv_q resistance, constant;
-    if (s->reversal_periods) {
-        s->reversal_periods -= 1;
-    }
     if (sign && sign != s->current_sign) {
-        s->reversal_periods = cal->backlash_periods;
+        s->crossing = cal->backlash_rad > 0;
+        s->excess_speed = 0;
+        s->excess_travel = 0;
         s->current_sign = sign;
     }
     unidentified = MAC(ETV_V, T(abs64((int64_t)current - s->last_current), ETV_I, cal->inductive_ohm),

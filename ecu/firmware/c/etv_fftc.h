@@ -79,8 +79,9 @@ typedef struct {
     etv_q inductive_ohm, resistance_tolerance_ohm, identified_resistance_ohm;
     etv_q constant_tolerance, identified_constant, constant_max;
     etv_q inertia_share, speed_weight;
-    etv_q backlash_gain;
-    int32_t backlash_periods, reversal_current_a, clean_v;
+    int32_t backlash_rad, backlash_travel_rad; /* Q(ETV_Z) */
+    etv_q backlash_acceleration;
+    int32_t reversal_current_a, clean_v;
     etv_q identification_step, offset_share;
     int32_t offset_weight_squared; /* Q(ETV_M2) */
     int32_t resistance_error_min, resistance_error_max; /* Q(ETV_R) */
@@ -127,7 +128,7 @@ typedef struct {
     int32_t threshold_v, threshold_current, threshold_current_estimate, threshold_fault;
     int32_t steady_threshold_v, steady_current, steady_current_estimate, steady_fault;
     int32_t offset, resistance_error, constant_error, excitation_current, excitation_speed;
-    int32_t slow_speed, current_sign, reversal_periods;
+    int32_t slow_speed, current_sign, crossing, excess_speed, excess_travel;
     int32_t last_current, last_speed, last_speed_error;
 } etv_fftc_state;
 
