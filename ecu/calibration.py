@@ -157,7 +157,10 @@ class FftcSettings:
     detect_off_s: float
     identification_time_s: float
     """Time constant of the resistance and motor-constant identification (at unit normalised
-    excitation): far slower than a fault's onset, which the detector sees in a few ms."""
+    excitation) until each is identified: far slower than a fault's onset, which the detector sees
+    in a few ms ..."""
+    identification_tracking_time_s: float
+    """... and after, while it follows the part's drift (its winding warming)."""
     identification_clean_v: float
     """The identification learns only while the error bound's unidentifiable part (inductance,
     speed error, backlash) is below this."""

@@ -165,3 +165,80 @@ def test_a_calibration_without_tolerances_is_refused_naming_the_section():
     document["sha256"] = content_hash(document)
     with pytest.raises(CalibrationError, match="tolerances: expected a table"):
         verify(document, "cal.json")
+
+
+# --- faults that start at awkward moments -------------------------------------------------------
+
+SQUARE = "[reference]\nkind='square'\nlow_rad=0.1\nhigh_rad=1.45\nfrequency_hz=0.5\n"
+HOLDS = "[reference]\nkind='points'\ninterpolation='hold'\npoints=[[0.0,0.5],[1.0,0.9],[2.0,0.5],[3.0,0.9]]\n"
+
+
+def _awkward(tmp_path, reference: str, *faults: tuple[str, float, float, float]):
+    text = (
+        f"name='awkward'\nduration_s=3.8\nseed=4\n{reference}[plant]\nprofile='loh2013'\n"
+        "initial_angle_rad=0.5\n[controller]\nname='fftc'\n"
+    )
+    for kind, start, end, value in faults:
+        text += f"[[faults]]\nkind='{kind}'\nstart_s={start}\nend_s={end}\nvalue={value}\n"
+    return run_in_process(parse_scenario(text), tmp_path, figures=False)
+
+
+def test_an_additive_fault_that_starts_inside_a_full_travel_slew_is_seen_when_the_slew_ends(tmp_path):
+    """10 ms into a 1.35 rad step at the duty clamp the threshold carries the inertia's tolerance
+    (the speed estimate of a part 50 % heavier lags by half the speed's change): the fault is seen
+    once the plate arrives (about 0.1 s), then accommodated; never reported as a loss."""
+    result = _awkward(tmp_path, SQUARE, ("actuator_voltage", 2.01, 2.8, 1.5))
+    metrics, table = result.metrics, result.table
+    (delay,) = metrics["additive_detection_delay_s"]
+    assert delay is not None and delay <= 0.12
+    assert metrics["false_detections"] == 0 and metrics["wrong_kind_reports"] == 0.0
+    assert metrics["rms_error_during_faults_hold_rad"] < math.radians(0.05)
+    (clearing,) = metrics["clearing_delay_s"]
+    assert clearing is not None and clearing <= 0.06
+    held = (table["time_s"] > 2.3) & (table["time_s"] < 2.8)
+    assert np.abs(table["est_fault_v"][held] - 1.5).max() < 0.1
+
+
+def test_intermittent_bursts_are_each_detected_and_each_end_is_seen(tmp_path):
+    bursts = [("actuator_voltage", 0.4, 0.65, 1.5), ("actuator_voltage", 1.2, 1.45, -1.5)]
+    bursts.append(("actuator_voltage", 2.3, 2.55, 1.5))
+    metrics = _awkward(tmp_path, HOLDS, *bursts).metrics
+    assert len(metrics["additive_detection_delay_s"]) == 3
+    assert all(delay is not None and delay <= 0.005 for delay in metrics["additive_detection_delay_s"])
+    # each end within the clearing debounce (50 ms) and the estimate's fall
+    assert len(metrics["clearing_delay_s"]) == 3
+    assert all(delay is not None and delay <= 0.06 for delay in metrics["clearing_delay_s"])
+    assert metrics["false_detections"] == 0
+
+
+def test_a_fault_growing_in_stages_is_seen_in_its_first_stage_and_followed(tmp_path):
+    stages = [("actuator_voltage", 1.5, 2.1, 0.5), ("actuator_voltage", 2.1, 2.7, 1.0)]
+    stages.append(("actuator_voltage", 2.7, 3.5, 2.0))
+    metrics = _awkward(tmp_path, HOLDS, *stages).metrics
+    (delay,) = metrics["additive_detection_delay_s"]
+    assert delay is not None and delay <= 0.02
+    assert metrics["fault_estimate_error_v_max"] <= 0.3 and metrics["wrong_kind_reports"] == 0.0
+
+
+def test_a_half_volt_fault_before_the_resistance_is_identified_is_taken_for_it(tmp_path):
+    """What the ECU cannot tell: before its resistance is identified (about 0.3 s of a hold), at
+    the one current of a hold, a 0.5 V fault and a resistance 0.4 ohm off look the same; the
+    identification learns it as the resistance (within its range) and the fault is seen only when
+    it grows (ecu/DESIGN.md). From 0.4 s on the same fault is seen in 6 ms (the test above)."""
+    stages = [("actuator_voltage", 0.05, 1.4, 0.5), ("actuator_voltage", 1.4, 2.4, 1.0)]
+    metrics = _awkward(tmp_path, HOLDS, *stages).metrics
+    (delay,) = metrics["additive_detection_delay_s"]
+    assert delay is not None and delay > 1.0  # seen at the second stage, not the first
+    assert metrics["false_detections"] == 0
+
+
+def test_a_loss_of_effectiveness_overlapped_by_an_additive_fault_is_detected_at_once(tmp_path):
+    result = _awkward(
+        tmp_path,
+        "[reference]\nkind='square'\nlow_rad=0.3\nhigh_rad=1.2\nfrequency_hz=1.5\n",
+        ("actuator_effectiveness", 0.3, 3.5, 0.4),
+        ("actuator_voltage", 1.5, 3.0, 1.0),
+    )
+    metrics = result.metrics
+    assert metrics["detection_delay_s"][0] is not None and metrics["detection_delay_s"][0] <= 0.01
+    assert metrics["false_detections"] == 0

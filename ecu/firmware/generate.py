@@ -124,6 +124,7 @@ TABLE: tuple[tuple[str, Callable[[Law], object], str], ...] = (
     ("reversal_current_a", lambda law: law._reversal_current, "Q(ETV_I)"),
     ("clean_v", lambda law: law._clean, "Q(ETV_V)"),
     ("identification_step", lambda law: law.identification.step, "Ts / identification time"),
+    ("tracking_share", lambda law: law.identification.tracking_share, "tracking step / step"),
     ("offset_share", lambda law: law.identification.offset_share, "the offset's regressor squared"),
     ("offset_weight_squared", lambda law: law.identification.weight_squared, "Q(ETV_M2)"),
     ("resistance_error_min", lambda law: law.identification.resistance_range[0], "Q(ETV_R)"),

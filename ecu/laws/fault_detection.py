@@ -113,9 +113,14 @@ class ArmatureIdentification:
     not compensated: it is what a fault is). Each estimate is bounded to the calibration's
     tolerance; the caller updates only on clean data (no detection, the unidentifiable part of the
     error bound small). ``excitation_*`` integrate ``i^2`` and ``(Kv w)^2`` over the data used: the
-    parameters count as identified past the calibration's amounts."""
+    parameters count as identified past the calibration's amounts, and from then on follow the part
+    at ``tracking_step`` only (a winding warms over minutes): a fault the threshold does not yet see
+    would otherwise be learnt as the part within a second or two."""
 
     step: float
+    """The normalised step until a parameter is identified ..."""
+    tracking_step: float
+    """... and after."""
     resistance_range: tuple[float, float]
     constant_range: tuple[float, float]
     offset_limit_v: float
@@ -140,12 +145,16 @@ class ArmatureIdentification:
         w = OFFSET_REGRESSOR
         step_share = self.step / (w * w + current_a * current_a + emf_v * emf_v)
         gain = step_share * error
+        resistance_gain = gain * self.tracking_step / self.step if self.resistance_identified else gain
+        constant_gain = gain * self.tracking_step / self.step if self.constant_identified else gain
         low, high = self.resistance_range
-        self.resistance_error_ohm = min(max(self.resistance_error_ohm - gain * current_a, low), high)
+        self.resistance_error_ohm = min(
+            max(self.resistance_error_ohm - resistance_gain * current_a, low), high
+        )
         low, high = self.constant_range
-        self.constant_error = min(max(self.constant_error - gain * emf_v, low), high)
+        self.constant_error = min(max(self.constant_error - constant_gain * emf_v, low), high)
         limit = self.offset_limit_v
-        self.offset_v = min(max(self.offset_v + w * w * gain, -limit), limit)
+        self.offset_v = min(max(self.offset_v + w * w * resistance_gain, -limit), limit)
         self.excitation_current = min(
             self.excitation_current + step_share * current_a * current_a, self.current_amount
         )

@@ -334,6 +334,7 @@ class FftcController:
         """Its steady part: the resistance's and the motor constant's errors."""
         self.identification = ArmatureIdentification(
             step=self.period_s / s.identification_time_s,
+            tracking_step=self.period_s / s.identification_tracking_time_s,
             resistance_range=robust.resistance_range_ohm,
             constant_range=robust.constant_range,
             offset_limit_v=s.detect_off_v,

@@ -280,6 +280,9 @@ class _Identification:
     def __init__(self, robust: RobustDiagnosis, settings: object, period_s: float) -> None:
         s = settings
         self.step = coefficient(period_s / s.identification_time_s)  # type: ignore[attr-defined]
+        tracking = s.identification_time_s / s.identification_tracking_time_s  # type: ignore[attr-defined]
+        self.tracking_share = coefficient(tracking)
+        """tracking_step / step: the identified parameters follow the part this much slower."""
         self.weight_squared = to_fixed(OFFSET_REGRESSOR**2, M2)
         self.offset_share = coefficient(OFFSET_REGRESSOR**2)
         self.resistance_range = tuple(to_fixed(v, R) for v in robust.resistance_range_ohm)
@@ -300,12 +303,20 @@ class _Identification:
         norm = max(self.weight_squared + current_squared + emf_squared, 1)
         step = self.step
         gain = saturate32(_divide(product(error, V, step.raw, step.frac, V) << M2, norm))
+        tracking = self.tracking_share
+        slow = product(gain, V, tracking.raw, tracking.frac, V)
+        resistance_gain = slow if self.excitation_current >= self.current_amount else gain
+        constant_gain = slow if self.excitation_speed >= self.speed_amount else gain
         low, high = self.resistance_range
-        self.resistance_error = min(max(self.resistance_error - product(gain, V, current, I, R), low), high)
+        self.resistance_error = min(
+            max(self.resistance_error - product(resistance_gain, V, current, I, R), low), high
+        )
         low, high = self.constant_range
-        self.constant_error = min(max(self.constant_error - product(gain, V, emf, V, MU), low), high)
+        self.constant_error = min(max(self.constant_error - product(constant_gain, V, emf, V, MU), low), high)
         share, limit = self.offset_share, self.offset_limit
-        self.offset = min(max(self.offset + product(gain, V, share.raw, share.frac, V), -limit), limit)
+        self.offset = min(
+            max(self.offset + product(resistance_gain, V, share.raw, share.frac, V), -limit), limit
+        )
         # the contraction of each error: step i^2 / norm, step (Kv w)^2 / norm (Q24)
         self.excitation_current = min(
             self.excitation_current + product(_divide(current_squared << X, norm), X, step.raw, step.frac, X),

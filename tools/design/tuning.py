@@ -195,9 +195,12 @@ def fftc_settings(safety: SafetyCalibration, model: ThrottleModel) -> FftcSettin
         detect_on_s=0.002,
         detect_off_v=0.2,
         detect_off_s=0.05,
-        # 0.3 s: a fault's onset (the estimate settles in 3-5 ms) is a hundred times faster, and
-        # the current's noise averages out over a few hundred samples.
-        identification_time_s=0.3,
+        # 0.1 s: a fault's onset (the estimate settles in 3-5 ms) is twenty times faster, and the
+        # current's noise averages out over a hundred samples; identified in about a second of
+        # holds. Then 5 s: a winding warms over minutes, and a fault below the threshold must not
+        # be learnt as the part within seconds (at 0.3 s a 1 V fault in a sine was, in 0.5 s).
+        identification_time_s=0.1,
+        identification_tracking_time_s=5.0,
         identification_clean_v=0.1,
         identified_resistance_ohm=IDENTIFIED_RESISTANCE_SHARE * model.resistance_ohm,
         identified_motor_constant=0.02,

@@ -519,11 +519,16 @@ static void identification_update(etv_fftc_state *s, int32_t fault, int32_t curr
     const int64_t norm = max64((int64_t)cal->offset_weight_squared + current_squared + emf_squared, 1);
     const int32_t gain = saturate32(
         divide((int64_t)product_q(error, ETV_V, cal->identification_step, ETV_V) * ((int64_t)1 << ETV_M2), norm));
-    s->resistance_error = (int32_t)clamp64((int64_t)s->resistance_error - product(gain, ETV_V, current, ETV_I, ETV_R),
-                                           cal->resistance_error_min, cal->resistance_error_max);
-    s->constant_error = (int32_t)clamp64((int64_t)s->constant_error - product(gain, ETV_V, emf, ETV_V, ETV_MU),
+    /* an identified parameter follows the part at the tracking step */
+    const int32_t slow = product_q(gain, ETV_V, cal->tracking_share, ETV_V);
+    const int32_t resistance_gain = s->excitation_current >= cal->current_amount ? slow : gain;
+    const int32_t constant_gain = s->excitation_speed >= cal->speed_amount ? slow : gain;
+    s->resistance_error =
+        (int32_t)clamp64((int64_t)s->resistance_error - product(resistance_gain, ETV_V, current, ETV_I, ETV_R),
+                         cal->resistance_error_min, cal->resistance_error_max);
+    s->constant_error = (int32_t)clamp64((int64_t)s->constant_error - product(constant_gain, ETV_V, emf, ETV_V, ETV_MU),
                                          cal->constant_error_min, cal->constant_error_max);
-    s->offset = (int32_t)clamp64((int64_t)s->offset + product_q(gain, ETV_V, cal->offset_share, ETV_V),
+    s->offset = (int32_t)clamp64((int64_t)s->offset + product_q(resistance_gain, ETV_V, cal->offset_share, ETV_V),
                                  -(int64_t)cal->offset_limit_v, cal->offset_limit_v);
     /* the contraction of each error: step i^2 / norm, step (Kv w)^2 / norm */
     s->excitation_current = (int32_t)min64(

@@ -82,7 +82,7 @@ typedef struct {
     int32_t backlash_rad, backlash_travel_rad; /* Q(ETV_Z) */
     etv_q backlash_acceleration;
     int32_t reversal_current_a, clean_v;
-    etv_q identification_step, offset_share;
+    etv_q identification_step, tracking_share, offset_share;
     int32_t offset_weight_squared; /* Q(ETV_M2) */
     int32_t resistance_error_min, resistance_error_max; /* Q(ETV_R) */
     int32_t constant_error_min, constant_error_max; /* Q(ETV_MU) */
