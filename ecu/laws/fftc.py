@@ -439,9 +439,16 @@ class FftcController:
         y = inputs.angle_rad - r.theta0
         low, high = s.travel_low_rad - r.theta0, s.travel_high_rad - r.theta0
 
-        # What the actuator delivers of a command u: eta u + f_a.
+        # What the actuator delivers of a command u: eta u + f_a. f_a is the additive fault less the
+        # identified part's voltage beyond the model's (its resistance and motor constant), which the
+        # estimate no longer carries once identified (ecu/DESIGN.md, "Robust fault diagnosis").
         if self.compensate_faults:
-            eta, f_a = self.effectiveness, self.additive_fault_v
+            identified = self.identification
+            part_v = (
+                identified.resistance_error_ohm * inputs.motor_current_a
+                + identified.constant_error * self._back_emf * self.estimate[1]
+            )
+            eta, f_a = self.effectiveness, self.additive_fault_v - part_v
         else:
             eta, f_a = 1.0, 0.0
         d_c = self.disturbance_compensation_v

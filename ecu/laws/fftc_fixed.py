@@ -620,7 +620,14 @@ class FixedPointFftcController:
         y = self.measured_angle(tps1_counts, tps2_counts) - self.theta0
 
         if self.compensate_faults:
-            eta, f_a = self.effectiveness, self.additive
+            # less the identified part's voltage beyond the model's (FftcController.step)
+            identified, lsb, emf = self.identification, self._current_lsb, self._back_emf
+            current = product(current_raw, 0, lsb.raw, lsb.frac, I)
+            back_emf = product(self.estimate[1], W, emf.raw, emf.frac, V)
+            part = product(identified.resistance_error, R, current, I, V) + product(
+                identified.constant_error, MU, back_emf, V, V
+            )
+            eta, f_a = self.effectiveness, saturate32(self.additive - part)
         else:
             eta, f_a = 1 << MU, 0
         d_c = self.compensation

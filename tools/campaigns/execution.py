@@ -93,7 +93,9 @@ def execute(task: RunTask) -> dict[str, object]:
             checks = {r.column: r.passed(row) for r in task.requirements if not r.paired}
             row.update(checks, status="pass" if all(checks.values()) else "fail", error=None)
     row["wall_time_s"] = time.perf_counter() - started
-    keep = task.keep_folder or row["status"] not in ("pass", "baseline")
+    # a run judged against its baseline later keeps its folder until then (pair_with_baseline)
+    awaits_baseline = row["status"] == "pass" and any(r.paired for r in task.requirements)
+    keep = task.keep_folder or awaits_baseline or row["status"] not in ("pass", "baseline")
     if not keep:
         shutil.rmtree(task.folder, ignore_errors=True)
     row["folder"] = str(task.folder) if keep and task.folder.exists() else None
@@ -138,6 +140,14 @@ def pair_with_baseline(campaign: Campaign, rows: list[dict[str, object]]) -> Non
             row[requirement.column] = requirement.passed(row)
         judged = all(row.get(requirement.column) is True for requirement in campaign.requirements)
         row["status"] = "pass" if judged else "fail"
+
+
+def _drop_passed_folders(rows: list[dict[str, object]]) -> None:
+    """The folders of the runs that passed, kept for their pairing with the baseline."""
+    for row in rows:
+        if row["status"] == "pass" and row.get("folder"):
+            shutil.rmtree(str(row["folder"]), ignore_errors=True)
+            row["folder"] = None
 
 
 def check_out(campaign: Campaign, out: Path, resume: bool) -> None:
@@ -283,6 +293,8 @@ def run_campaign(
         writer.close()
         rows = sorted(rows + new_rows, key=lambda row: row["index"])  # type: ignore[arg-type,return-value]
         pair_with_baseline(campaign, rows)
+        if campaign.baseline and not keep_all:
+            _drop_passed_folders(rows)
         write_csv(table, header, rows)
         outputs = [table]
         if write_parquet(out / TABLE_PARQUET, header, rows):

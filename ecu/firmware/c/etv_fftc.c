@@ -781,7 +781,12 @@ void etv_fftc_step(etv_fftc_state *s, const etv_fftc_inputs *in, etv_fftc_output
     const int32_t xr[2] = {s->reference[0], s->reference[1]};
     const int32_t xh[2] = {s->estimate[0], s->estimate[1]};
     const int32_t eta = s->compensate ? s->effectiveness : (int32_t)ETV_ONE;
-    const int32_t f_a = s->compensate ? s->additive : 0;
+    /* the additive fault less the identified part's voltage beyond the model's */
+    const int32_t current = product_q(in->current_raw, 0, cal->current_lsb_a, ETV_I);
+    const int32_t part = saturate32(
+        (int64_t)product(s->resistance_error, ETV_R, current, ETV_I, ETV_V) +
+        product(s->constant_error, ETV_MU, product_q(xh[1], ETV_W, cal->back_emf_v_s_per_rad, ETV_V), ETV_V, ETV_V));
+    const int32_t f_a = s->compensate ? saturate32((int64_t)s->additive - part) : 0;
     const int32_t d_c = s->compensation;
     int64_t target[3], applied;
     int32_t reach, low_v, high_v, u_r, correction = 0, u_n, command, reference[2];
