@@ -85,6 +85,11 @@ def test_a_csv_trace_is_read_relative_to_the_scenario(tmp_path):
         ),
         (MINIMAL + '[controller]\nname = "mpc"\n', "controller.name: expected one of pid"),
         (
+            MINIMAL + '[[diagnostics]]\ntime_s = 0.5\nservice = "Reboot"\n',
+            "diagnostics[0].service: expected one of ClearLatchedFaults",
+        ),
+        (MINIMAL + "[[diagnostics]]\ntime_s = -1\n", "diagnostics[0].time_s: expected"),
+        (
             'duration_s = 1.0\n[reference]\nkind = "points"\npoints = [[1.0, 0.1], [0.5, 0.2]]\n',
             "reference.points: expected strictly increasing times",
         ),
@@ -126,3 +131,18 @@ def test_the_cli_rejects_bad_values_without_a_traceback():
         "etv-hil ecu: error: argument --period: expected a period in s from 0.0001 to 0.1, got '-1' "
         "(see etv-hil ecu --help)"
     ]
+
+
+def test_a_scenarios_diagnostic_request_goes_out_with_the_first_setpoint_at_or_after_its_time():
+    from etv_hil.tools.testbench.node import TestBench
+
+    scenario = parse_scenario(MINIMAL + "[[diagnostics]]\ntime_s = 0.013\n", "diag.toml")
+    assert [(d.time_s, d.service) for d in scenario.diagnostics] == [(0.013, "ClearLatchedFaults")]
+    bench = TestBench(scenario.reference, 0.001, 100, diagnostics=scenario.diagnostics)
+    sent = {}
+    for step in range(30):
+        bench.com.rx["TB_Truth"].fresh = True  # as if the plant's frame of the step were in
+        sent[step] = [bench.com.database.get_message_by_frame_id(f.arbitration_id).name for f in bench.step()]
+    requests = [step for step, names in sent.items() if "Bench_DiagRequest" in names]
+    assert requests == [20]
+    assert sent[20] == ["Bench_DiagRequest", "Bench_Setpoint"]

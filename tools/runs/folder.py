@@ -88,6 +88,7 @@ def recording_bench(
         target_limits_rad=target_limits(calibration),
         fault_frames=scenario.faults if external else (),
         base_message="TB_Sensors" if real_plant else BASE_MESSAGE,
+        diagnostics=scenario.diagnostics,
     )
     accommodated = choice_names(bench.com.database, "ECU_Status", "OperatingMode")["FaultAccommodated"]
     metrics = RunMetrics(

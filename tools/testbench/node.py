@@ -18,6 +18,7 @@ from etv_hil.dbc import choice_names, steps_per_transmission
 from etv_hil.dbc.com import Com
 from etv_hil.plant_emulator.faults import ScheduledFault
 from etv_hil.tools.testbench.recorder import BASE_MESSAGE, Recorder
+from etv_hil.tools.testbench.scenario import ScheduledDiagnostic
 
 NODE_NAME = "TestBench"
 
@@ -37,6 +38,7 @@ class TestBench:
         open_ended: bool = False,
         fault_frames: Sequence[ScheduledFault] = (),
         base_message: str = BASE_MESSAGE,
+        diagnostics: Sequence[ScheduledDiagnostic] = (),
     ) -> None:
         """``target_limits_rad``: the ECU's target clamp, for the table's ``requested_rad``
         (``tools.testbench.recorder``). ``open_ended``: ``total_steps`` moves as a test advances
@@ -44,7 +46,9 @@ class TestBench:
         ``fault_frames``: scheduled faults the bench applies by ``Bench_FaultInject`` frames at
         their start and end (when the plant is not the emulator run with the scenario, or is
         not this bench's). ``base_message``: the plant's frame the table's rows follow
-        (``TB_Sensors`` for a real rig, which sends no ``TB_Truth``)."""
+        (``TB_Sensors`` for a real rig, which sends no ``TB_Truth``). ``diagnostics``: requests to
+        the ECU, each sent ahead of the first setpoint at or after its time (where a lockstep loop
+        across processes sends every frame of the bench's own, ``send_with_setpoint``)."""
         self.com = com or Com(NODE_NAME, period_s)
         self.reference = reference
         self.period_s = period_s
@@ -68,6 +72,7 @@ class TestBench:
             if math.isfinite(fault.end_s):
                 edges.append((round(fault.end_s / period_s), order, fault.kind, False, 0.0))
         self._fault_edges = sorted(edges)
+        self._diagnostics = sorted((round(d.time_s / period_s), d.service) for d in diagnostics)
         self._with_setpoint: list[Callable[[], can.Message]] = []
         self.on_signals: Callable[[str, int, dict[str, float]], None] | None = None
         """Called with each received message's name, step and signals (a test's view of the loop)."""
@@ -117,6 +122,8 @@ class TestBench:
         if self.com.scheduled("Bench_Setpoint", self.step_index):
             frames.extend(make() for make in self._with_setpoint)
             self._with_setpoint.clear()
+            while self._diagnostics and self._diagnostics[0][0] <= self.step_index:
+                frames.append(self.diagnostic_request(self._diagnostics.pop(0)[1]))
             low, high = self._target_limits
             target = min(max(self.reference(self.step_index * self.period_s), low), high)
             frames.append(self._sent("Bench_Setpoint", {"TargetAngle": target}))
@@ -155,5 +162,9 @@ class TestBench:
         )
 
     def clear_faults_request(self) -> can.Message:
+        return self.diagnostic_request("ClearLatchedFaults")
+
+    def diagnostic_request(self, service: str) -> can.Message:
+        """A ``Bench_DiagRequest`` frame; ``service`` is a DBC DiagService name."""
         services = choice_names(self.com.database, "Bench_DiagRequest", "DiagService")
-        return self._sent("Bench_DiagRequest", {"DiagService": services["ClearLatchedFaults"]})
+        return self._sent("Bench_DiagRequest", {"DiagService": services[service]})

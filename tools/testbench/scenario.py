@@ -57,7 +57,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from etv_hil.dbc import load_database, position_sensor_characteristics, signal_limits
+from etv_hil.dbc import choice_names, load_database, position_sensor_characteristics, signal_limits
 from etv_hil.ecu.laws import ARITHMETIC, CONTROLLERS
 from etv_hil.plant_emulator.faults import ScheduledFault, fault_kind, fault_value_range
 from etv_hil.plant_emulator.physics import FRICTION_MODELS
@@ -100,6 +100,11 @@ MAX_REFERENCE_HZ = 0.5 / (_DATABASE.get_message_by_name("Bench_Setpoint").cycle_
 """Half the setpoint frame's rate: a faster periodic reference cannot be sent (50 Hz)."""
 MAX_TPS_NOISE_COUNTS = float(position_sensor_characteristics(_DATABASE)[0].adc_max_counts)
 MAX_CURRENT_NOISE_A = signal_limits(_DATABASE, "TB_Sensors", "MotorCurrent")[1]
+
+DIAGNOSTIC_SERVICES = tuple(
+    name for name in choice_names(_DATABASE, "Bench_DiagRequest", "DiagService") if name != "NoAction"
+)
+"""What a scenario's ``[[diagnostics]]`` can ask the ECU (``Bench_DiagRequest.DiagService``)."""
 
 TargetAngle = Annotated[float, Field(ge=TARGET_RANGE_RAD[0], le=TARGET_RANGE_RAD[1])]
 
@@ -224,6 +229,11 @@ class _Fault(_Strict):
         return self
 
 
+class _Diagnostic(_Strict):
+    time_s: float = Field(ge=0.0)
+    service: Literal[DIAGNOSTIC_SERVICES] = "ClearLatchedFaults"  # type: ignore[valid-type]
+
+
 class _Controller(_Strict):
     name: Literal[tuple(CONTROLLERS)] = "pid"  # type: ignore[valid-type]
     arith: Literal[ARITHMETIC] = "fixed"  # type: ignore[valid-type]
@@ -243,6 +253,7 @@ class _ScenarioFile(_Strict):
     ecu: _Ecu = _Ecu()
     sensors: _Sensors = _Sensors()
     faults: list[_Fault] = Field(default_factory=list)
+    diagnostics: list[_Diagnostic] = Field(default_factory=list)
     controller: _Controller = _Controller()
     metrics: _Metrics = _Metrics()
 
@@ -375,6 +386,14 @@ class Reference:
 
 
 @dataclass(frozen=True)
+class ScheduledDiagnostic:
+    """A ``Bench_DiagRequest`` of a scenario: its ``DiagService`` name, and when (simulated s)."""
+
+    time_s: float
+    service: str
+
+
+@dataclass(frozen=True)
 class Scenario:
     name: str
     duration_s: float
@@ -396,6 +415,8 @@ class Scenario:
     """The profile whose nominal calibration the ECU runs; None: the plant's profile."""
     ecu_file: Path | None = None
     """A calibration file the ECU runs instead."""
+    diagnostics: tuple[ScheduledDiagnostic, ...] = ()
+    """Requests the bench sends the ECU, each with the first setpoint at or after its time."""
     source: str = "<scenario>"
     text: str = field(default="", repr=False)
 
@@ -511,6 +532,7 @@ def scenario_from_data(data: dict[str, Any], source: str, base_dir: Path, text: 
         settle_window_s=model.metrics.settle_window_s,
         ecu_profile=model.ecu.profile,
         ecu_file=ecu_file,
+        diagnostics=tuple(ScheduledDiagnostic(d.time_s, d.service) for d in model.diagnostics),
         source=source,
         text=text,
     )

@@ -27,6 +27,7 @@ both (tested):
 
 from __future__ import annotations
 
+import bisect
 import math
 import tempfile
 import threading
@@ -42,9 +43,14 @@ from etv_hil.ecu.calibration import EcuCalibration
 from etv_hil.plant_emulator.node import PlantNode
 from etv_hil.tools.design.store import scenario_calibration
 from etv_hil.tools.runs.processes import STALL_TIMEOUT_S, NodeProcess, start_nodes
-from etv_hil.tools.runtime.assembly import build_ecu, build_plant
+from etv_hil.tools.runtime.assembly import build_ecu, build_plant, node_statistics
 from etv_hil.tools.runtime.bus import BusSettings, bus_name
-from etv_hil.tools.runtime.schedulers import BusLockstep, DeadlockError, InProcessLockstep
+from etv_hil.tools.runtime.schedulers import (
+    BusLockstep,
+    DeadlockError,
+    InProcessLockstep,
+    SchedulerStatistics,
+)
 from etv_hil.tools.runtime.transports.direct import DirectBus
 from etv_hil.tools.testbench.node import TestBench
 from etv_hil.tools.testbench.recorder import SignalsCsv
@@ -298,6 +304,10 @@ class HilLoop:
         if across and folder is None:
             folder = Path(tempfile.mkdtemp(prefix="etv-hil-loop-"))
         self.folder = folder
+        # The target as a function of simulated time, each change from the first step the bench
+        # has not sent yet: the bench sends it and the recorder's requested_rad column follows it
+        # step by step, as a scenario's hold-interpolated points would (``target_points``).
+        self._targets: list[tuple[int, float]] = [(0, scenario.initial_angle_rad)]
         self._target_rad = scenario.initial_angle_rad
         blf = None
         if folder is not None:
@@ -305,7 +315,7 @@ class HilLoop:
             blf = folder / "can.blf"
         limits = (ecu_calibration.safety.target_min_rad, ecu_calibration.safety.target_max_rad)
         self.bench = TestBench(
-            lambda _t: self._target_rad,
+            self._target_at,
             self.period_s,
             0,
             blf,
@@ -313,10 +323,11 @@ class HilLoop:
             target_limits_rad=limits,
             open_ended=True,
         )
-        self._signals: SignalsCsv | None = None
+        self.signals_csv: SignalsCsv | None = None
+        """The ``signals.csv`` the loop records to (in ``folder``), else None."""
         if folder is not None:
-            self._signals = SignalsCsv(folder / "signals.csv")
-            self.bench.recorder.sinks.append(self._signals)
+            self.signals_csv = SignalsCsv(folder / "signals.csv")
+            self.bench.recorder.sinks.append(self.signals_csv)
         self._view = _StepView()
         self.bench.on_signals = self._view.add
         controller = controller or scenario.controller
@@ -353,6 +364,21 @@ class HilLoop:
         if not math.isfinite(angle_rad):
             raise ValueError(f"target {angle_rad!r}: expected a finite angle in rad")
         self._target_rad = float(angle_rad)
+        step = self.bench.step_index
+        if self._targets[-1][0] == step:
+            self._targets[-1] = (step, self._target_rad)
+        else:
+            self._targets.append((step, self._target_rad))
+
+    @property
+    def target_points(self) -> list[tuple[float, float]]:
+        """The target so far as ``(time_s, angle_rad)`` points, each held until the next: a
+        scenario's ``points`` reference with ``interpolation = "hold"`` that sends the same."""
+        return [(step * self.period_s, angle) for step, angle in self._targets]
+
+    def _target_at(self, time_s: float) -> float:
+        index = bisect.bisect_right(self._targets, time_s, key=lambda point: point[0] * self.period_s) - 1
+        return self._targets[max(index, 0)][1]
 
     def inject_fault(self, kind: str, value: float = 0.0) -> None:
         """Apply a plant fault by its DBC ``FaultKind`` name (``ActuatorVoltage`` in V,
@@ -432,6 +458,16 @@ class HilLoop:
     def estimated_fault_v(self) -> float:
         return self.signal("ECU_Estimates", "EstFault")
 
+    def node_statistics(self) -> dict[str, dict[str, object]]:
+        """The ECU's and the plant's frame counts (``ecu``, ``plant``) of a loop in one process, as a
+        run's ``metrics.json`` takes them; empty across processes (their counts stay in them)."""
+        if not isinstance(self._backend, _InProcess):
+            return {}
+        return {
+            name: node_statistics(node, SchedulerStatistics(steps=node.step_index))
+            for name, node in (("ecu", self._backend.ecu), ("plant", self._backend.plant))
+        }
+
     def describe(self) -> str:
         parts = []
         for label, read in (
@@ -451,8 +487,8 @@ class HilLoop:
             return
         self._closed = True
         self.bench.recorder.close()
-        if self._signals is not None:
-            self._signals.close()
+        if self.signals_csv is not None:
+            self.signals_csv.close()
         self._backend.close()
 
     def __enter__(self) -> HilLoop:
