@@ -326,6 +326,9 @@ class PanelLoop:
                 future.set_result(action())
             except PanelRequestError as exc:
                 future.set_exception(exc)
+            except Exception as exc:  # a request the loop failed to carry out: the page hears of it
+                future.set_exception(PanelRequestError(f"the loop failed: {type(exc).__name__}: {exc}"))
+                raise
 
     def _fail_pending(self) -> None:
         while True:
