@@ -51,7 +51,10 @@ def test_the_wheel_installs_one_top_level_package_etv_hil(tmp_path):
     for folder, package in FOLDERS.items():
         prefix = package.replace(".", "/")
         for path in (ROOT / folder).rglob("*"):
-            if path.suffix in {".py", ".dbc", ".json", ".toml", ".csv"} and "__pycache__" not in path.parts:
+            if (
+                path.suffix in {".py", ".dbc", ".json", ".toml", ".csv", ".html", ".js", ".css"}
+                and "__pycache__" not in path.parts
+            ):
                 assert f"{prefix}/{path.relative_to(ROOT / folder).as_posix()}" in names, path
 
 

@@ -136,3 +136,36 @@ def test_record_and_stop_over_the_websocket_write_a_run_folder(served):
         path.name for path in folder.iterdir()
     }
     assert 'kind = "ActuatorVoltage"' in (folder / "scenario.toml").read_text()
+
+
+def test_etv_hil_panel_announces_its_url_and_stops_by_itself(tmp_path):
+    from .conftest import etv_hil
+
+    done = etv_hil("panel", "--port", "0", "--out", tmp_path / "runs", "--stop-after", "1", "--announce")
+    assert done.returncode == 0, done.stderr
+    ready, stopped = (json.loads(line) for line in done.stdout.splitlines())
+    assert ready["event"] == "ready" and ready["url"].startswith("http://127.0.0.1:")
+    assert stopped["event"] == "stopped" and stopped["statistics"]["simulated_s"] > 0
+    assert ready["url"] in done.stderr
+
+
+def test_a_panel_other_machines_reach_is_served_only_with_allow_remote_and_a_warning(tmp_path):
+    from .conftest import etv_hil
+
+    done = etv_hil("panel", "--host", "0.0.0.0", "--port", "0", "--out", tmp_path, "--stop-after", "0.5")
+    assert done.returncode == 2 and "--allow-remote" in done.stderr
+    done = etv_hil(
+        "panel",
+        "--host",
+        "0.0.0.0",
+        "--allow-remote",
+        "--port",
+        "0",
+        "--out",
+        tmp_path,
+        "--stop-after",
+        "0.5",
+    )
+    assert done.returncode == 0, done.stderr
+    warning = [line for line in done.stderr.splitlines() if "warning" in line]
+    assert len(warning) == 1 and "no authentication" in warning[0]

@@ -26,6 +26,7 @@ from etv_hil.tools.cli import (
     ecu,
     firmware,
     hub,
+    panel,
     plant,
     run,
     soak,
@@ -38,7 +39,7 @@ from etv_hil.tools.runtime.bus import BusOpenError, BusSettingsError
 from etv_hil.tools.runtime.interruption import RunInterruptedError, handling_signals
 from etv_hil.tools.testbench.scenario import ScenarioError
 
-SUBCOMMANDS = (demo, run, compare, campaign, testbench, ecu, plant, hub, design, firmware, soak, bench)
+SUBCOMMANDS = (demo, run, compare, campaign, testbench, panel, ecu, plant, hub, design, firmware, soak, bench)
 BAD_INPUT = (
     ScenarioError,
     ProfileError,

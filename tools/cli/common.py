@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import ipaddress
 import math
 import os
 import sys
@@ -15,6 +16,7 @@ from etv_hil.tools.runs.folder import RunResult, terminal_bar
 from etv_hil.tools.runtime.assembly import MODES
 from etv_hil.tools.runtime.bus import BusSettings, add_bus_arguments, names_a_bus, settings_from_args
 from etv_hil.tools.runtime.timing import MAX_CONTROL_PERIOD_S, MIN_CONTROL_PERIOD_S
+from etv_hil.tools.runtime.transports import LOOPBACK_HOST
 from etv_hil.tools.testbench.can_log import Mf4UnavailableError, check_mf4, write_mf4
 from etv_hil.tools.testbench.node import TestBench
 from tqdm import tqdm
@@ -134,6 +136,33 @@ def port(text: str) -> int:
     if not 0 <= value <= 65535:
         raise argparse.ArgumentTypeError(f"expected a TCP port 0..65535, got {text!r}")
     return value
+
+
+def bind_address(host: str, allow_remote: bool, server: str = "hub") -> tuple[str, bool]:
+    """The address a server (``hub``, ``panel``) binds for ``--host`` and whether other machines
+    can reach it: a server without authentication binds the loopback unless ``--allow-remote``."""
+    text = LOOPBACK_HOST if host == "localhost" else host.strip("[]")
+    try:
+        address = ipaddress.ip_address(text)
+    except ValueError:
+        raise UsageError(f"--host {host}: expected an IP address, e.g. {LOOPBACK_HOST}") from None
+    remote = not address.is_loopback
+    if remote and not allow_remote:
+        raise UsageError(
+            f"--host {host}: not a loopback address, and the {server} has no authentication "
+            "(add --allow-remote to expose it anyway)"
+        )
+    return str(address), remote
+
+
+def warn_remote(server: str, host: str, consequence: str) -> None:
+    """The one-line warning of a server that listens where other machines reach it."""
+    print(
+        f"etv-hil {server}: warning: listening on {host}, reachable from other machines; the {server} "
+        f"has no authentication: {consequence}",
+        file=sys.stderr,
+        flush=True,
+    )
 
 
 ARITHMETIC_METAVAR = "{" + ",".join(ARITHMETIC) + "}"

@@ -8,12 +8,11 @@ otherwise, and another address needs ``--allow-remote``, with a warning.
 from __future__ import annotations
 
 import argparse
-import ipaddress
 import json
 import signal
 import sys
 
-from etv_hil.tools.cli.common import EXIT_FAILURE, UsageError, port, positive_int
+from etv_hil.tools.cli.common import EXIT_FAILURE, UsageError, bind_address, port, positive_int, warn_remote
 from etv_hil.tools.runtime.interruption import StopRequest
 from etv_hil.tools.runtime.timing import CpuMeter
 from etv_hil.tools.runtime.transports import DEFAULT_HUB_PORT, LOOPBACK_HOST, REMOTE_VIRTUAL_CHANNEL
@@ -60,22 +59,6 @@ def register(commands: argparse._SubParsersAction) -> None:
     hub.set_defaults(handler=run)
 
 
-def bind_address(host: str, allow_remote: bool) -> tuple[str, bool]:
-    """The address to bind for ``--host`` and whether other machines can reach it."""
-    text = LOOPBACK_HOST if host == "localhost" else host.strip("[]")
-    try:
-        address = ipaddress.ip_address(text)
-    except ValueError:
-        raise UsageError(f"--host {host}: expected an IP address, e.g. {LOOPBACK_HOST}") from None
-    remote = not address.is_loopback
-    if remote and not allow_remote:
-        raise UsageError(
-            f"--host {host}: not a loopback address, and the hub has no authentication "
-            "(add --allow-remote to expose it anyway)"
-        )
-    return str(address), remote
-
-
 def run(args: argparse.Namespace) -> int:
     host, remote = bind_address(args.host, args.allow_remote)
     try:
@@ -89,12 +72,7 @@ def run(args: argparse.Namespace) -> int:
         reason = exc.strerror or str(exc)
         raise UsageError(f"--host {args.host} --port {args.port}: cannot bind: {reason}") from None
     if remote:
-        print(
-            f"etv-hil hub: warning: listening on {host}, reachable from other machines; the hub has no "
-            "authentication: any peer can put frames on the bus",
-            file=sys.stderr,
-            flush=True,
-        )
+        warn_remote("hub", host, "any peer can put frames on the bus")
     return serve(hub, interface, channel, args.announce)
 
 

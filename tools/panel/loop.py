@@ -152,6 +152,7 @@ class PanelLoop:
         self.lag_s = 0.0
         """How far (wall time) the simulated clock was behind the wall clock after the last tick."""
         self.max_lag_s = 0.0
+        self._recent_lags_s: deque[float] = deque(maxlen=round(1.0 / SAMPLE_PERIOD_S))
         self._paused = False
         self._recording: Path | None = None
         self._record_started = 0.0
@@ -281,6 +282,7 @@ class PanelLoop:
                 return
         self.lag_s = max(self._due_s() - self._loop.time_s, 0.0) / self._speed
         self.max_lag_s = max(self.max_lag_s, self.lag_s)
+        self._recent_lags_s.append(self.lag_s)
         self._publish()
 
     def _run(self) -> None:
@@ -538,6 +540,7 @@ class PanelLoop:
             "speed": self._speed,
             "lag_s": self.lag_s,
             "max_lag_s": self.max_lag_s,
+            "recent_max_lag_s": max(self._recent_lags_s, default=0.0),
             "slips": self.slips,
             "target_rad": self._target_rad,
             "mode": status_name(lambda: loop.mode),

@@ -47,7 +47,7 @@ from etv_hil.tools.panel.loop import (
     PanelRequestError,
 )
 from starlette.applications import Starlette
-from starlette.responses import FileResponse
+from starlette.responses import FileResponse, Response
 from starlette.routing import Mount, Route, WebSocketRoute
 from starlette.staticfiles import StaticFiles
 from starlette.websockets import WebSocket, WebSocketDisconnect
@@ -133,6 +133,7 @@ class PanelServer:
         self.app = Starlette(
             routes=[
                 Route("/", self._page),
+                Route("/favicon.ico", lambda _request: Response(status_code=204)),
                 Mount("/static", StaticFiles(directory=STATIC_DIR), name="static"),
                 WebSocketRoute("/ws", self._websocket),
             ],

@@ -158,7 +158,10 @@ function addSamples(update) {
     if (drop) columns.forEach((column) => column.splice(0, drop));
   }
   stats.samples += update.samples.length;
-  if (update.samples.length) latest = update.samples[update.samples.length - 1];
+  if (update.samples.length) {
+    latest = update.samples[update.samples.length - 1];
+    stats.latest = Object.fromEntries(config.fields.map((name, index) => [name, latest[index]]));
+  }
   dirty = dirty || update.samples.length > 0 || update.reset;
 }
 
