@@ -441,7 +441,10 @@ CASES = {
     "panel calibration missing": run_case("panel", "--calibration", "{d}/none.json", says="--calibration"),
     "panel controller unknown": run_case("panel", "--controller", "mpc", says="--controller"),
     "panel out is a file": run_case("panel", "--out", "{d}/f", says="--out", f="x"),
-    "panel attached is not there yet": run_case("panel", "--interface", "virtual", says="attached"),
+    "panel attached with a controller": run_case(
+        "panel", "--interface", "virtual", "--controller", "pid", says="--controller"
+    ),
+    "panel attached to an unknown interface": run_case("panel", "--interface", "warp", says="--interface"),
     "firmware out missing": run_case("firmware", says="--out"),
     "firmware out is a file": run_case("firmware", "--out", "{d}/f", says="--out", f="x"),
     "firmware calibration missing": run_case(

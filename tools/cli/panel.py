@@ -1,7 +1,8 @@
-"""``etv-hil panel [SCENARIO]``: a live panel in the browser to drive the throttle by hand.
+"""``etv-hil panel [SCENARIO] [bus]``: a live panel in the browser to drive the throttle by hand.
 
 A local web server (``tools.panel.server``) in front of the panel's own loop (``tools.panel.loop``:
-plant, ECU and bench in this process, paced to the wall clock). Like the hub, it has no
+plant, ECU and bench in this process, paced to the wall clock), or, with bus options, attached to
+a bus as the test bench of the ECU and the plant there (``tools.panel.attached``). Like the hub, it has no
 authentication, so it binds the loopback address unless ``--allow-remote``, and then warns.
 Runs until SIGINT/SIGTERM, or ``--stop-after`` seconds.
 """
@@ -98,11 +99,14 @@ def register(commands: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     host, remote = bind_address(args.host, args.allow_remote, "panel")
-    if names_a_bus(settings_from_args(args)):
-        raise UsageError(
-            "etv-hil panel runs its own loop; attached to a bus (--interface, --channel ...) is not "
-            "available yet: drop the bus options"
-        )
+    settings = settings_from_args(args)
+    bus = settings if names_a_bus(settings) else None
+    if bus is not None:
+        for option, value in (("--controller", args.controller), ("--arith", args.arith)):
+            if value is not None:
+                raise UsageError(
+                    f"{option}: attached to a bus, the panel drives the ECU there; drop {option}"
+                )
     scenario = load_scenario(args.scenario) if args.scenario else default_scenario()
     calibration = input_file(args.calibration, "--calibration")
     runs = output_folder(args.out, "--out")
@@ -117,14 +121,25 @@ def run(args: argparse.Namespace) -> int:
     if remote:
         warn_remote("panel", host, "any peer can drive the throttle and write run folders")
     panel = PanelLoop(
-        scenario, controller=args.controller, arith=args.arith, calibration=calibration, speed=args.speed
+        scenario,
+        controller=args.controller,
+        arith=args.arith,
+        calibration=calibration,
+        speed=args.speed,
+        bus=bus,
     )
 
     def ready() -> None:
         if args.announce:
             print(json.dumps({"event": "ready", "node": "panel", "url": url}), flush=True)
         print(
-            f"etv-hil panel: {url} (scenario {scenario.name}, {panel.controller} {panel.arith}); "
+            f"etv-hil panel: {url} ("
+            + (
+                f"attached to {panel.attached_to}"
+                if panel.attached_to
+                else f"{panel.controller} {panel.arith}"
+            )
+            + f", scenario {scenario.name}); "
             f"recordings go to {runs}; Ctrl-C to stop",
             file=sys.stderr,
             flush=True,

@@ -38,7 +38,9 @@ from etv_hil.dbc.codec import MessageCodec
 from etv_hil.plant_emulator.faults import CLEAR_ALL, fault_kinds, fault_value_range
 from etv_hil.tools.analysis.metrics import RunMetrics
 from etv_hil.tools.campaigns.sampling import to_toml
+from etv_hil.tools.panel.attached import AttachedBus, AttachedLoop
 from etv_hil.tools.runs.folder import Recording, finish
+from etv_hil.tools.runtime.bus import BusSettings
 from etv_hil.tools.testbench.scenario import SAFE_NAME, Scenario, parse_scenario
 from etv_hil.tools.testing.loop import DEFAULT_SCENARIO, HilLoop
 
@@ -113,7 +115,10 @@ class PanelLoop:
 
     ``scenario``: its plant, ECU and scheduled faults are used, its reference is not (the target is
     the panel's). ``clock``: the wall clock (seconds); a test gives its own to pace deterministically
-    and calls ``tick`` itself instead of ``start``."""
+    and calls ``tick`` itself instead of ``start``. ``bus``: attached to that bus, as the test
+    bench of the ECU and the plant already there (``tools.panel.attached``): they run in real
+    time, so the panel cannot pause them or change their speed; the scenario then gives only the
+    ECU's calibration (the target clamp) and the control period."""
 
     def __init__(
         self,
@@ -124,8 +129,11 @@ class PanelLoop:
         calibration: Path | None = None,
         speed: float = 1.0,
         clock: Callable[[], float] = time.monotonic,
+        bus: BusSettings | None = None,
     ) -> None:
         self.scenario = scenario or default_scenario()
+        self._attached = None if bus is None else AttachedBus(bus)
+        """Attached to a bus: the panel is the test bench of the ECU and the plant on it."""
         self.controller = controller or self.scenario.controller
         self.arith = arith or self.scenario.arith
         self._calibration_file = calibration
@@ -158,7 +166,10 @@ class PanelLoop:
         self._record_started = 0.0
         self._metrics: RunMetrics | None = None
         self._loop = self._new_loop(None, self.scenario.initial_angle_rad)
+        if isinstance(self._loop, AttachedLoop):
+            self._loop.start()
         self._status: dict[str, Any] = {}
+        self._next_sample_s = 0.0
         self._reanchor()
         self._publish()
 
@@ -196,18 +207,34 @@ class PanelLoop:
         return self._request(self._clear_dtc)
 
     def pause(self) -> Future[None]:
+        self._own_clock("pause")
         return self._request(self._pause)
 
     def resume(self) -> Future[None]:
+        self._own_clock("resume")
         return self._request(self._resume)
 
     def single_step(self) -> Future[None]:
         """One sample (a setpoint cycle) while paused."""
+        self._own_clock("single step")
         return self._request(self._single_step)
 
     def set_speed(self, speed: object) -> Future[None]:
         value = _number(speed, "speed", *SPEED_RANGE, "x real time")
+        self._own_clock("speed")
         return self._request(lambda: self._set_speed(value))
+
+    def _own_clock(self, what: str) -> None:
+        if self._attached is not None:
+            raise PanelRequestError(
+                f"{what}: attached to {self._attached.where}, where the ECU and the plant run in real "
+                "time (a paused bench would time their setpoint out)"
+            )
+
+    @property
+    def attached_to(self) -> str | None:
+        """The bus the panel is attached to, or None (its own loop)."""
+        return None if self._attached is None else self._attached.where
 
     def start_recording(self, folder: Path) -> Future[Path]:
         """Start over at t = 0, recording to ``folder`` (an ordinary run folder)."""
@@ -258,11 +285,20 @@ class PanelLoop:
         if self._recording is not None:
             self._stop_recording(restart=False)
         self._loop.close()
+        if self._attached is not None:
+            self._attached.close()
         self._fail_pending()
 
     def tick(self) -> None:
         """Carry out the requests, then advance the simulated clock to the wall clock's time."""
         self._run_requests()
+        if self._attached is not None:
+            # The bench keeps its own real-time clock: take the samples it has gone past.
+            if self._loop.time_s >= self._next_sample_s:
+                self._sample(advance=False)
+                self._next_sample_s = self._loop.time_s + SAMPLE_PERIOD_S
+                self._publish()
+            return
         if self._paused:
             return
         for _ in range(MAX_SAMPLES_PER_TICK):
@@ -342,15 +378,19 @@ class PanelLoop:
 
     # --- inside the loop's thread ------------------------------------------------------------
 
-    def _new_loop(self, folder: Path | None, target_rad: float) -> HilLoop:
-        loop = HilLoop(
-            self.scenario,
-            controller=self.controller,
-            arith=self.arith,
-            calibration=self._calibration_file,
-            folder=folder,
-        )
-        loop.set_target(target_rad)
+    def _new_loop(self, folder: Path | None, target_rad: float) -> HilLoop | AttachedLoop:
+        loop: HilLoop | AttachedLoop
+        if self._attached is not None:
+            loop = AttachedLoop(self._attached, self.scenario, self._calibration_file, folder, target_rad)
+        else:
+            loop = HilLoop(
+                self.scenario,
+                controller=self.controller,
+                arith=self.arith,
+                calibration=self._calibration_file,
+                folder=folder,
+            )
+            loop.set_target(target_rad)
         self._target_rad = target_rad
         self._manual: dict[str, ManualFault] = {}
         self._manual_log: list[ManualFault] = []
@@ -464,12 +504,13 @@ class PanelLoop:
         self._speed = speed
         self._reanchor()
 
-    def _sample(self) -> None:
-        """Run one setpoint cycle and keep its sample for the plots."""
+    def _sample(self, advance: bool = True) -> None:
+        """Run one setpoint cycle (``advance``; else the bench ran it) and keep its sample."""
         for kind, end_s in list(self._pending_end.items()):
             if self._loop.time_s >= end_s - 1e-9:
                 self._remove(kind)
-        self._loop.advance(SAMPLE_PERIOD_S)
+        if advance:
+            self._loop.advance(SAMPLE_PERIOD_S)
         loop = self._loop
 
         def read(message: str, signal: str) -> float:
@@ -551,6 +592,7 @@ class PanelLoop:
             "frames": frames,
             "controller": self.controller,
             "arith": self.arith,
+            "attached_to": self.attached_to,
         }
         with self._lock:
             error = self._status.get("error")
@@ -563,45 +605,61 @@ class PanelLoop:
             folder.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise PanelRequestError(f"record: cannot create {folder}: {exc.strerror}") from None
-        self._loop.close()
-        self._loop = self._new_loop(folder, self._target_rad)
+        self._swap_loop(folder).close()
         self._recording = folder
         self._record_started = time.perf_counter()
-        self._reanchor()
         self._publish()
         return folder
+
+    def _swap_loop(self, folder: Path | None) -> HilLoop | AttachedLoop:
+        """Start a new loop (recording to ``folder``) in place of the current one, which is
+        returned stopped, to be closed. Attached, the new bench is made before the old one stops,
+        so that the bus goes without a bench for a period or two only (the ECU's setpoint timeout
+        is five cycles)."""
+        old = self._loop
+        new = self._new_loop(folder, self._target_rad)
+        if isinstance(old, AttachedLoop):
+            old.stop()
+        if isinstance(new, AttachedLoop):
+            new.start()
+        self._loop = new
+        self._next_sample_s = 0.0
+        self._reanchor()
+        return old
 
     def _stop_recording(self, restart: bool = True) -> dict[str, Any]:
         folder = self._recording
         if folder is None:
             raise PanelRequestError("stop: not recording")
-        loop = self._loop
-        assert self._metrics is not None
+        metrics = self._metrics
+        assert metrics is not None
         scenario = self.replay_scenario()
         (folder / "scenario.toml").write_text(scenario.text)
         (folder / "panel.log").write_text("\n".join(self._actions) + "\n")
+        loop = self._swap_loop(None) if restart else self._loop
         loop.close()
         assert loop.signals_csv is not None
         statistics = loop.node_statistics()
+        own = self._attached is None
         result = finish(
             scenario,
             loop.calibration,
             loop.bench,
-            Recording(loop.signals_csv, self._metrics),
-            "lockstep",
+            Recording(loop.signals_csv, metrics),
+            "lockstep" if own else "realtime",
             self.controller,
             self.arith,
-            statistics["ecu"],
-            statistics["plant"],
+            statistics.get("ecu", {}),
+            statistics.get("plant", {}),
             folder,
-            "direct (in process), paced by etv-hil panel",
+            "direct (in process), paced by etv-hil panel"
+            if own
+            else f"{loop.where}, attached by etv-hil panel",
             time.perf_counter() - self._record_started,
             figures=True,
         )
         self._recording = None
         if restart:
-            self._loop = self._new_loop(None, self._target_rad)
-            self._reanchor()
             self._publish()
         return {
             "folder": str(folder),
@@ -640,5 +698,13 @@ class PanelLoop:
             data["diagnostics"] = [
                 {"time_s": time_s, "service": "ClearLatchedFaults"} for time_s in self._diagnostics_s
             ]
-        text = "# What was done by hand in etv-hil panel, as a scenario: `etv-hil run` of it replays it.\n"
+        if self._attached is None:
+            text = (
+                "# What was done by hand in etv-hil panel, as a scenario: `etv-hil run` of it replays it.\n"
+            )
+        else:
+            text = (
+                f"# What was done by hand in etv-hil panel on {self._attached.where}, in real time (the\n"
+                "# times are the bench's steps when each request went out; not a lockstep replay).\n"
+            )
         return parse_scenario(text + to_toml(data), str(self._recording or "<panel>"))

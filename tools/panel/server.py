@@ -163,6 +163,7 @@ class PanelServer:
             "dtcs": [name.removeprefix("DTC_") for name in DTC_SIGNALS],
             "controller": self.panel.controller,
             "arith": self.panel.arith,
+            "attached_to": self.panel.attached_to,
             "scenario": self.panel.scenario.name,
         }
 

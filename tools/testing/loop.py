@@ -256,6 +256,36 @@ class _StepView:
         return self._held.get(name)
 
 
+class TargetHistory:
+    """A target set by hand as a function of simulated time: each change holds from the first step
+    the bench has not sent yet, so the bench sends it and the recorder's ``requested_rad`` column
+    follows it step by step, as a scenario's hold-interpolated ``points`` would (``points``)."""
+
+    def __init__(self, period_s: float, initial_rad: float) -> None:
+        self.period_s = period_s
+        self._changes: list[tuple[int, float]] = [(0, initial_rad)]
+
+    @property
+    def latest_rad(self) -> float:
+        return self._changes[-1][1]
+
+    def set(self, step: int, angle_rad: float) -> None:
+        """The target from ``step`` on (the bench's next step)."""
+        if self._changes[-1][0] == step:
+            self._changes[-1] = (step, angle_rad)
+        else:
+            self._changes.append((step, angle_rad))
+
+    @property
+    def points(self) -> list[tuple[float, float]]:
+        """``(time_s, angle_rad)`` points, each held until the next."""
+        return [(step * self.period_s, angle) for step, angle in self._changes]
+
+    def __call__(self, time_s: float) -> float:
+        index = bisect.bisect_right(self._changes, time_s, key=lambda change: change[0] * self.period_s) - 1
+        return self._changes[max(index, 0)][1]
+
+
 class ConditionTimeoutError(AssertionError):
     """``wait_for``'s condition did not hold within its timeout (a failed expectation)."""
 
@@ -304,18 +334,14 @@ class HilLoop:
         if across and folder is None:
             folder = Path(tempfile.mkdtemp(prefix="etv-hil-loop-"))
         self.folder = folder
-        # The target as a function of simulated time, each change from the first step the bench
-        # has not sent yet: the bench sends it and the recorder's requested_rad column follows it
-        # step by step, as a scenario's hold-interpolated points would (``target_points``).
-        self._targets: list[tuple[int, float]] = [(0, scenario.initial_angle_rad)]
-        self._target_rad = scenario.initial_angle_rad
+        self._targets = TargetHistory(self.period_s, scenario.initial_angle_rad)
         blf = None
         if folder is not None:
             folder.mkdir(parents=True, exist_ok=True)
             blf = folder / "can.blf"
         limits = (ecu_calibration.safety.target_min_rad, ecu_calibration.safety.target_max_rad)
         self.bench = TestBench(
-            self._target_at,
+            self._targets,
             self.period_s,
             0,
             blf,
@@ -363,22 +389,13 @@ class HilLoop:
         """The target the bench sends from now on (``Bench_SetPoint.TargetAngle``, rad)."""
         if not math.isfinite(angle_rad):
             raise ValueError(f"target {angle_rad!r}: expected a finite angle in rad")
-        self._target_rad = float(angle_rad)
-        step = self.bench.step_index
-        if self._targets[-1][0] == step:
-            self._targets[-1] = (step, self._target_rad)
-        else:
-            self._targets.append((step, self._target_rad))
+        self._targets.set(self.bench.step_index, float(angle_rad))
 
     @property
     def target_points(self) -> list[tuple[float, float]]:
         """The target so far as ``(time_s, angle_rad)`` points, each held until the next: a
         scenario's ``points`` reference with ``interpolation = "hold"`` that sends the same."""
-        return [(step * self.period_s, angle) for step, angle in self._targets]
-
-    def _target_at(self, time_s: float) -> float:
-        index = bisect.bisect_right(self._targets, time_s, key=lambda point: point[0] * self.period_s) - 1
-        return self._targets[max(index, 0)][1]
+        return self._targets.points
 
     def inject_fault(self, kind: str, value: float = 0.0) -> None:
         """Apply a plant fault by its DBC ``FaultKind`` name (``ActuatorVoltage`` in V,
@@ -473,7 +490,7 @@ class HilLoop:
         for label, read in (
             ("mode", lambda: self.mode),
             ("angle", lambda: f"{self.angle_rad:.4f} rad"),
-            ("target", lambda: f"{self._target_rad:.4f} rad"),
+            ("target", lambda: f"{self._targets.latest_rad:.4f} rad"),
         ):
             try:
                 parts.append(f"{label} {read()}")

@@ -71,7 +71,9 @@ function buildControls() {
   const slider = $("target");
   slider.min = low;
   slider.max = high;
-  $("what").textContent = `${config.scenario} · ${config.controller} (${config.arith})`;
+  $("what").textContent = config.attached_to
+    ? `attached to ${config.attached_to}`
+    : `${config.scenario} · ${config.controller} (${config.arith})`;
   const body = document.querySelector("#faults tbody");
   body.innerHTML = "";
   for (const [kind, range] of Object.entries(config.fault_kinds)) {
