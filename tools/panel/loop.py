@@ -165,7 +165,7 @@ class PanelLoop:
         self._recording: Path | None = None
         self._record_started = 0.0
         self._metrics: RunMetrics | None = None
-        self._loop = self._new_loop(None, self.scenario.initial_angle_rad)
+        self._loop = self._new_loop(None, self.scenario.start_angle_rad)
         if isinstance(self._loop, AttachedLoop):
             self._loop.start()
         self._status: dict[str, Any] = {}
@@ -617,8 +617,15 @@ class PanelLoop:
         so that the bus goes without a bench for a period or two only (the ECU's setpoint timeout
         is five cycles)."""
         old = self._loop
+        applied, ends = dict(self._manual), dict(self._pending_end)
         new = self._new_loop(folder, self._target_rad)
         if isinstance(old, AttachedLoop):
+            # The plant on the bus keeps the faults applied by hand: the new bench's t = 0 has them.
+            for kind, fault in applied.items():
+                self._manual[kind] = ManualFault(kind, fault.value, 0.0)
+                self._manual_log.append(self._manual[kind])
+                self._actions.append(f"{0.0:10.3f} s  fault {kind} {fault.value:g} (applied before)")
+            self._pending_end = {kind: end_s - old.time_s for kind, end_s in ends.items()}
             old.stop()
         if isinstance(new, AttachedLoop):
             new.start()

@@ -427,6 +427,13 @@ class Scenario:
     def plant_parameters(self) -> ThrottleParameters:
         return with_overrides(get_profile(self.profile), self.plant_overrides)
 
+    @property
+    def start_angle_rad(self) -> float:
+        """Where the plate starts: ``initial_angle_rad``, else the part's limp-home angle."""
+        if self.initial_angle_rad is not None:
+            return self.initial_angle_rad
+        return self.plant_parameters().limp_home_angle_rad
+
 
 def _reference(model: BaseModel, base_dir: Path, source: str) -> Reference:
     if isinstance(model, _Step):

@@ -334,7 +334,7 @@ class HilLoop:
         if across and folder is None:
             folder = Path(tempfile.mkdtemp(prefix="etv-hil-loop-"))
         self.folder = folder
-        self._targets = TargetHistory(self.period_s, scenario.initial_angle_rad)
+        self._targets = TargetHistory(self.period_s, scenario.start_angle_rad)
         blf = None
         if folder is not None:
             folder.mkdir(parents=True, exist_ok=True)

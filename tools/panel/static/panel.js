@@ -167,8 +167,15 @@ function addSamples(update) {
   dirty = dirty || update.samples.length > 0 || update.reset;
 }
 
-function showStatus(status) {
+let targetShown = false;
+function showStatus(status, reset) {
   stats.status = status;
+  if (reset || !targetShown) {
+    // The loop's target, on connecting and when it starts over (a page may join a running panel).
+    $("target").value = status.target_rad;
+    $("target-value").textContent = status.target_rad.toFixed(3);
+    targetShown = true;
+  }
   $("time").textContent = status.time_s.toFixed(2);
   $("lag").textContent = (status.lag_s * 1e3).toFixed(1);
   $("pause").textContent = status.paused ? "Resume" : "Pause";
@@ -250,7 +257,7 @@ function connect() {
     } else if (message.type === "update") {
       stats.updates++;
       addSamples(message);
-      showStatus(message.status);
+      showStatus(message.status, message.reset);
     } else if (message.type === "error") {
       stats.errors.push(message.message);
       say(message.message);
