@@ -113,7 +113,8 @@ def test_the_panel_drives_the_throttle_in_a_real_browser(panel_url, page, tmp_pa
 
     # The page's frame rate and the loop's lag, with the plots live, over MEASURE_S of wall time.
     before = page.evaluate(
-        "({draws: window.panel.draws, t: window.panel.status.time_s, now: performance.now()})"
+        "({draws: window.panel.draws, t: window.panel.status.time_s, now: performance.now(),"
+        " slips: window.panel.status.slips})"
     )
     page.wait_for_timeout(MEASURE_S * 1000)
     after = page.evaluate(
@@ -125,7 +126,7 @@ def test_the_panel_drives_the_throttle_in_a_real_browser(panel_url, page, tmp_pa
         "page_fps": (after["draws"] - before["draws"]) / wall_s,
         "simulated_per_wall": (after["t"] - before["t"]) / wall_s,
         "loop_max_lag_ms_last_second": after["lag"] * 1e3,
-        "loop_slips": after["slips"],
+        "loop_slips": after["slips"] - before["slips"],
     }
     print(f"\npanel in Chromium: {json.dumps(measured)}")
     (artefacts(tmp_path) / "panel-timing.json").write_text(json.dumps(measured, indent=2) + "\n")
@@ -139,6 +140,13 @@ def test_the_panel_drives_the_throttle_in_a_real_browser(panel_url, page, tmp_pa
     move_slider(page, 1.2)
     plate_near(page, 1.2)
     assert page.text_content("#mode") == "Nominal"
+
+    # Pedal mode: the arrow keys move the target.
+    page.check("#pedal")
+    page.keyboard.press("ArrowDown")
+    page.keyboard.press("ArrowDown")
+    page.wait_for_function("Math.abs(window.panel.status.target_rad - 1.16) < 1e-6")
+    page.uncheck("#pedal")
 
     # A fault button: the estimate follows the applied fault, the mode changes.
     page.fill("#fault-ActuatorVoltage-value", "1.2")

@@ -193,3 +193,20 @@ def test_a_recording_replays_as_its_scenario_to_the_same_signals(panel, tmp_path
     recorded, replayed = _rows(folder / "signals.csv"), _rows(replay.folder / "signals.csv")
     assert len(replayed) == scenario.steps + 1
     assert recorded == replayed
+
+
+def test_a_scenario_without_an_initial_angle_starts_the_target_where_the_plate_starts():
+    from etv_hil.tools.testbench.scenario import parse_scenario
+
+    scenario = parse_scenario('duration_s = 1.0\n[reference]\nkind = "step"\nfinal_rad = 0.5\n', "s.toml")
+    assert scenario.initial_angle_rad is None
+    clock = Clock()
+    loop = PanelLoop(scenario, clock=clock)
+    loop.clock = clock
+    try:
+        run(loop, 0.3)
+        limp_home_rad = scenario.plant_parameters().limp_home_angle_rad
+        assert loop.status()["target_rad"] == limp_home_rad
+        assert loop.status()["mode"] == "Nominal"
+    finally:
+        loop.close()

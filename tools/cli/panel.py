@@ -130,6 +130,7 @@ def run(args: argparse.Namespace) -> int:
     )
 
     def ready() -> None:
+        panel.start()  # once the server is up: starting it is no load on the paced loop
         if args.announce:
             print(json.dumps({"event": "ready", "node": "panel", "url": url}), flush=True)
         print(
@@ -151,7 +152,6 @@ def run(args: argparse.Namespace) -> int:
         timer = threading.Timer(args.stop_after, lambda: setattr(web, "should_exit", True))
         timer.daemon = True
         timer.start()
-    panel.start()
     try:
         web.run(sockets=[sock])
     finally:
