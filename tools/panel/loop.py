@@ -17,6 +17,9 @@ in) and writes an ordinary run folder (``tools.runs.folder``); stop writes its `
 whose hold-interpolated ``points`` reference and ``[[faults]]`` are what was done by hand, so that
 ``etv-hil run`` of it gives the same signals in lockstep (tested), ``panel.log`` (the actions as
 they were taken), ``metrics.json`` and the figures; the loop then starts over, unrecorded.
+
+Attached to a bus (``bus``), the loop is ``tools.panel.attached``'s real-time bench instead: the
+clock is the bus's, so pause, single step and speed are refused, and a recording is real time.
 """
 
 from __future__ import annotations
@@ -165,7 +168,12 @@ class PanelLoop:
         self._recording: Path | None = None
         self._record_started = 0.0
         self._metrics: RunMetrics | None = None
-        self._loop = self._new_loop(None, self.scenario.start_angle_rad)
+        try:
+            self._loop = self._new_loop(None, self.scenario.start_angle_rad)
+        except BaseException:
+            if self._attached is not None:
+                self._attached.close()
+            raise
         if isinstance(self._loop, AttachedLoop):
             self._loop.start()
         self._status: dict[str, Any] = {}

@@ -199,6 +199,11 @@ class PanelServer:
             result = await asyncio.wrap_future(self._carry_out(request))
         except PanelRequestError as exc:
             reply: dict[str, Any] = {"type": "error", "message": str(exc)}
+        except Exception as exc:  # a fault of the panel's own: the page hears of it, the socket goes on
+            reply = {
+                "type": "error",
+                "message": f"{request.get('type')}: failed: {type(exc).__name__}: {exc}",
+            }
         else:
             reply = {"type": "ok", "request": request["type"], "result": result}
         if "id" in request:
