@@ -110,6 +110,9 @@ def test_the_panel_drives_the_throttle_in_a_real_browser(panel_url, page, tmp_pa
     page.goto(url)
     page.wait_for_function("window.panel.updates > 3 && window.panel.latest !== undefined")
     assert page.locator("#fault-ActuatorVoltage-apply").is_visible()  # buttons from the DBC's kinds
+    page.wait_for_function("document.getElementById('frames-TB_Truth') !== null")
+    page.wait_for_function("document.getElementById('rejected-ecu') !== null")
+    assert page.text_content("#rejected-ecu") == "ecu rejected 0"
 
     # The page's frame rate and the loop's lag, with the plots live, over MEASURE_S of wall time.
     before = page.evaluate(

@@ -126,6 +126,8 @@ def test_the_samples_follow_the_target_and_a_fault_moves_the_estimate_and_the_mo
     assert latest["applied_fault_v"] == pytest.approx(1.2)
     assert latest["est_fault_v"] == pytest.approx(1.2, abs=0.15)
     assert status["frames"]["TB_Truth"]["rate_hz"] == pytest.approx(1000.0)
+    assert status["frames"]["TB_Truth"]["rejected"] == {}
+    assert status["node_rejections"] == {"ecu": {}, "plant": {}}  # the nodes' own counts, none here
 
 
 def test_a_fault_given_a_duration_ends_by_itself(panel):

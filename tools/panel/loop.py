@@ -411,6 +411,8 @@ class PanelLoop:
         self._rate_counts: dict[str, int] = {}
         self._rate_time_s = 0.0
         self._rates_hz: dict[str, float] = {}
+        self._node_rejections: dict[str, object] = {}
+        """The ECU's and the plant's own rejections by message (own loop; attached, they keep them)."""
         if folder is not None:
             accommodated = choice_names(_DATABASE, "ECU_Status", "OperatingMode")["FaultAccommodated"]
             self._metrics = RunMetrics(self.scenario.settle_window_s, accommodated)
@@ -558,6 +560,10 @@ class PanelLoop:
                 for name, count in counts.items()
             }
         self._rate_counts, self._rate_time_s = counts, now
+        self._node_rejections = {
+            name: statistics.get("frames_rejected_by_message", {})
+            for name, statistics in self._loop.node_statistics().items()
+        }
 
     def _publish(self) -> None:
         loop = self._loop
@@ -598,6 +604,7 @@ class PanelLoop:
             "faults": {kind: fault.value for kind, fault in self._manual.items()},
             "recording": None if self._recording is None else str(self._recording),
             "frames": frames,
+            "node_rejections": self._node_rejections,
             "controller": self.controller,
             "arith": self.arith,
             "attached_to": self.attached_to,

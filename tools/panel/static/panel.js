@@ -202,6 +202,12 @@ function showStatus(status, reset) {
     return `<tr id="frames-${name}"><td>${name}</td><td>${rate}</td><td>${frame.accepted}</td><td title="${why}">${rejected}</td></tr>`;
   });
   body.innerHTML = rows.join("");
+  const nodes = Object.entries(status.node_rejections).map(([node, byMessage]) => {
+    const count = Object.values(byMessage).reduce((sum, reasons) => sum + Object.values(reasons).reduce((a, b) => a + b, 0), 0);
+    const why = Object.entries(byMessage).map(([name, reasons]) => `${name}: ${JSON.stringify(reasons)}`).join("; ");
+    return `<span id="rejected-${node}" title="${why}">${node} rejected <b>${count}</b></span>`;
+  });
+  $("node-rejections").innerHTML = nodes.length ? nodes.join(" · ") : (status.attached_to ? "the ECU's and the plant's own counts stay in them" : "");
   if (status.error) say(status.error);
 }
 
