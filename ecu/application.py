@@ -131,6 +131,15 @@ class ThrottleControlTask:
         self._latched.clear()
         self._limp_home_cause = None
 
+    def restart(self) -> None:
+        """As at power-up (an ECUReset): nothing latched, the debounces empty, the law started
+        again from the next measured angle."""
+        self._clear_latched()
+        for debounce in (self._disagree, self._jam, self._overcurrent):
+            debounce.count = 0
+        self._law_running = False
+        self._bridge_was_on = False
+
     def _in_range(self, characteristic: PositionSensorCharacteristic, counts: int) -> bool:
         span = abs(characteristic.counts_at_open - characteristic.counts_at_closed)
         margin = self.calibration.tps_range_margin_fraction * span

@@ -4,24 +4,40 @@ The scheduler that runs it (lockstep, real time, or locked to the sensor frame) 
 asks whether its next step may run (``ready``) and sends what the step returns; it also owns the
 clock and measures the latencies. ``on_frame`` says which frame triggers a step: a valid
 ``TB_Sensors``, as a throttle task is triggered by its ADC conversion.
+
+The diagnostic stack (``ecu.diagnostics``), when the node has one, sits beside the COM layer: it
+takes the frames of the diagnostic request IDs, serves them once per period before the task's step
+(an ECUReset restarts the task, a clear is the task's clear input) and reads the step's outputs
+after it; its frames go out with the step's.
 """
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import can
 from etv_hil.ecu.application import EcuOutputs, ThrottleControlTask
 from etv_hil.ecu.com import EcuCom
+from etv_hil.ecu.diagnostics.stack import EcuDiagnostics
 
 
 class EcuNode:
-    def __init__(self, task: ThrottleControlTask, wait_for_setpoint: bool = True) -> None:
+    def __init__(
+        self,
+        task: ThrottleControlTask,
+        wait_for_setpoint: bool = True,
+        diagnostics: EcuDiagnostics | None = None,
+    ) -> None:
         """``wait_for_setpoint``: in lockstep, a step on a setpoint cycle also waits for the setpoint."""
         self.task = task
+        self.diagnostics = diagnostics
         self.com = EcuCom(task.period_s, task.law.controller_type)
         self.wait_for_setpoint = wait_for_setpoint
         self.step_index = 0
         self.deadline_misses = 0
         self.last_outputs: EcuOutputs | None = None
+        self._booted_at_step = 0
+        """Steps before this one are an ECUReset's boot."""
 
     @property
     def finished(self) -> bool:
@@ -35,6 +51,9 @@ class EcuNode:
         return []
 
     def on_frame(self, frame: can.Message) -> bool:
+        if self.diagnostics is not None and self.diagnostics.accepts(frame):
+            self.diagnostics.receive(frame)
+            return False
         return self.com.receive(frame, self.step_index) == "TB_Sensors"
 
     def ready(self) -> bool:
@@ -46,14 +65,39 @@ class EcuNode:
         )
 
     def step(self) -> list[can.Message]:
-        outputs = self.task.step(self.com.inputs(self.step_index))
+        inputs = self.com.inputs(self.step_index)
+        diagnostics = self.diagnostics
+        booting = self.step_index < self._booted_at_step
+        if booting:
+            # An ECU booting after an ECUReset drives nothing and checks nothing: the task sees
+            # no sample (bridge off, mode Init) and the diagnostics wait.
+            inputs = replace(inputs, position=None, position_timed_out=False, setpoint_timed_out=False)
+        elif diagnostics is not None:
+            inputs, actions = diagnostics.before_step(self.step_index * self.task.period_s, inputs)
+            if actions.reset is not None:
+                self.task.restart()
+                boot_steps = round(diagnostics.description.reset_ms / 1000 / self.task.period_s)
+                self._booted_at_step = self.step_index + boot_steps
+                if boot_steps:
+                    return self.step()
+        outputs = self.task.step(inputs)
         self.last_outputs = outputs
         frames = self.com.frames(outputs, self.step_index, self.deadline_misses)
+        if diagnostics is not None:
+            frames += diagnostics.after_step(inputs, outputs, self.deadline_misses, report=not booting)
         self.step_index += 1
         return frames
 
+    def close(self) -> None:
+        """The ECU stops: its NVM is written."""
+        if self.diagnostics is not None:
+            self.diagnostics.save()
+
     def statistics(self) -> dict[str, object]:
-        return self.com.com.statistics()
+        statistics = self.com.com.statistics()
+        if self.diagnostics is not None:
+            statistics |= self.diagnostics.statistics()
+        return statistics
 
     def skip(self, periods: int) -> None:
         """Control periods that passed without a step (the ECU's time goes on)."""

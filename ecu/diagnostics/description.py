@@ -58,8 +58,8 @@ class DtcDescription:
     name: str
     flag: str
     """The control task's DTC (``ecu.application.DTCS``) whose check this DTC reports."""
-    kind: str | None
-    """For ``ActuatorFault``: the ``ECU_Status.ActuatorFaultKind`` this DTC stands for."""
+    kinds: tuple[str, ...]
+    """For ``ActuatorFault``: the ``ECU_Status.ActuatorFaultKind`` values this DTC stands for."""
     code: str
     number: int
     text: str
@@ -123,6 +123,7 @@ class Description:
     p2_ms: int
     p2_star_ms: int
     s3_ms: int
+    reset_ms: int
     key_constant: int
     security_attempts: int
     security_lockout_ms: int
@@ -201,17 +202,17 @@ def _load_cached(path: str) -> Description:
             number = dtc_number(str(entry.get("code")))
         except ValueError as exc:
             raise DescriptionError(f"{source}: {where}.code: {exc}") from None
-        kind = entry.get("kind")
+        kinds = entry.get("kinds", [])
         _require(
-            (kind is not None) == (flag == "ActuatorFault"),
+            isinstance(kinds, list) and bool(kinds) == (flag == "ActuatorFault"),
             source,
-            f"{where}.kind: the ActuatorFault DTCs, and only they, name an ActuatorFaultKind",
+            f"{where}.kinds: the ActuatorFault DTCs, and only they, name ActuatorFaultKind values",
         )
         dtcs.append(
             DtcDescription(
                 name=str(entry.get("name")),
                 flag=str(flag),
-                kind=None if kind is None else str(kind),
+                kinds=tuple(str(kind) for kind in kinds),
                 code=str(entry["code"]),
                 number=number,
                 text=str(entry.get("text", "")),
@@ -269,6 +270,7 @@ def _load_cached(path: str) -> Description:
         p2_ms=_integer(timing, "p2_ms", source, "timing", 1),
         p2_star_ms=_integer(timing, "p2_star_ms", source, "timing", 1),
         s3_ms=_integer(timing, "s3_ms", source, "timing", 1),
+        reset_ms=_integer(timing, "reset_ms", source, "timing"),
         key_constant=_integer(security, "key_constant", source, "security"),
         security_attempts=_integer(security, "attempts", source, "security", 1),
         security_lockout_ms=_integer(security, "lockout_ms", source, "security"),

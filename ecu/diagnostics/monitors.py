@@ -18,9 +18,8 @@ def test_results(description: Description, outputs: EcuOutputs) -> dict[int, boo
     """DTC number -> failed (True), passed (False) or not run this period (None).
 
     A check runs (its test completes) per the DTC's ``monitor``: ``always``; ``position`` with a
-    valid sensor sample; ``law`` while the law drives the bridge. An actuator fault of a kind not
-    yet told apart (``Undetermined``) completes neither kind's test; a fault of the other kind
-    passes this kind's.
+    valid sensor sample; ``law`` while the law drives the bridge. An actuator fault fails the DTC
+    whose ``kinds`` has its ``ActuatorFaultKind`` and passes the other's.
     """
     ran = {
         "always": True,
@@ -31,8 +30,8 @@ def test_results(description: Description, outputs: EcuOutputs) -> dict[int, boo
     results: dict[int, bool | None] = {}
     for dtc in description.dtcs:
         failed = dtc.flag in outputs.dtcs
-        if dtc.kind is not None and failed and kind != dtc.kind:
-            results[dtc.number] = None if kind == "Undetermined" else False
+        if dtc.kinds and failed and kind not in dtc.kinds:
+            results[dtc.number] = False  # the fault is of another kind: this kind's test passed
         elif failed or ran[dtc.monitor]:
             # A latched DTC stays failed while the task latches it, whether its check runs or not.
             results[dtc.number] = failed

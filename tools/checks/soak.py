@@ -39,6 +39,9 @@ class SoakReport:
     injected_by_kind: Counter = field(default_factory=Counter)
     frames_rejected: dict[str, int] = field(default_factory=dict)
     frames_accepted: dict[str, int] = field(default_factory=dict)
+    diagnostics: dict[str, int] = field(default_factory=dict)
+    """What the ECU's diagnostic stack made of the frames on its request IDs (ISO-TP errors,
+    requests served, frames dropped): the soak's random diagnostic traffic."""
     crashes: int = 0
     crash_messages: list[str] = field(default_factory=list)
     unsafe_commands: int = 0
@@ -56,6 +59,7 @@ class SoakReport:
             "injected_by_kind": dict(self.injected_by_kind),
             "frames_rejected": self.frames_rejected,
             "frames_rejected_total": sum(self.frames_rejected.values()),
+            "diagnostics": self.diagnostics,
             "frames_accepted": self.frames_accepted,
             "crashes": self.crashes,
             "crash_messages": self.crash_messages[:10],
@@ -200,6 +204,8 @@ def run_soak(
     statistics = ecu.com.com.statistics()
     report.frames_rejected = statistics["frames_rejected"]  # type: ignore[assignment]
     report.frames_accepted = statistics["frames_accepted"]  # type: ignore[assignment]
+    if ecu.diagnostics is not None:
+        report.diagnostics = dict(ecu.diagnostics.statistics_counts)
     report.wall_time_s = time.perf_counter() - started
     report.interrupted = interruption.signal_name()
     return report

@@ -15,6 +15,8 @@ from importlib import metadata
 
 from etv_hil.dbc import ContractError
 from etv_hil.ecu.calibration import CalibrationError
+from etv_hil.ecu.diagnostics.description import DescriptionError
+from etv_hil.ecu.diagnostics.stack import DiagnosticsError
 from etv_hil.ecu.firmware.native import CompilerMissingError, FirmwareBuildError
 from etv_hil.plant_emulator.profiles import ProfileError
 from etv_hil.tools.cli import (
@@ -47,6 +49,8 @@ BAD_INPUT = (
     UsageError,
     BusSettingsError,
     CompilerMissingError,
+    DiagnosticsError,
+    DescriptionError,
 )
 """What a user's file or option can be wrong with: one line, exit status 2."""
 

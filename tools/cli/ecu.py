@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import math
+from pathlib import Path
 
 from etv_hil.ecu.calibration import EcuCalibration, load_calibration
 from etv_hil.ecu.laws import CONTROLLERS
@@ -85,6 +86,13 @@ def register(commands: argparse._SubParsersAction) -> None:
         action="store_true",
         help="lockstep: step on the sensor frame alone, using the latest setpoint",
     )
+    ecu.add_argument(
+        "--nvm",
+        metavar="FILE",
+        type=Path,
+        help="the ECU's NVM file: its DTC memory and written identifiers survive a restart "
+        "(created if missing; default: none, the memory lives in RAM; runs keep it in their folder)",
+    )
     add_node_options(ecu, "realtime")
     ecu.set_defaults(handler=run, own_clock=False)
 
@@ -94,7 +102,7 @@ def run(args: argparse.Namespace) -> int:
     calibration = calibration_from_args(args)
     # The setpoint barrier belongs to lockstep; in real time the latest setpoint is used.
     barrier = args.mode == "lockstep" and not args.no_setpoint_barrier
-    node = build_ecu(calibration, args.controller, args.arith, wait_for_setpoint=barrier)
+    node = build_ecu(calibration, args.controller, args.arith, wait_for_setpoint=barrier, nvm_path=args.nvm)
     serve(
         "ecu",
         node,

@@ -138,6 +138,10 @@ class NodeProcess:
             os.killpg(self.process.pid, signum)
 
 
+NVM_FILE = "ecu-nvm.json"
+"""The ECU's NVM file in a run folder (its DTC memory)."""
+
+
 def start_nodes(
     children: list[NodeProcess],
     scenario_path: Path,
@@ -151,11 +155,13 @@ def start_nodes(
     transport: str = "etvhub",
     external: frozenset[str] = frozenset(),
     lock_to_sensor: bool = True,
+    nvm_path: Path | None = None,
 ) -> tuple[can.BusABC, str]:
     """Start the hub (without ``bus``), the ECU and the plant processes that are not ``external``,
     appending each to ``children`` as it starts (so that a failure stops those already running),
     and open the bench's bus before the plant sends its first frame. The bench's bus and where the
-    nodes meet (for the run's summary)."""
+    nodes meet (for the run's summary). The ECU keeps its NVM in ``nvm_path`` (default: the run
+    folder's ``ecu-nvm.json``)."""
     where = f"{transport} hub"
     if bus is None:
         # The hub gets a process of its own: it relays every frame to every node, and must
@@ -172,6 +178,7 @@ def start_nodes(
         ecu_arguments = ["ecu", "--controller", controller, "--arith", arith]
         ecu_arguments += ["--calibration", str(calibration_path), *common]
         ecu_arguments += ["--lock-to-sensor"] if lock_to_sensor else ["--own-clock"]
+        ecu_arguments += ["--nvm", str(nvm_path or folder / NVM_FILE)]
         children.append(NodeProcess("ECU", ecu_arguments, folder / "ecu.log"))
         children[-1].wait_ready(START_TIMEOUT_S)
     bench_bus = open_bus(bus)

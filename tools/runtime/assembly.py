@@ -10,11 +10,13 @@ import contextlib
 import json
 import signal
 import sys
+from pathlib import Path
 from typing import TextIO
 
 import can
 from etv_hil.ecu.application import build_control_task
 from etv_hil.ecu.calibration import EcuCalibration
+from etv_hil.ecu.diagnostics.stack import EcuDiagnostics
 from etv_hil.ecu.node import EcuNode
 from etv_hil.plant_emulator.emulator import ThrottleEmulator
 from etv_hil.plant_emulator.node import PlantNode
@@ -43,10 +45,20 @@ def build_plant(scenario: Scenario) -> PlantNode:
 
 
 def build_ecu(
-    calibration: EcuCalibration, controller: str, arith: str = "fixed", wait_for_setpoint: bool = True
+    calibration: EcuCalibration,
+    controller: str,
+    arith: str = "fixed",
+    wait_for_setpoint: bool = True,
+    nvm_path: Path | None = None,
 ) -> EcuNode:
-    """The ECU running ``controller`` on ``calibration``; it knows nothing of the plant it drives."""
-    return EcuNode(build_control_task(calibration, controller, arith), wait_for_setpoint)
+    """The ECU running ``controller`` on ``calibration``, with its diagnostics (its DTC memory kept
+    in ``nvm_path``, or in RAM only); it knows nothing of the plant it drives."""
+    identity = {
+        "calibration_identity": Path(calibration.source).name,
+        "calibration_sha256": bytes.fromhex(calibration.sha256),
+    }
+    diagnostics = EcuDiagnostics(calibration.period_s, identity, nvm_path)
+    return EcuNode(build_control_task(calibration, controller, arith), wait_for_setpoint, diagnostics)
 
 
 def node_statistics(node: EcuNode | PlantNode, scheduler: SchedulerStatistics) -> dict[str, object]:
@@ -97,6 +109,9 @@ def serve(
     finally:
         with contextlib.suppress(can.CanError, OSError):
             bus.shutdown()
+        close = getattr(node, "close", None)  # the ECU writes its NVM
+        if close is not None:
+            close()
         for signum, handler in previous.items():
             signal.signal(signum, handler)
     statistics = node_statistics(node, scheduler) | cpu.summary() | {"scheduler": scheduler_name}

@@ -71,6 +71,9 @@ class TestBench:
         self._with_setpoint: list[Callable[[], can.Message]] = []
         self.on_signals: Callable[[str, int, dict[str, float]], None] | None = None
         """Called with each received message's name, step and signals (a test's view of the loop)."""
+        self.on_frame_received: Callable[[can.Message], None] | None = None
+        """Called with every frame the bench receives but its own (a diagnostic tester's transport)."""
+        self._next_step: list[can.Message] = []
         self.step_index = 0
         setpoint = self.com.database.get_message_by_name("Bench_Setpoint")
         self._setpoint_every = steps_per_transmission(setpoint, period_s)
@@ -94,6 +97,8 @@ class TestBench:
     def on_frame(self, frame: can.Message) -> bool:
         if self.com.is_own(frame):
             return False  # an interface's echo of a frame the bench sent, and logged, itself
+        if self.on_frame_received is not None:
+            self.on_frame_received(frame)
         name = self.com.receive(frame, self.step_index)
         step = None
         if name is not None:
@@ -113,7 +118,11 @@ class TestBench:
 
     def step(self) -> list[can.Message]:
         self.com.take_fresh(self.base_message)
-        frames = []
+        frames = self._next_step
+        self._next_step = []
+        for frame in frames:
+            frame.timestamp = time.time()
+            self.recorder.log_frame(frame, self.step_index, sent=True)
         if self.com.scheduled("Bench_Setpoint", self.step_index):
             frames.extend(make() for make in self._with_setpoint)
             self._with_setpoint.clear()
@@ -134,6 +143,11 @@ class TestBench:
         point of a lockstep loop across processes where the plant and the ECU both wait for the
         bench, so the plant applies it at the same step in every run (``tools.testing``)."""
         self._with_setpoint.append(make)
+
+    def send_next_step(self, frame: can.Message) -> None:
+        """Send a frame as it is with the bench's next step (a tester's ISO-TP frames: no E2E, and
+        they do not wait for a setpoint cycle)."""
+        self._next_step.append(frame)
 
     @property
     def sending(self) -> bool:

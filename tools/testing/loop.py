@@ -41,7 +41,7 @@ from etv_hil.dbc import choice_names
 from etv_hil.ecu.calibration import EcuCalibration
 from etv_hil.plant_emulator.node import PlantNode
 from etv_hil.tools.design.store import scenario_calibration
-from etv_hil.tools.runs.processes import STALL_TIMEOUT_S, NodeProcess, start_nodes
+from etv_hil.tools.runs.processes import NVM_FILE, STALL_TIMEOUT_S, NodeProcess, start_nodes
 from etv_hil.tools.runtime.assembly import build_ecu, build_plant
 from etv_hil.tools.runtime.bus import BusSettings, bus_name
 from etv_hil.tools.runtime.schedulers import BusLockstep, DeadlockError, InProcessLockstep
@@ -109,10 +109,16 @@ class _InProcess:
     where = "in process"
 
     def __init__(
-        self, scenario: Scenario, calibration: EcuCalibration, bench: TestBench, controller: str, arith: str
+        self,
+        scenario: Scenario,
+        calibration: EcuCalibration,
+        bench: TestBench,
+        controller: str,
+        arith: str,
+        nvm: Path | None,
     ) -> None:
         self.plant = build_plant(scenario)
-        self.ecu = build_ecu(calibration, controller, arith)
+        self.ecu = build_ecu(calibration, controller, arith, nvm_path=nvm)
         channel = f"etv-hil-test-{uuid.uuid4().hex}"
         self._buses = [DirectBus(channel) for _ in range(3)]
         self._loop = InProcessLockstep(
@@ -127,6 +133,7 @@ class _InProcess:
         self._loop.run_until(until)
 
     def close(self) -> None:
+        self.ecu.close()
         for bus in self._buses:
             bus.shutdown()
 
@@ -150,6 +157,7 @@ class _Processes:
         arith: str,
         folder: Path,
         bus: BusSettings | None,
+        nvm: Path | None,
     ) -> None:
         self._claimed: str | None = None
         if bus is not None:
@@ -176,6 +184,7 @@ class _Processes:
                 arith,
                 calibration_path,
                 bus,
+                nvm_path=nvm,
             )
         except BaseException:
             self._stop_children()
@@ -264,7 +273,8 @@ class HilLoop:
     ``calibration`` (a file) override the scenario's. ``folder``: where the run is recorded
     (default: not recorded in one process, a temporary folder across processes, which holds the
     processes' logs). ``processes``: the plant and the ECU as processes on the embedded hub;
-    ``bus``: as processes on that python-can bus (see the module docstring)."""
+    ``bus``: as processes on that python-can bus (see the module docstring). ``nvm``: the ECU's NVM
+    file (its DTC memory; default: ``ecu-nvm.json`` in ``folder``, or none without a folder)."""
 
     def __init__(
         self,
@@ -280,6 +290,7 @@ class HilLoop:
         folder: Path | None = None,
         processes: bool = False,
         bus: BusSettings | None = None,
+        nvm: str | Path | None = None,
     ) -> None:
         if scenario is None:
             text = DEFAULT_SCENARIO.format(
@@ -298,6 +309,9 @@ class HilLoop:
         if across and folder is None:
             folder = Path(tempfile.mkdtemp(prefix="etv-hil-loop-"))
         self.folder = folder
+        if nvm is None and folder is not None:
+            nvm = folder / NVM_FILE
+        self.nvm = None if nvm is None else Path(nvm)
         self._target_rad = scenario.initial_angle_rad
         blf = None
         if folder is not None:
@@ -324,9 +338,11 @@ class HilLoop:
         self._backend: _InProcess | _Processes
         if across:
             assert folder is not None
-            self._backend = _Processes(scenario, calibration_path, self.bench, controller, arith, folder, bus)
+            self._backend = _Processes(
+                scenario, calibration_path, self.bench, controller, arith, folder, bus, self.nvm
+            )
         else:
-            self._backend = _InProcess(scenario, ecu_calibration, self.bench, controller, arith)
+            self._backend = _InProcess(scenario, ecu_calibration, self.bench, controller, arith, self.nvm)
         database = self.bench.com.database
         self._fault_kinds = choice_names(database, "Bench_FaultInject", "FaultKind")
         self._names = {

@@ -5,7 +5,9 @@ Installed with the package, it gives every test session two fixtures:
 * ``hil``: a ``HilLoop`` (``tools.testing.loop``) on the defaults: the ``loh2013`` throttle, the
   fixed-point FFTC on its shipped calibration, 1 ms, plate at 0.3 rad, in one process in lockstep;
 * ``hil_factory``: ``hil_factory(scenario=None, **options)`` makes loops of other settings
-  (a scenario file, ``controller``, ``arith``, ``calibration``, ``profile``, ``period_s`` ...).
+  (a scenario file, ``controller``, ``arith``, ``calibration``, ``profile``, ``period_s`` ...);
+* ``uds``: udsoncan's ``Client`` on the ``hil`` loop (``tools.testing.uds``): each request
+  advances the loop until the ECU answers; ``uds_factory(loop, functional=False)`` makes more.
 
 Each loop records its run (``can.blf``, ``signals.csv``) in the test's temporary folder and is
 closed after the test; when the test fails, the report names the run folder.
@@ -104,3 +106,26 @@ def hil_factory(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Call
 def hil(hil_factory: Callable[..., HilLoop]) -> HilLoop:
     """A HIL loop on the defaults (see the module docstring)."""
     return hil_factory()
+
+
+@pytest.fixture
+def uds_factory() -> Iterator[Callable[..., Any]]:
+    """Make udsoncan clients on loops (``uds_factory(loop, functional=False)``), closed after the test."""
+    clients: list[Any] = []
+
+    def make(loop: HilLoop, functional: bool = False) -> Any:
+        from etv_hil.tools.testing.uds import loop_client
+
+        client = loop_client(loop, functional)
+        clients.append(client)
+        return client
+
+    yield make
+    for client in clients:
+        client.close()
+
+
+@pytest.fixture
+def uds(hil: HilLoop, uds_factory: Callable[..., Any]) -> Any:
+    """udsoncan's ``Client`` on the ``hil`` loop (the physical request ID)."""
+    return uds_factory(hil)

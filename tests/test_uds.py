@@ -1,0 +1,201 @@
+"""The ECU's diagnostics as a tester sees them: udsoncan's Client (the judge) on the HIL loop,
+over ISO-TP on the DBC's diagnostic frames, in lockstep."""
+
+from __future__ import annotations
+
+import can
+import pytest
+from etv_hil.ecu.diagnostics.description import dtc_number, load_description
+from etv_hil.ecu.diagnostics.dtc_memory import (
+    CONFIRMED_DTC,
+    PENDING_DTC,
+    TEST_FAILED,
+    TEST_FAILED_SINCE_LAST_CLEAR,
+    TEST_FAILED_THIS_OPERATION_CYCLE,
+    WARNING_INDICATOR_REQUESTED,
+)
+from udsoncan.exceptions import NegativeResponseException, TimeoutException
+
+DESCRIPTION = load_description()
+ADDITIVE = dtc_number("P2101-00")
+PHYSICAL_REQUEST_ID = 0x7E0
+
+
+def _nrc(call, *args) -> int:
+    with pytest.raises(NegativeResponseException) as raised:
+        call(*args)
+    return raised.value.response.code
+
+
+def _raw(uds, request: bytes) -> bytes:
+    """A request udsoncan would refuse to build, through the client's own connection."""
+    uds.conn.send(request)
+    return uds.conn.wait_frame(timeout=0.2, exception=True)
+
+
+def _status(uds, number: int) -> int:
+    dtcs = uds.get_dtc_by_status_mask(0xFF).service_data.dtcs
+    return next((dtc.status.get_byte_as_int() for dtc in dtcs if dtc.id == number), 0)
+
+
+def test_a_tester_reads_the_live_values_the_loop_shows(hil, uds):
+    hil.set_target(0.5)
+    hil.advance(0.3)
+    values = uds.read_data_by_identifier([0x0101, 0x0102, 0x0107, 0x0108, 0xF186]).service_data.values
+    assert values[0x0101] == pytest.approx(hil.angle_rad, abs=0.01)
+    assert values[0x0102] == pytest.approx(hil.signal("ECU_Estimates", "TargetAngle"), abs=1e-3)
+    assert values[0x0107] == pytest.approx(hil.signal("TB_Sensors", "SupplyVoltage"), abs=0.02)
+    assert values[0x0108] == 1  # Nominal
+    assert values[0xF186] == 1  # the default session
+    identity = uds.read_data_by_identifier([0xF1A0, 0xF1A1]).service_data.values
+    assert identity[0xF1A0] == "ecu-loh2013-1ms.json"
+    assert identity[0xF1A1].hex() == hil.calibration.sha256
+
+
+def test_the_extended_session_reports_its_timing_and_falls_back_after_s3(hil, uds):
+    hil.advance(0.05)
+    response = uds.change_session(3)
+    assert response.service_data.p2_server_max == pytest.approx(DESCRIPTION.p2_ms / 1000)
+    assert response.service_data.p2_star_server_max == pytest.approx(DESCRIPTION.p2_star_ms / 1000)
+    s3_s = DESCRIPTION.s3_ms / 1000
+    for _ in range(2):  # kept alive by TesterPresent beyond S3
+        hil.advance(0.8 * s3_s)
+        uds.tester_present()
+    assert uds.read_data_by_identifier(0xF186).service_data.values[0xF186] == 3
+    hil.advance(1.1 * s3_s)
+    assert uds.read_data_by_identifier(0xF186).service_data.values[0xF186] == 1
+
+
+def test_every_negative_response_code_the_services_prescribe(hil, uds):
+    hil.advance(0.05)
+    assert _raw(uds, b"\x34\x00") == b"\x7f\x34\x11"  # RequestDownload: not a service of this ECU
+    assert _nrc(uds.change_session, 2) == 0x12  # the programming session
+    assert _raw(uds, b"\x10") == b"\x7f\x10\x13"
+    assert _raw(uds, b"\x22\x12\x34") == b"\x7f\x22\x31"
+    assert _nrc(uds.request_seed, 1) == 0x7F  # SecurityAccess needs the extended session
+    uds.change_session(3)
+    assert _nrc(uds.send_key, 1, b"\0\0\0\0") == 0x24  # no seed asked
+    assert _nrc(uds.write_data_by_identifier, 0xF198, "SHOP-00001") == 0x33
+    for attempt in range(1, DESCRIPTION.security_attempts + 1):
+        uds.request_seed(1)
+        code = _nrc(uds.send_key, 1, b"\0\0\0\0")
+        assert code == (0x36 if attempt == DESCRIPTION.security_attempts else 0x35)
+    assert _nrc(uds.request_seed, 1) == 0x37
+    lockout_s = DESCRIPTION.security_lockout_ms / 1000
+    for _ in range(4):  # the session kept alive through the delay
+        hil.advance(lockout_s / 4 + 0.05)
+        uds.tester_present()
+    uds.unlock_security_access(1)
+    uds.write_data_by_identifier(0xF198, "SHOP-00001")
+    assert uds.read_data_by_identifier(0xF198).service_data.values[0xF198] == "SHOP-00001"
+
+
+def test_an_actuator_fault_goes_failed_pending_confirmed_and_ages_out_over_operation_cycles(hil, uds):
+    hil.set_target(0.4)
+    hil.advance(0.3)
+    assert _status(uds, ADDITIVE) == 0
+    hil.inject_fault("ActuatorVoltage", 3.0)
+    hil.wait_for(lambda loop: loop.mode == "FaultAccommodated", 0.2)
+    failed = TEST_FAILED | TEST_FAILED_THIS_OPERATION_CYCLE | PENDING_DTC | TEST_FAILED_SINCE_LAST_CLEAR
+    assert _status(uds, ADDITIVE) == failed  # pending: it is confirmed in a second cycle
+
+    snapshot = uds.get_dtc_snapshot_by_dtc_number(ADDITIVE, 1).service_data.dtcs[0].snapshots
+    values = {record.did: record.data for record in snapshot}
+    assert values[0x0102] == pytest.approx(0.4, abs=1e-3)  # the target at the failure
+    assert values[0x0101] == pytest.approx(0.4, abs=0.02)  # the plate held at it
+    assert values[0x0107] == pytest.approx(hil.signal("TB_Sensors", "SupplyVoltage"), abs=0.05)
+    assert values[0x0108] == 2  # FaultAccommodated: the mode of the detection's period
+
+    uds.ecu_reset(1)  # a new operation cycle; the fault is still there
+    hil.wait_for(lambda loop: loop.mode == "Init", 0.1, "the ECU boots")
+    hil.wait_for(lambda loop: loop.mode == "FaultAccommodated", 0.5)
+    assert _status(uds, ADDITIVE) == failed | CONFIRMED_DTC | WARNING_INDICATOR_REQUESTED
+    hil.remove_fault("ActuatorVoltage")
+    hil.wait_for(lambda loop: loop.mode == "Nominal", 0.5)
+    assert not _status(uds, ADDITIVE) & TEST_FAILED
+
+    boot_s = DESCRIPTION.reset_ms / 1000
+    for cycle in range(1, DESCRIPTION.aging_cycles + 2):
+        uds.ecu_reset(1)
+        hil.advance(boot_s + 0.1)
+        status = _status(uds, ADDITIVE)
+        aged = cycle - 1  # the first reset ends the cycle that failed
+        assert bool(status & PENDING_DTC) == (cycle == 1), cycle
+        assert bool(status & WARNING_INDICATOR_REQUESTED) == (aged < DESCRIPTION.healing_cycles), cycle
+        assert bool(status & CONFIRMED_DTC) == (aged < DESCRIPTION.aging_cycles), cycle
+    extended = uds.get_dtc_extended_data_by_dtc_number(ADDITIVE, 0xFF).service_data.dtcs[0].extended_data
+    counters = {record.record_number: record.raw_data[0] for record in extended}
+    assert counters == {DESCRIPTION.occurrence_record: 2, DESCRIPTION.aging_record: DESCRIPTION.aging_cycles}
+
+
+def test_clearing_the_dtcs_clears_the_memory_and_leaves_limp_home(hil, uds):
+    hil.advance(0.1)
+    hil.inject_fault("TPS1Open")
+    hil.wait_for(lambda loop: loop.mode == "LimpHome", 0.2)
+    tps_range = dtc_number("P0120-1C")
+    assert _status(uds, tps_range) & CONFIRMED_DTC
+    assert uds.get_number_of_dtc_by_status_mask(CONFIRMED_DTC).service_data.dtc_count == 1
+    hil.clear_faults()
+    uds.clear_dtc(0xFFFFFF)
+    hil.wait_for(lambda loop: loop.mode == "Nominal", 0.2)
+    assert uds.get_number_of_dtc_by_status_mask(CONFIRMED_DTC).service_data.dtc_count == 0
+
+
+def test_the_memory_and_a_written_identifier_survive_an_ecu_restart(hil_factory, uds_factory, tmp_path):
+    nvm = tmp_path / "ecu-nvm.json"
+    loop = hil_factory(nvm=nvm)
+    uds = uds_factory(loop)
+    loop.advance(0.1)
+    loop.inject_fault("TPS2Open")
+    loop.wait_for(lambda loop: loop.mode == "LimpHome", 0.2)
+    uds.change_session(3)
+    uds.unlock_security_access(1)
+    uds.write_data_by_identifier(0xF198, "SHOP-00777")
+    tps_range = dtc_number("P0120-1C")
+    before = _status(uds, tps_range)
+    snapshot = uds.get_dtc_snapshot_by_dtc_number(tps_range, 1).service_data.dtcs[0].snapshots
+    uds.close()
+    loop.close()
+
+    again = hil_factory(nvm=nvm)
+    uds = uds_factory(again)
+    again.advance(0.1)
+    assert _status(uds, tps_range) & (CONFIRMED_DTC | TEST_FAILED_SINCE_LAST_CLEAR) == before & (
+        CONFIRMED_DTC | TEST_FAILED_SINCE_LAST_CLEAR
+    )
+    after = uds.get_dtc_snapshot_by_dtc_number(tps_range, 1).service_data.dtcs[0].snapshots
+    assert [(r.did, r.data) for r in after] == [(r.did, r.data) for r in snapshot]
+    assert uds.read_data_by_identifier(0xF198).service_data.values[0xF198] == "SHOP-00777"
+
+
+def test_a_functional_request_is_answered_and_its_unsupported_ones_are_silent(hil, uds_factory):
+    hil.advance(0.05)
+    functional = uds_factory(hil, functional=True)
+    assert functional.tester_present().positive
+    functional.config["request_timeout"] = 0.1
+    functional.config["p2_timeout"] = 0.1
+    with pytest.raises(TimeoutException):
+        _raw(functional, b"\x22\x12\x34")
+
+
+def test_a_flood_and_broken_iso_tp_flows_on_the_request_id_leave_the_ecu_serving_and_controlling(hil, uds):
+    hil.set_target(0.5)
+    hil.advance(0.1)
+    frames = [
+        bytes.fromhex("21" + "00" * 7),  # a consecutive frame without a first frame
+        bytes.fromhex("10ff22f1" + "95" * 4),  # a first frame announcing 255 bytes: overflow
+        bytes.fromhex("100a2ef198414243"),  # a first frame, then a wrong sequence number
+        bytes.fromhex("2344454647484950"),
+        bytes.fromhex("00" * 8),  # a single frame of length 0
+        bytes.fromhex("0f" + "00" * 7),  # a single frame longer than the frame
+        bytes.fromhex("30000000cccccccc"),  # a flow control nobody waits for
+    ]
+    for data in frames + [bytes([0x02, 0x3E, 0x00, 0, 0, 0, 0, 0])] * 500:
+        hil.bench.send_next_step(
+            can.Message(arbitration_id=PHYSICAL_REQUEST_ID, data=data, is_extended_id=False)
+        )
+    hil.advance(0.2)
+    assert hil.mode == "Nominal"
+    assert hil.angle_rad == pytest.approx(0.5, abs=0.01)
+    uds.conn.empty_rxqueue()
+    assert uds.read_data_by_identifier(0x0108).service_data.values[0x0108] == 1
