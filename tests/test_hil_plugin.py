@@ -29,7 +29,7 @@ def _pytest_in(folder: Path) -> subprocess.CompletedProcess[str]:
 
 def test_the_readme_example_passes_in_an_empty_folder(tmp_path):
     blocks = re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.S)
-    examples = [block for block in blocks if "def test_" in block]
+    examples = [block for block in blocks if "def test_" in block and "hil_factory" in block]
     assert examples, "the README shows an example test"
     (tmp_path / "test_example.py").write_text(examples[0])
     done = _pytest_in(tmp_path)

@@ -25,6 +25,7 @@ from etv_hil.tools.cli import (
     compare,
     demo,
     design,
+    diag,
     ecu,
     firmware,
     hub,
@@ -40,7 +41,7 @@ from etv_hil.tools.runtime.bus import BusOpenError, BusSettingsError
 from etv_hil.tools.runtime.interruption import RunInterruptedError, handling_signals
 from etv_hil.tools.testbench.scenario import ScenarioError
 
-SUBCOMMANDS = (demo, run, compare, campaign, testbench, ecu, plant, hub, design, firmware, soak, bench)
+SUBCOMMANDS = (demo, run, compare, campaign, testbench, ecu, plant, hub, diag, design, firmware, soak, bench)
 BAD_INPUT = (
     ScenarioError,
     ProfileError,

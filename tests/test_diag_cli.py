@@ -1,0 +1,118 @@
+"""``etv-hil diag``: udsoncan on a python-can bus against the ECU as a process (the embedded hub, and
+python-can's udp_multicast in a private network namespace); bad input is one line."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+
+import pytest
+
+from .conftest import etv_hil, etv_hil_process
+from .test_any_bus import PRIVATE_MULTICAST, _namespaces_available
+
+
+def _start_ecu(*bus: str, nvm) -> subprocess.Popen:
+    ecu = etv_hil_process("ecu", *bus, "--own-clock", "--nvm", str(nvm))
+    assert '"ready"' in ecu.stdout.readline()
+    return ecu
+
+
+def _stop(process: subprocess.Popen) -> str:
+    process.send_signal(signal.SIGTERM)
+    output = process.communicate(timeout=20)[0]
+    assert process.returncode == 0
+    return output
+
+
+def test_the_diag_commands_read_write_clear_and_reset_an_ecu_process_whose_nvm_survives(tmp_path):
+    nvm = tmp_path / "ecu-nvm.json"
+    hub = etv_hil_process("hub", "--port", "0")
+    try:
+        bus = ("--interface", "etvhub", "--channel", json.loads(hub.stdout.readline())["channel"])
+        ecu = _start_ecu(*bus, nvm=nvm)
+        try:
+            read = etv_hil("diag", *bus, "read", "SoftwareVersion", "0x0108", "CalibrationIdentity")
+            assert read.returncode == 0, read.stderr
+            lines = read.stdout.splitlines()
+            assert lines[0].startswith("0xF195 SoftwareVersion = ")
+            assert lines[1] == "0x0108 OperatingMode = Init"  # no plant: no sensor frame yet
+            assert lines[2] == "0xF1A0 CalibrationIdentity = ecu-loh2013-1ms.json"
+            everything = etv_hil("diag", *bus, "read-dtc", "--all", "--json")
+            assert everything.returncode == 0, everything.stderr
+            codes = {entry["dtc"] for entry in json.loads(everything.stdout)}
+            assert {"P0120-1C", "P2135-00", "P2119-71", "U1100-87"} <= codes
+            assert etv_hil("diag", *bus, "write", "RepairShopCode", "SHOP-00042").returncode == 0
+            assert etv_hil("diag", *bus, "clear-dtc").stdout.strip() == "cleared every DTC"
+            assert etv_hil("diag", *bus, "reset").stdout.strip() == "the ECU resets"
+        finally:
+            statistics = json.loads(_stop(ecu).splitlines()[-1])["statistics"]
+        assert statistics["diagnostics"]["requests"] >= 8 and statistics["diagnostics"]["nvm_writes"] >= 2
+        assert json.loads(nvm.read_text())["identifiers"]["RepairShopCode"] == b"SHOP-00042".hex()
+
+        ecu = _start_ecu(*bus, nvm=nvm)  # the ECU again: its NVM is read back
+        try:
+            read = etv_hil("diag", *bus, "read", "RepairShopCode")
+            assert read.stdout.strip() == "0xF198 RepairShopCode = SHOP-00042", read.stderr
+        finally:
+            _stop(ecu)
+    finally:
+        hub.terminate()
+        hub.wait(timeout=10)
+
+
+def test_bad_diag_input_is_one_line_and_a_silent_bus_says_so(tmp_path):
+    unknown = etv_hil("diag", "read", "NoSuchThing")
+    assert unknown.returncode == 2 and unknown.stderr.count("\n") == 1
+    assert "DID 'NoSuchThing': not an identifier" in unknown.stderr
+    assert etv_hil("diag", "read-dtc", "--mask", "0x100").returncode == 2
+    broken = tmp_path / "nvm.json"
+    broken.write_text("{")
+    started = etv_hil("ecu", "--nvm", str(broken), "--channel", "127.0.0.1:1")
+    assert started.returncode == 2 and "nvm.json: not an NVM file" in started.stderr
+    assert broken.read_text() == "{"  # nothing lost
+    hub = etv_hil_process("hub", "--port", "0")
+    try:
+        channel = json.loads(hub.stdout.readline())["channel"]
+        silent = etv_hil("diag", "--channel", channel, "--timeout", "0.3", "read-dtc")
+    finally:
+        hub.terminate()
+        hub.wait(timeout=10)
+    assert silent.returncode == 1
+    assert (
+        silent.stderr.strip() == f"etv-hil: error: no response from the ECU on etvhub {channel} within 0.3 s"
+    )
+
+
+@pytest.mark.skipif(
+    not _namespaces_available(), reason="needs a private network namespace (root, unshare, ip)"
+)
+def test_the_diag_commands_talk_to_the_ecu_over_udp_multicast_in_a_private_namespace(tmp_path):
+    python = sys.executable
+    bus = "--interface udp_multicast --channel 239.74.163.6"
+    script = f"""
+{python} -m etv_hil.tools ecu {bus} --own-clock --nvm {tmp_path}/nvm.json --announce > {tmp_path}/ecu.out &
+ECU=$!
+for i in $(seq 100); do grep -q ready {tmp_path}/ecu.out && break; sleep 0.1; done
+{python} -m etv_hil.tools diag {bus} write RepairShopCode SHOP-00099 &&
+{python} -m etv_hil.tools diag {bus} read RepairShopCode OperatingMode &&
+{python} -m etv_hil.tools diag {bus} read-dtc --all --json > {tmp_path}/dtcs.json
+STATUS=$?
+kill -TERM $ECU
+wait $ECU
+exit $STATUS
+"""
+    done = subprocess.run(
+        ["unshare", "-n", "sh", "-c", PRIVATE_MULTICAST, "sh", "sh", "-c", script],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.splitlines()[-2:] == [
+        "0xF198 RepairShopCode = SHOP-00099",
+        "0x0108 OperatingMode = Init",
+    ]
+    assert len(json.loads((tmp_path / "dtcs.json").read_text())) == 9
