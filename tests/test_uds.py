@@ -220,3 +220,55 @@ def test_the_readme_uds_example_passes_in_an_empty_folder(tmp_path):
     )
     assert done.returncode == 0, done.stdout + done.stderr
     assert "1 passed" in done.stdout
+
+
+def test_the_exported_description_loads_back_into_a_tester_that_reads_the_ecu(hil, tmp_path):
+    import json
+
+    from etv_hil.tools.diagnostics.export import ExportError, export_document, tester_config
+    from etv_hil.tools.testing.uds import LoopConnection
+    from udsoncan.client import Client
+
+    path = tmp_path / "etv-diagnostics.json"
+    path.write_text(json.dumps(export_document()))
+    document = json.loads(path.read_text())
+    assert document["transport"]["physical_request"]["id"] == "0x7E0"
+    assert {dtc["code"] for dtc in document["dtcs"]} == {dtc.code for dtc in DESCRIPTION.dtcs}
+    hil.set_target(0.6)
+    hil.advance(0.3)
+    with Client(LoopConnection(hil), config=tester_config(document)) as client:
+        values = client.read_data_by_identifier([0x0101, 0xF1A0]).service_data.values
+        assert values[0x0101] == pytest.approx(hil.angle_rad, abs=0.01)
+        assert values[0xF1A0] == "ecu-loh2013-1ms.json"
+        client.change_session(3)
+        client.unlock_security_access(1)  # the key from the export's constant
+    with pytest.raises(ExportError):
+        tester_config({"format": "something else"})
+
+
+def test_the_throttle_self_test_sweeps_the_plate_answering_pending_then_its_result(hil, uds):
+    from etv_hil.ecu.diagnostics.routines import FAILED, PASSED
+
+    routine = DESCRIPTION.routine
+    hil.set_target(0.3)
+    hil.advance(0.3)
+    uds.change_session(3)
+    assert _nrc(uds.start_routine, routine.identifier) == 0x22  # the target moved within steady_ms
+    hil.advance(routine.steady_s)
+    uds.tester_present()
+    pending = []
+    uds.config["nrc78_callback"] = lambda: pending.append(hil.time_s)
+    started_s = hil.time_s
+    record = uds.start_routine(routine.identifier).service_data.routine_status_record
+    took_s = hil.time_s - started_s
+    assert len(pending) == 1 and took_s == pytest.approx(2 * (routine.ramp_s + routine.hold_s), abs=0.01)
+    assert record[0] == PASSED
+    assert int.from_bytes(record[1:3], "big") * 1e-4 <= routine.tolerance_rad
+    assert uds.get_routine_result(routine.identifier).service_data.routine_status_record == record
+    hil.wait_for(lambda loop: abs(loop.angle_rad - 0.3) < 0.01, 0.5, "back on the bench's target")
+
+    hil.advance(routine.steady_s)
+    uds.tester_present()
+    hil.inject_fault("StuckPlate")
+    record = uds.start_routine(routine.identifier).service_data.routine_status_record
+    assert record[0] == FAILED and int.from_bytes(record[1:3], "big") * 1e-4 > routine.tolerance_rad

@@ -229,3 +229,29 @@ def test_any_truncated_or_padded_request_of_every_service_gets_an_answer_or_noth
             request = bytes((sid,)) + rng.randbytes(length)
             response = server.handle(request, 0.0)
             assert response is None or response[0] in (sid + 0x40, 0x7F)
+
+
+def test_routine_control_starts_pending_refuses_out_of_condition_and_reports_its_result():
+    server = _server()
+    assert _ask(server, "31010201") == "7f317f"  # the extended session only
+    _ask(server, "1003")
+    assert _ask(server, "31010201") == "7f3122"  # not allowed now (the engine is not at rest)
+    server.routine_allowed = lambda: True
+    assert _ask(server, "31030201") == "7f3124"  # no result before a start
+    assert _ask(server, "31020201") == "7f3124"  # nothing to stop
+    assert _ask(server, "3101beef") == "7f3131"
+    assert _ask(server, "310102") == "7f3113"
+    assert _ask(server, "3101020100") == "7f3113"
+    assert _ask(server, "31040201") == "7f3112"
+    assert _ask(server, "31010201", now_s=1.0) == "7f3178"  # response pending: the sweep takes time
+    assert server.take_actions().routine == "start"
+    assert _ask(server, "31010201") == "7f3122"  # running already
+    assert _ask(server, "31030201") == "71030201" + "030000"  # running
+    assert server.pending_reminder(1.0 + DESCRIPTION.p2_star_ms / 2000 - 0.01) is None
+    assert server.pending_reminder(1.0 + DESCRIPTION.p2_star_ms / 2000) == bytes.fromhex("7f3178")
+    assert server.routine_finished(bytes.fromhex("000016")).hex() == "71010201000016"
+    assert _ask(server, "31030201") == "71030201000016"
+    _ask(server, "31010201")
+    assert _ask(server, "31020201") == "71020201"
+    assert server.take_actions().routine == "stop"
+    assert _ask(server, "31030201") == "71030201020000"  # stopped

@@ -118,6 +118,21 @@ class DidDescription:
 
 
 @dataclass(frozen=True)
+class RoutineDescription:
+    """The throttle self-test (RoutineControl), as ``[routine]`` of the description says."""
+
+    identifier: int
+    name: str
+    low_rad: float
+    high_rad: float
+    ramp_s: float
+    hold_s: float
+    tolerance_rad: float
+    steady_s: float
+    steady_rad: float
+
+
+@dataclass(frozen=True)
 class Description:
     source: str
     p2_ms: int
@@ -135,6 +150,7 @@ class Description:
     snapshot_dids: tuple[DidDescription, ...]
     occurrence_record: int
     aging_record: int
+    routine: RoutineDescription
 
     def did(self, identifier: int) -> DidDescription | None:
         return next((d for d in self.dids if d.identifier == identifier), None)
@@ -186,7 +202,7 @@ def _load_cached(path: str) -> Description:
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise DescriptionError(f"{path}: not valid TOML: {exc}") from None
     source = path
-    for section in ("timing", "security", "memory", "snapshot", "extended_data"):
+    for section in ("timing", "security", "memory", "snapshot", "extended_data", "routine"):
         _require(isinstance(document.get(section), dict), source, f"[{section}]: missing")
     timing, security, memory = document["timing"], document["security"], document["memory"]
 
@@ -265,6 +281,17 @@ def _load_cached(path: str) -> Description:
     unknown = [name for name in identifiers if name not in names]
     _require(not unknown, source, f"[snapshot].identifiers: unknown DIDs {unknown}")
     extended = document["extended_data"]
+    routine = document["routine"]
+    numbers = {}
+    for key in ("low_rad", "high_rad", "tolerance_rad", "steady_rad", "ramp_ms", "hold_ms", "steady_ms"):
+        value = routine.get(key)
+        _require(
+            isinstance(value, (int, float)) and not isinstance(value, bool) and value >= 0,
+            source,
+            f"routine.{key}: expected a number >= 0, got {value!r}",
+        )
+        numbers[key] = float(value)
+    _require(numbers["low_rad"] < numbers["high_rad"], source, "routine: low_rad must be below high_rad")
     return Description(
         source=source,
         p2_ms=_integer(timing, "p2_ms", source, "timing", 1),
@@ -282,4 +309,15 @@ def _load_cached(path: str) -> Description:
         snapshot_dids=tuple(names[name] for name in identifiers),
         occurrence_record=_integer(extended, "occurrence_counter", source, "extended_data", 1),
         aging_record=_integer(extended, "aging_counter", source, "extended_data", 1),
+        routine=RoutineDescription(
+            identifier=_integer(routine, "id", source, "routine"),
+            name=str(routine.get("name")),
+            low_rad=numbers["low_rad"],
+            high_rad=numbers["high_rad"],
+            ramp_s=numbers["ramp_ms"] / 1000,
+            hold_s=numbers["hold_ms"] / 1000,
+            tolerance_rad=numbers["tolerance_rad"],
+            steady_s=numbers["steady_ms"] / 1000,
+            steady_rad=numbers["steady_rad"],
+        ),
     )

@@ -25,12 +25,13 @@ from pathlib import Path
 import can
 import isotp
 from cantools.database.can import Database
-from etv_hil.dbc import choice_names, load_database
-from etv_hil.ecu.application import EcuInputs, EcuOutputs
+from etv_hil.dbc import choice_names, load_database, steps_per_transmission
+from etv_hil.ecu.application import MODE_NOMINAL, EcuInputs, EcuOutputs
 from etv_hil.ecu.diagnostics.description import Description, load_description
 from etv_hil.ecu.diagnostics.dtc_memory import DtcMemory, MemoryDocumentError
 from etv_hil.ecu.diagnostics.monitors import live_values, test_results
 from etv_hil.ecu.diagnostics.nvm import NvmError, load_nvm, save_nvm
+from etv_hil.ecu.diagnostics.routines import FAILED, PASSED, ThrottleSelfTest, status_record
 from etv_hil.ecu.diagnostics.uds_server import ServerActions, UdsServer
 
 PADDING_BYTE = 0xCC
@@ -85,7 +86,23 @@ class EcuDiagnostics:
         if nvm_path is not None:
             stored = self._load(nvm_path)
         self.memory.start_operation_cycle()  # ECU start: a new operation cycle
-        self.server = UdsServer(self.description, self.memory, self._live, lambda: random_bytes(4), stored)
+        self.server = UdsServer(
+            self.description,
+            self.memory,
+            self._live,
+            lambda: random_bytes(4),
+            stored,
+            routine_allowed=self._routine_allowed,
+        )
+        self._setpoint_steps = max(
+            1, steps_per_transmission(database.get_message_by_name("Bench_Setpoint"), period_s)
+        )
+        self._routine: ThrottleSelfTest | None = None
+        self._routine_started_s = 0.0
+        self._routine_steps = 0
+        self._routine_target_rad = 0.0
+        self._steady_target_rad = float("nan")
+        self._steady_since_s = 0.0
         self._last: tuple[EcuInputs, EcuOutputs, int] | None = None
         self._inboxes: dict[int, deque[can.Message]] = {
             self.physical_id: deque(),
@@ -184,6 +201,22 @@ class EcuDiagnostics:
         if actions.reset is not None:
             self.server.restarted()
             self.memory.start_operation_cycle()
+            self._routine = None
+        if actions.routine == "stop":
+            self._routine = None
+        elif actions.routine == "start":
+            start_rad = (
+                self._last[1].target_rad if self._last is not None else self.description.routine.low_rad
+            )
+            self._routine = ThrottleSelfTest(self.description.routine, start_rad)
+            self._routine_started_s, self._routine_steps = now_s, 0
+        if self._routine is not None:
+            # The self-test owns the target, moved at the setpoint's cycle as the bench would.
+            fresh = self._routine_steps % self._setpoint_steps == 0
+            if fresh:
+                self._routine_target_rad = self._routine.target(now_s - self._routine_started_s)
+            self._routine_steps += 1
+            inputs = replace(inputs, setpoint_rad=self._routine_target_rad, setpoint_fresh=fresh)
         if actions.reset is not None or actions.clear_latched or actions.stored_changed:
             self.save()
         return inputs, actions
@@ -198,6 +231,13 @@ class EcuDiagnostics:
         self._last = (inputs, outputs, deadline_misses)
         if report:
             self.memory.report(test_results(self.description, outputs), self._snapshot)
+        self._follow_routine(outputs)
+        routine = self.description.routine
+        if (
+            outputs.mode != MODE_NOMINAL
+            or not abs(outputs.target_rad - self._steady_target_rad) <= routine.steady_rad
+        ):
+            self._steady_target_rad, self._steady_since_s = outputs.target_rad, self._now_s
         if self.memory.changed and self._now_s - self._saved_at_s >= NVM_SAVE_INTERVAL_S:
             self.save()
         self._physical.process(do_rx=False)
@@ -219,11 +259,41 @@ class EcuDiagnostics:
 
     # --- inside -------------------------------------------------------------------------------
 
+    def _routine_allowed(self) -> bool:
+        """The self-test's condition: no routine running, the mode Nominal, the target steady."""
+        last = self._last
+        return (
+            self._routine is None
+            and last is not None
+            and last[1].mode == MODE_NOMINAL
+            and self._now_s - self._steady_since_s >= self.description.routine.steady_s
+        )
+
+    def _follow_routine(self, outputs: EcuOutputs) -> None:
+        routine = self._routine
+        if routine is None:
+            return
+        elapsed_s = self._now_s - self._routine_started_s
+        routine.observe(elapsed_s, outputs.target_rad, outputs.measured_angle_rad)
+        if outputs.mode != MODE_NOMINAL or routine.done(elapsed_s):
+            status = PASSED if outputs.mode == MODE_NOMINAL and routine.passed else FAILED
+            if outputs.mode != MODE_NOMINAL:  # a fault during the sweep: its error then
+                angle = outputs.measured_angle_rad
+                error = float("inf") if angle is None else abs(angle - outputs.target_rad)
+                routine.max_error_rad = max(routine.max_error_rad, error)
+            self._routine = None
+            self._respond(self.server.routine_finished(status_record(status, routine.max_error_rad)))
+            self.statistics_counts["routines"] += 1
+        elif (reminder := self.server.pending_reminder(self._now_s)) is not None:
+            self._respond(reminder)
+
     def _serve(self, request: bytes, functional: bool) -> None:
         self.statistics_counts["requests"] += 1
         response = self.server.handle(request, self._now_s, functional)
-        if response is None:
-            return
+        if response is not None:
+            self._respond(response)
+
+    def _respond(self, response: bytes) -> None:
         if response[0] == 0x7F:
             self.statistics_counts[f"nrc_0x{response[2]:02X}"] += 1
         if self._physical.transmitting():

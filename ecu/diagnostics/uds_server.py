@@ -7,7 +7,8 @@ besides answering (an ECUReset, a clear of the latched faults) is left in ``acti
 Services: DiagnosticSessionControl 0x10 (default 0x01, extended 0x03), ECUReset 0x11 (hard 0x01,
 soft 0x03), SecurityAccess 0x27 (level 1), TesterPresent 0x3E, ReadDataByIdentifier 0x22,
 WriteDataByIdentifier 0x2E, ClearDiagnosticInformation 0x14, ReadDTCInformation 0x19 (0x01, 0x02,
-0x04, 0x06, 0x0A), ControlDTCSetting 0x85. The checks run in the order of ISO 14229-1's general
+0x04, 0x06, 0x0A), ControlDTCSetting 0x85, RoutineControl 0x31 (the throttle self-test: 0x78 at
+its start, the result when the node says it is done). The checks run in the order of ISO 14229-1's general
 server response behaviour (service, session, length, sub-function, then the service's own), and a
 functionally addressed request gets no 0x11, 0x12, 0x31, 0x7E or 0x7F negative response.
 """
@@ -20,6 +21,7 @@ from enum import IntEnum
 
 from etv_hil.ecu.diagnostics.description import Description, DidDescription, security_key
 from etv_hil.ecu.diagnostics.dtc_memory import STATUS_AVAILABILITY_MASK, DtcMemory
+from etv_hil.ecu.diagnostics.routines import RUNNING, STOPPED, status_record
 
 
 class Nrc(IntEnum):
@@ -74,6 +76,8 @@ class ServerActions:
     """ClearDiagnosticInformation: the control task's latched faults are cleared too."""
     stored_changed: bool = False
     """A written DID's value is to be saved (the NVM)."""
+    routine: str | None = None
+    """``start`` or ``stop`` the self-test (``ecu.diagnostics.routines``)."""
 
 
 @dataclass
@@ -94,10 +98,16 @@ class UdsServer:
     """4 bytes for a SecurityAccess seed (the node's random source)."""
     stored: dict[str, bytes] = field(default_factory=dict)
     """Values of the writable DIDs by name, as kept in the NVM."""
+    routine_allowed: Callable[[], bool] = lambda: False
+    """Whether the self-test may start now (the node's condition: the engine at rest)."""
     session: int = DEFAULT_SESSION
     actions: ServerActions = field(default_factory=ServerActions)
+    routine_running: bool = False
+    routine_result: bytes | None = None
+    """The last self-test's status record (``routines.status_record``)."""
     _security: _Security = field(default_factory=_Security)
     _last_request_s: float = 0.0
+    _pending_sent_s: float = 0.0
 
     # --- the node's calls ----------------------------------------------------------------------
 
@@ -126,6 +136,19 @@ class UdsServer:
         actions, self.actions = self.actions, ServerActions()
         return actions
 
+    def routine_finished(self, record: bytes) -> bytes:
+        """The node's self-test ended with ``record``: the final response to its start."""
+        self.routine_running = False
+        self.routine_result = record
+        return bytes((0x71, 0x01)) + self.description.routine.identifier.to_bytes(2, "big") + record
+
+    def pending_reminder(self, now_s: float) -> bytes | None:
+        """While the self-test runs, another 0x78 before the tester's P2* runs out."""
+        if self.routine_running and now_s - self._pending_sent_s >= self.description.p2_star_ms / 2000:
+            self._pending_sent_s = now_s
+            return bytes((0x7F, 0x31, Nrc.RESPONSE_PENDING))
+        return None
+
     def restarted(self) -> None:
         """After an ECUReset the server starts as at power-up (the security delay is kept: a reset
         must not be a way around it)."""
@@ -144,6 +167,7 @@ class UdsServer:
             0x14: (self._clear_dtcs, SESSIONS),
             0x19: (self._read_dtc_information, SESSIONS),
             0x85: (self._control_dtc_setting, (EXTENDED_SESSION,)),
+            0x31: (self._routine_control, (EXTENDED_SESSION,)),
         }
         if sid not in services:
             raise _NegativeResponseError(Nrc.SERVICE_NOT_SUPPORTED)
@@ -164,6 +188,8 @@ class UdsServer:
         return sub, bool(request[1] & SUPPRESS_POSITIVE_RESPONSE)
 
     def _enter_session(self, session: int) -> None:
+        if self.routine_running:
+            self._stop_routine()
         self.session = session
         self._security.unlocked = False
         self._security.seed = None
@@ -313,6 +339,39 @@ class UdsServer:
             if record_number in (0xFF, number_):
                 response += bytes((number_, value))
         return bytes(response)
+
+    def _stop_routine(self) -> None:
+        self.routine_running = False
+        self.routine_result = status_record(STOPPED, 0.0)
+        self.actions.routine = "stop"
+
+    def _routine_control(self, request: bytes, now_s: float) -> bytes | None:
+        if len(request) < 4:
+            raise _NegativeResponseError(Nrc.INCORRECT_MESSAGE_LENGTH_OR_INVALID_FORMAT)
+        control, suppress = self._sub_function(request, None, (0x01, 0x02, 0x03))
+        identifier = request[2:4]
+        if int.from_bytes(identifier, "big") != self.description.routine.identifier:
+            raise _NegativeResponseError(Nrc.REQUEST_OUT_OF_RANGE)
+        if len(request) != 4:  # the self-test takes no option record
+            raise _NegativeResponseError(Nrc.INCORRECT_MESSAGE_LENGTH_OR_INVALID_FORMAT)
+        head = bytes((0x71, control)) + identifier
+        if control == 0x01:
+            if self.routine_running or not self.routine_allowed():
+                raise _NegativeResponseError(Nrc.CONDITIONS_NOT_CORRECT)
+            self.routine_running = True
+            self.actions.routine = "start"
+            self._pending_sent_s = now_s
+            return bytes((0x7F, 0x31, Nrc.RESPONSE_PENDING))  # the result follows when the sweep ends
+        if control == 0x02:
+            if not self.routine_running:
+                raise _NegativeResponseError(Nrc.REQUEST_SEQUENCE_ERROR)
+            self._stop_routine()
+            return None if suppress else head
+        if self.routine_running:
+            return head + status_record(RUNNING, 0.0)
+        if self.routine_result is None:
+            raise _NegativeResponseError(Nrc.REQUEST_SEQUENCE_ERROR)
+        return head + self.routine_result
 
     def _control_dtc_setting(self, request: bytes, _now_s: float) -> bytes | None:
         if len(request) not in (2, 5):

@@ -32,6 +32,7 @@ SERVICES = {
     "0x2E": "WriteDataByIdentifier (extended session, security unlocked)",
     "0x3E": "TesterPresent (0x00)",
     "0x85": "ControlDTCSetting (0x01 on, 0x02 off; extended session)",
+    "0x31": "RoutineControl (0x01 start: 0x78 then the result, 0x02 stop, 0x03 results; extended session)",
 }
 
 
@@ -74,6 +75,11 @@ def export_document(description: Description | None = None) -> dict[str, Any]:
         "snapshot": {
             "record": d.snapshot_record,
             "dids": [f"0x{did.identifier:04X}" for did in d.snapshot_dids],
+        },
+        "routine": {
+            "id": f"0x{d.routine.identifier:04X}",
+            "name": d.routine.name,
+            "status_record": "status (0 passed, 1 failed, 2 stopped, 3 running), max error uint16 0.0001 rad",
         },
         "extended_data": {
             "records": {str(d.occurrence_record): "occurrence_counter", str(d.aging_record): "aging_counter"},
