@@ -272,3 +272,45 @@ def test_the_throttle_self_test_sweeps_the_plate_answering_pending_then_its_resu
     hil.inject_fault("StuckPlate")
     record = uds.start_routine(routine.identifier).service_data.routine_status_record
     assert record[0] == FAILED and int.from_bytes(record[1:3], "big") * 1e-4 > routine.tolerance_rad
+
+
+def _tracked(loop, poll) -> bytes:
+    """A target step and a fault, the same steps whatever polls in between; the loop's signals."""
+    loop.set_target(0.6)
+    while loop.time_s < 0.35:  # a request takes a few periods: never past the step below
+        poll()
+    loop.advance(0.4 - loop.time_s)
+    loop.inject_fault("ActuatorVoltage", 2.0)
+    while loop.time_s < 0.75:
+        poll()
+    loop.advance(0.8 - loop.time_s)
+    loop.close()
+    return (loop.folder / "signals.csv").read_bytes()
+
+
+def test_a_tester_polling_every_period_changes_nothing_in_the_control(hil_factory, uds_factory):
+    quiet = hil_factory()
+    alone = _tracked(quiet, lambda: quiet.advance(quiet.period_s))
+    polled = hil_factory()
+    uds = uds_factory(polled)
+    requests = [
+        lambda: uds.read_data_by_identifier([0x0101, 0x0105, 0x010A]),
+        lambda: uds.get_dtc_by_status_mask(0xFF),  # a multi-frame response, with flow control
+        uds.tester_present,
+    ]
+    count = iter(range(10**6))
+    assert _tracked(polled, lambda: requests[next(count) % len(requests)]()) == alone
+    assert next(count) > 200  # requests were served all along (one per 2-3 periods)
+
+
+def test_the_uds_client_works_with_the_ecu_in_a_process_on_the_embedded_hub(hil_factory, uds_factory):
+    loop = hil_factory(processes=True)
+    uds = uds_factory(loop)
+    loop.set_target(0.4)
+    loop.advance(0.3)
+    assert uds.read_data_by_identifier(0x0101).service_data.values[0x0101] == pytest.approx(0.4, abs=0.01)
+    loop.inject_fault("TPS1Open")
+    loop.wait_for(lambda loop: loop.mode == "LimpHome", 0.2)
+    assert _status(uds, dtc_number("P0120-1C")) & CONFIRMED_DTC
+    loop.close()
+    assert (loop.folder / "ecu-nvm.json").exists()  # the run folder keeps the ECU's NVM

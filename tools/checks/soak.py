@@ -219,12 +219,14 @@ def flood_deadlines(
     scenario: Scenario, seconds: float = 2.0, rate_fps: int = FULL_RATE_FPS
 ) -> dict[str, object]:
     """Real time in one process: the ECU and the plant each on their 1 ms clock (threads on the
-    virtual bus), with and then without a flood of foreign frames at the bus's full rate. Reports
-    the ECU's deadline misses side by side (the ratio is what counts on a shared machine)."""
+    virtual bus), without a flood, with a flood of foreign frames at the bus's full rate, and with a
+    tester polling the ECU's diagnostics (a UDS request every millisecond, answered in one frame).
+    Reports the ECU's deadline misses side by side (the ratio is what counts on a shared machine)."""
 
     calibration = scenario_calibration(scenario)[1]
+    tester_requests = [bytes.fromhex(r) for r in ("0322010100000000", "023e000000000000", "0319010f00000000")]
 
-    def run(flood: bool) -> tuple[int, int, int]:
+    def run(flood: bool, tester: bool = False) -> tuple[int, int, int]:
         channel = f"etv-hil-flood-{uuid.uuid4().hex}"
         plant = build_plant(scenario)
         ecu = build_ecu(calibration, scenario.controller, scenario.arith, wait_for_setpoint=False)
@@ -246,6 +248,11 @@ def flood_deadlines(
         generator = random.Random(7)
         next_batch = time.perf_counter()
         while time.perf_counter() < deadline:
+            if tester:
+                for index in range(10):  # one request a millisecond (a tester waits for each answer)
+                    data = tester_requests[(sent + index) % len(tester_requests)]
+                    buses[2].send(can.Message(arbitration_id=0x7E0, data=data, is_extended_id=False))
+                sent += 10
             if flood:
                 for _ in range(rate_fps // 100):
                     buses[2].send(
@@ -262,6 +269,8 @@ def flood_deadlines(
         for bus in buses:
             bus.shutdown()
         statistics = results["ecu"]
+        if tester:
+            sent = ecu.diagnostics.statistics_counts["requests"] if ecu.diagnostics is not None else 0
         return statistics.deadline_misses, statistics.steps, sent  # type: ignore[attr-defined]
 
     # Three threads share one interpreter here; with the default 5 ms switch interval a thread can
@@ -271,6 +280,7 @@ def flood_deadlines(
     try:
         quiet_misses, quiet_steps, _ = run(flood=False)
         misses, steps, sent = run(flood=True)
+        tester_misses, tester_steps, served = run(flood=False, tester=True)
     finally:
         sys.setswitchinterval(previous)
     return {
@@ -281,4 +291,7 @@ def flood_deadlines(
         "ecu_steps": steps,
         "deadline_misses_without_flood": quiet_misses,
         "ecu_steps_without_flood": quiet_steps,
+        "tester_requests_served": served,
+        "deadline_misses_with_tester": tester_misses,
+        "ecu_steps_with_tester": tester_steps,
     }

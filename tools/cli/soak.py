@@ -95,6 +95,10 @@ def run(args: argparse.Namespace) -> int:
             f"ECU deadline misses {f['deadline_misses']} of {f['ecu_steps']} periods "  # type: ignore[index]
             f"(without: {f['deadline_misses_without_flood']} of {f['ecu_steps_without_flood']})"  # type: ignore[index]
         )
+        print(
+            f"tester             {f['tester_requests_served']} UDS requests served: "  # type: ignore[index]
+            f"ECU deadline misses {f['deadline_misses_with_tester']} of {f['ecu_steps_with_tester']} periods"  # type: ignore[index]
+        )
     interruption.raise_if_requested("the report above covers what ran")
     return 0 if report["crashes"] == 0 and report["unsafe_commands"] == 0 else EXIT_FAILURE
 
