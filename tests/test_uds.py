@@ -314,3 +314,68 @@ def test_the_uds_client_works_with_the_ecu_in_a_process_on_the_embedded_hub(hil_
     assert _status(uds, dtc_number("P0120-1C")) & CONFIRMED_DTC
     loop.close()
     assert (loop.folder / "ecu-nvm.json").exists()  # the run folder keeps the ECU's NVM
+
+
+EXPECT_DTC_SCENARIO = """
+name = "dtc-check"
+duration_s = 1.2
+seed = 3
+
+[reference]
+kind = "step"
+initial_rad = 0.3
+final_rad = 0.5
+time_s = 0.1
+
+[plant]
+profile = "loh2013"
+initial_angle_rad = 0.3
+
+[controller]
+name = "fftc"
+
+[[faults]]
+kind = "actuator_voltage"
+start_s = 0.4
+end_s = 0.7
+value = 2.0
+
+[[expect_dtc]]
+code = "P2101-00"
+at_s = 0.3
+clear = ["testFailed", "testFailedSinceLastClear"]
+
+[[expect_dtc]]
+code = "P2101-00"
+at_s = 0.6
+set = ["testFailed", "pendingDTC"]
+clear = ["confirmedDTC"]
+
+[[expect_dtc]]
+code = "P2101-00"
+at_s = 1.1
+set = ["pendingDTC", "testFailedSinceLastClear"]
+clear = ["testFailed"]
+
+[[expect_dtc]]
+code = "P2135-00"
+at_s = 1.1
+set = ["confirmedDTC"]
+"""
+
+
+def test_a_scenario_states_expected_dtcs_and_the_run_judges_them(tmp_path):
+    from etv_hil.tools.runs.in_process import run_in_process
+    from etv_hil.tools.testbench.scenario import ScenarioError, parse_scenario
+
+    result = run_in_process(parse_scenario(EXPECT_DTC_SCENARIO), tmp_path, figures=False)
+    verdicts = result.metrics["expect_dtc"]
+    assert [verdict["passed"] for verdict in verdicts] == [True, True, True, False]
+    assert verdicts[1]["status"] == 0x27 and verdicts[3]["status"] == 0  # TpsDisagree never failed
+    assert result.metrics["expect_dtc_passed"] is False
+    with pytest.raises(ScenarioError, match=r"expect_dtc\[0\]\.code: expected a DTC of the ECU"):
+        parse_scenario(EXPECT_DTC_SCENARIO.replace('"P2101-00"', '"P0000-00"', 1))
+    with pytest.raises(ScenarioError, match=r"expect_dtc\[0\]\.clear: expected status bits"):
+        parse_scenario(EXPECT_DTC_SCENARIO.replace('"testFailedSinceLastClear"]', '"failed"]', 1))
+    with pytest.raises(ScenarioError, match=r"expect_dtc\[2\]\.at_s: expected a time before duration_s"):
+        parse_scenario(EXPECT_DTC_SCENARIO.replace("at_s = 1.1", "at_s = 1.2", 1))

@@ -38,6 +38,17 @@ TEST_FAILED_SINCE_LAST_CLEAR = 0x20
 TEST_NOT_COMPLETED_THIS_OPERATION_CYCLE = 0x40
 WARNING_INDICATOR_REQUESTED = 0x80
 
+STATUS_BIT_NAMES = (
+    "testFailed",
+    "testFailedThisOperationCycle",
+    "pendingDTC",
+    "confirmedDTC",
+    "testNotCompletedSinceLastClear",
+    "testFailedSinceLastClear",
+    "testNotCompletedThisOperationCycle",
+    "warningIndicatorRequested",
+)
+"""ISO 14229-1's names of the status bits, bit 0 first."""
 STATUS_AVAILABILITY_MASK = 0xFF
 """Every bit is supported."""
 CLEARED_STATUS = TEST_NOT_COMPLETED_SINCE_LAST_CLEAR | TEST_NOT_COMPLETED_THIS_OPERATION_CYCLE

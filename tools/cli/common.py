@@ -269,6 +269,10 @@ def print_summary(result: RunResult) -> None:
     print(f"\nRMS tracking error {_format(m['rms_error_rad'], math.degrees(1), 2)} deg; {ecu}")
     if m["steps_recorded"] == 0:
         print("no step was recorded: no frame of the plant arrived (is it on this bus?)")
+    for verdict in m.get("expect_dtc", []):  # type: ignore[union-attr]
+        status = "not read" if verdict["status"] is None else f"status 0x{verdict['status']:02X}"
+        outcome = "as expected" if verdict["passed"] else "NOT as expected"
+        print(f"expected DTC {verdict['code']} at {verdict['at_s']:g} s: {status}, {outcome}")
     host = m.get("host")
     # Only a reception timeout is judged against the host (a jam or a sensor fault is the ECU's).
     evidence = host.get("evidence") if isinstance(host, dict) else None

@@ -19,19 +19,10 @@ from typing import Any
 
 from etv_hil.dbc import choice_names, load_database
 from etv_hil.ecu.diagnostics.description import DidDescription, dtc_code, dtc_number, load_description
+from etv_hil.ecu.diagnostics.dtc_memory import STATUS_BIT_NAMES
 from etv_hil.tools.cli.common import EXIT_FAILURE, UsageError
 from etv_hil.tools.runtime.bus import add_bus_arguments, bus_name, open_bus, settings_from_args
 
-STATUS_BITS = (
-    "testFailed",
-    "testFailedThisOperationCycle",
-    "pendingDTC",
-    "confirmedDTC",
-    "testNotCompletedSinceLastClear",
-    "testFailedSinceLastClear",
-    "testNotCompletedThisOperationCycle",
-    "warningIndicatorRequested",
-)
 DEFAULT_MASK = 0x2F
 """The DTCs that failed: now, this cycle, pending, confirmed, or since the last clear."""
 
@@ -104,7 +95,7 @@ def _did(text: str) -> DidDescription:
 
 
 def _status_text(status: int) -> str:
-    return " ".join(name for bit, name in enumerate(STATUS_BITS) if status & (1 << bit)) or "-"
+    return " ".join(name for bit, name in enumerate(STATUS_BIT_NAMES) if status & (1 << bit)) or "-"
 
 
 def run(args: argparse.Namespace) -> int:
@@ -181,7 +172,7 @@ def _read_dtc(client: Any, args: argparse.Namespace) -> int:
         entry: dict[str, Any] = {
             "dtc": dtc_code(dtc.id),
             "status": status,
-            "bits": [name for bit, name in enumerate(STATUS_BITS) if status & (1 << bit)],
+            "bits": [name for bit, name in enumerate(STATUS_BIT_NAMES) if status & (1 << bit)],
             "name": known.name if known else "",
             "text": known.text if known else "",
         }

@@ -20,6 +20,7 @@ from etv_hil.dbc import choice_names
 from etv_hil.ecu.calibration import EcuCalibration
 from etv_hil.tools.analysis.figures import write_figures
 from etv_hil.tools.analysis.metrics import RunMetrics, evaluate
+from etv_hil.tools.testbench.diagnostics import judge
 from etv_hil.tools.testbench.node import TestBench
 from etv_hil.tools.testbench.recorder import BASE_MESSAGE, SignalsCsv
 from etv_hil.tools.testbench.scenario import Scenario
@@ -88,6 +89,7 @@ def recording_bench(
         target_limits_rad=target_limits(calibration),
         fault_frames=scenario.faults if external else (),
         base_message="TB_Sensors" if real_plant else BASE_MESSAGE,
+        dtc_read_steps=[round(e.at_s / scenario.control_period_s) for e in scenario.expect_dtc],
     )
     accommodated = choice_names(bench.com.database, "ECU_Status", "OperatingMode")["FaultAccommodated"]
     metrics = RunMetrics(
@@ -163,6 +165,11 @@ def write_partial(
         "exit_status": statuses,
         "steps_recorded": bench.recorder.rows_emitted,
     }
+    if scenario.expect_dtc:
+        reads = bench.dtc_reader.reads if bench.dtc_reader is not None else {}
+        verdicts = judge(scenario.expect_dtc, reads, scenario.control_period_s)
+        metrics["expect_dtc"] = verdicts
+        metrics["expect_dtc_passed"] = all(verdict["passed"] for verdict in verdicts)
     (folder / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
 
 
@@ -211,6 +218,11 @@ def finish(
         "wall_time_s": wall_time_s,
         "realtime_factor": scenario.duration_s / wall_time_s if wall_time_s > 0 else None,
     }
+    if scenario.expect_dtc:
+        reads = bench.dtc_reader.reads if bench.dtc_reader is not None else {}
+        verdicts = judge(scenario.expect_dtc, reads, scenario.control_period_s)
+        metrics["expect_dtc"] = verdicts
+        metrics["expect_dtc_passed"] = all(verdict["passed"] for verdict in verdicts)
     (folder / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     if figures:
         write_figures(table, folder / "figures", f"{scenario.name} / {controller} ({arith}) / {mode}")

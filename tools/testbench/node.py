@@ -17,6 +17,7 @@ import can
 from etv_hil.dbc import choice_names, steps_per_transmission
 from etv_hil.dbc.com import Com
 from etv_hil.plant_emulator.faults import ScheduledFault
+from etv_hil.tools.testbench.diagnostics import DtcReader
 from etv_hil.tools.testbench.recorder import BASE_MESSAGE, Recorder
 
 NODE_NAME = "TestBench"
@@ -37,6 +38,7 @@ class TestBench:
         open_ended: bool = False,
         fault_frames: Sequence[ScheduledFault] = (),
         base_message: str = BASE_MESSAGE,
+        dtc_read_steps: Sequence[int] = (),
     ) -> None:
         """``target_limits_rad``: the ECU's target clamp, for the table's ``requested_rad``
         (``tools.testbench.recorder``). ``open_ended``: ``total_steps`` moves as a test advances
@@ -44,7 +46,8 @@ class TestBench:
         ``fault_frames``: scheduled faults the bench applies by ``Bench_FaultInject`` frames at
         their start and end (when the plant is not the emulator run with the scenario, or is
         not this bench's). ``base_message``: the plant's frame the table's rows follow
-        (``TB_Sensors`` for a real rig, which sends no ``TB_Truth``)."""
+        (``TB_Sensors`` for a real rig, which sends no ``TB_Truth``). ``dtc_read_steps``: steps at
+        which the bench reads the ECU's DTC memory over UDS (``tools.testbench.diagnostics``)."""
         self.com = com or Com(NODE_NAME, period_s)
         self.reference = reference
         self.period_s = period_s
@@ -74,6 +77,7 @@ class TestBench:
         self.on_frame_received: Callable[[can.Message], None] | None = None
         """Called with every frame the bench receives but its own (a diagnostic tester's transport)."""
         self._next_step: list[can.Message] = []
+        self.dtc_reader = DtcReader(dtc_read_steps) if dtc_read_steps else None
         self.step_index = 0
         setpoint = self.com.database.get_message_by_name("Bench_Setpoint")
         self._setpoint_every = steps_per_transmission(setpoint, period_s)
@@ -99,6 +103,8 @@ class TestBench:
             return False  # an interface's echo of a frame the bench sent, and logged, itself
         if self.on_frame_received is not None:
             self.on_frame_received(frame)
+        if self.dtc_reader is not None:
+            self.dtc_reader.receive(frame)
         name = self.com.receive(frame, self.step_index)
         step = None
         if name is not None:
@@ -132,6 +138,11 @@ class TestBench:
         while self._fault_edges and self._fault_edges[0][0] <= self.step_index:
             _, _, kind, active, value = self._fault_edges.pop(0)
             frames.append(self.fault_injection(kind, active, value))
+        if self.dtc_reader is not None:
+            for frame in self.dtc_reader.step(self.step_index):
+                frame.timestamp = time.time()
+                self.recorder.log_frame(frame, self.step_index, sent=True)
+                frames.append(frame)
         self.step_index += 1
         return frames
 

@@ -58,6 +58,8 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 from etv_hil.dbc import load_database, position_sensor_characteristics, signal_limits
+from etv_hil.ecu.diagnostics.description import dtc_number, load_description
+from etv_hil.ecu.diagnostics.dtc_memory import STATUS_BIT_NAMES
 from etv_hil.ecu.laws import ARITHMETIC, CONTROLLERS
 from etv_hil.plant_emulator.faults import ScheduledFault, fault_kind, fault_value_range
 from etv_hil.plant_emulator.physics import FRICTION_MODELS
@@ -70,6 +72,7 @@ from etv_hil.plant_emulator.profiles import (
     with_overrides,
 )
 from etv_hil.tools.runtime.timing import MAX_CONTROL_PERIOD_S, MIN_CONTROL_PERIOD_S
+from etv_hil.tools.testbench.diagnostics import DtcExpectation, status_mask
 from pydantic import (
     AfterValidator,
     BaseModel,
@@ -224,6 +227,29 @@ class _Fault(_Strict):
         return self
 
 
+class _ExpectDtc(_Strict):
+    code: str
+    at_s: float = Field(ge=0.0)
+    set: list[str] = Field(default_factory=list)
+    clear: list[str] = Field(default_factory=list)
+
+    @field_validator("code")
+    @classmethod
+    def _known_dtc(cls, code: str) -> str:
+        known = {dtc.code for dtc in load_description().dtcs}
+        if code not in known:
+            raise ValueError(f"expected a DTC of the ECU ({', '.join(sorted(known))}), got {code!r}")
+        return code
+
+    @field_validator("set", "clear")
+    @classmethod
+    def _bits(cls, names: list[str]) -> list[str]:
+        unknown = [name for name in names if name not in STATUS_BIT_NAMES]
+        if unknown:
+            raise ValueError(f"expected status bits of {', '.join(STATUS_BIT_NAMES)}, got {unknown}")
+        return names
+
+
 class _Controller(_Strict):
     name: Literal[tuple(CONTROLLERS)] = "pid"  # type: ignore[valid-type]
     arith: Literal[ARITHMETIC] = "fixed"  # type: ignore[valid-type]
@@ -243,6 +269,7 @@ class _ScenarioFile(_Strict):
     ecu: _Ecu = _Ecu()
     sensors: _Sensors = _Sensors()
     faults: list[_Fault] = Field(default_factory=list)
+    expect_dtc: list[_ExpectDtc] = Field(default_factory=list)
     controller: _Controller = _Controller()
     metrics: _Metrics = _Metrics()
 
@@ -396,6 +423,8 @@ class Scenario:
     """The profile whose nominal calibration the ECU runs; None: the plant's profile."""
     ecu_file: Path | None = None
     """A calibration file the ECU runs instead."""
+    expect_dtc: tuple[DtcExpectation, ...] = ()
+    """DTC statuses the bench reads (UDS) and the run's metrics judge (``[[expect_dtc]]``)."""
     source: str = "<scenario>"
     text: str = field(default="", repr=False)
 
@@ -492,6 +521,16 @@ def scenario_from_data(data: dict[str, Any], source: str, base_dir: Path, text: 
         for f in model.faults
     )
     ecu_file = None if model.ecu.file is None else (base_dir / model.ecu.file).resolve()
+    for index, expected in enumerate(model.expect_dtc):
+        if not expected.at_s < model.duration_s:
+            raise ScenarioError(
+                f"{source}: expect_dtc[{index}].at_s: expected a time before duration_s "
+                f"({model.duration_s:g} s), got {expected.at_s!r}"
+            )
+    expect_dtc = tuple(
+        DtcExpectation(e.code, dtc_number(e.code), e.at_s, status_mask(e.set), status_mask(e.clear))
+        for e in model.expect_dtc
+    )
     return Scenario(
         name=model.name or _default_name(source),
         duration_s=model.duration_s,
@@ -511,6 +550,7 @@ def scenario_from_data(data: dict[str, Any], source: str, base_dir: Path, text: 
         settle_window_s=model.metrics.settle_window_s,
         ecu_profile=model.ecu.profile,
         ecu_file=ecu_file,
+        expect_dtc=expect_dtc,
         source=source,
         text=text,
     )
