@@ -114,7 +114,8 @@ def run(args: argparse.Namespace) -> int:
         dids = [_did(args.did)]
         if not dids[0].writable:
             raise UsageError(f"DID {dids[0].name}: not writable")
-        if not dids[0].check_written(dids[0].encode(args.value)) or len(args.value) > dids[0].length:
+        value = args.value
+        if not (value.isascii() and value.isprintable() and len(value) <= dids[0].length):
             raise UsageError(
                 f"{args.value!r}: not a value of {dids[0].name} ({dids[0].length} printable ASCII)"
             )

@@ -26,7 +26,10 @@ class DidCodec(udsoncan.DidCodec):
         self.did = did
 
     def encode(self, value: Any) -> bytes:
-        return self.did.encode(value)
+        did = self.did
+        if did.type == "ascii" and not (str(value).isascii() and len(str(value)) <= did.length):
+            raise ValueError(f"{value!r}: {did.name} takes at most {did.length} ASCII characters")
+        return did.encode(value)
 
     def decode(self, data: bytes) -> Any:
         return self.did.decode(bytes(data))
