@@ -379,3 +379,19 @@ def test_a_scenario_states_expected_dtcs_and_the_run_judges_them(tmp_path):
         parse_scenario(EXPECT_DTC_SCENARIO.replace('"testFailedSinceLastClear"]', '"failed"]', 1))
     with pytest.raises(ScenarioError, match=r"expect_dtc\[2\]\.at_s: expected a time before duration_s"):
         parse_scenario(EXPECT_DTC_SCENARIO.replace("at_s = 1.1", "at_s = 1.2", 1))
+
+
+def test_the_helpers_check_a_dtcs_bits_and_read_its_snapshot_by_name(hil, uds):
+    from etv_hil.tools.testing.uds import check_dtc, dtc_snapshot, dtc_status
+
+    hil.set_target(0.5)
+    hil.advance(0.3)
+    assert dtc_status(uds, "P0120-1C") == 0 and dtc_snapshot(uds, "P0120-1C") == {}
+    hil.inject_fault("TPS1Open")
+    hil.wait_for(lambda loop: loop.mode == "LimpHome", 0.1)
+    check_dtc(uds, "P0120-1C", set=["testFailed", "confirmedDTC"], clear=["testNotCompletedSinceLastClear"])
+    with pytest.raises(AssertionError, match=r"DTC P0120-1C status 0xAF .*; set: confirmedDTC"):
+        check_dtc(uds, "P0120-1C", clear=["confirmedDTC"])
+    snapshot = dtc_snapshot(uds, "P0120-1C")
+    assert snapshot["TargetAngle"] == pytest.approx(0.5, abs=1e-3)
+    assert snapshot["OperatingMode"] == 3  # LimpHome: the mode of the failure's period

@@ -5,15 +5,21 @@ The connection (``LoopConnection``, a udsoncan connection) runs can-isotp's tran
 test's thread: sending a request or waiting for a response advances the loop a control period at a
 time until the transport is done or the timeout (simulated time) passes. So the client's P2 is
 checked against the ECU's own periods, and a lockstep run stays deterministic.
+
+Helpers for the common checks: ``dtc_status``, ``check_dtc`` (bits set and clear, by their ISO
+14229-1 names), ``dtc_snapshot`` (the snapshot record by DID name).
 """
 
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 import can
 import isotp
+from etv_hil.ecu.diagnostics.description import dtc_number, load_description
+from etv_hil.ecu.diagnostics.dtc_memory import STATUS_BIT_NAMES
 from etv_hil.tools.diagnostics.tester import ISOTP_PARAMS, client_config, isotp_addresses
 from udsoncan.client import Client
 from udsoncan.connections import BaseConnection
@@ -105,3 +111,41 @@ def loop_client(loop: HilLoop, functional: bool = False) -> Client:
     client = Client(LoopConnection(loop, functional), config=client_config())
     client.open()
     return client
+
+
+# --- helpers for the common checks -------------------------------------------------------------
+
+
+def dtc_status(client: Client, code: str) -> int:
+    """A DTC's status byte (``P0120-1C``), as ReadDTCInformation 0x02 reports it: 0 if the ECU does
+    not list it (no bit set)."""
+    number = dtc_number(code)
+    dtcs = client.get_dtc_by_status_mask(0xFF).service_data.dtcs
+    return next((dtc.status.get_byte_as_int() for dtc in dtcs if dtc.id == number), 0)
+
+
+def check_dtc(client: Client, code: str, set: Sequence[str] = (), clear: Sequence[str] = ()) -> int:
+    """Fail (``AssertionError``) unless the DTC's status has the bits ``set`` and none of ``clear``
+    (ISO 14229-1 names: ``testFailed``, ``pendingDTC``, ``confirmedDTC`` ...); the status."""
+    status = dtc_status(client, code)
+    have = {name for bit, name in enumerate(STATUS_BIT_NAMES) if status >> bit & 1}
+    missing, extra = [n for n in set if n not in have], [n for n in clear if n in have]
+    if missing or extra:
+        problems = ([f"not set: {', '.join(missing)}"] if missing else []) + (
+            [f"set: {', '.join(extra)}"] if extra else []
+        )
+        bits = ", ".join(sorted(have)) or "no bit"
+        raise AssertionError(f"DTC {code} status 0x{status:02X} ({bits}); " + "; ".join(problems))
+    return status
+
+
+def dtc_snapshot(client: Client, code: str) -> dict[str, object]:
+    """The DTC's snapshot record (its first failure since the clear), by DID name; empty if none."""
+    description = load_description()
+    records = client.get_dtc_snapshot_by_dtc_number(dtc_number(code), 0xFF).service_data.dtcs
+    values: dict[str, object] = {}
+    for record in records:
+        for snapshot in record.snapshots:
+            did = description.did(snapshot.did)
+            values[did.name if did is not None else f"0x{snapshot.did:04X}"] = snapshot.data
+    return values
