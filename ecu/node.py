@@ -67,19 +67,17 @@ class EcuNode:
     def step(self) -> list[can.Message]:
         inputs = self.com.inputs(self.step_index)
         diagnostics = self.diagnostics
+        if diagnostics is not None and self.step_index >= self._booted_at_step:
+            inputs, actions = diagnostics.before_step(self.step_index * self.task.period_s, inputs)
+            if actions.reset is not None:
+                self.task.restart()
+                boot_s = diagnostics.description.reset_ms / 1000
+                self._booted_at_step = self.step_index + round(boot_s / self.task.period_s)
         booting = self.step_index < self._booted_at_step
         if booting:
             # An ECU booting after an ECUReset drives nothing and checks nothing: the task sees
             # no sample (bridge off, mode Init) and the diagnostics wait.
             inputs = replace(inputs, position=None, position_timed_out=False, setpoint_timed_out=False)
-        elif diagnostics is not None:
-            inputs, actions = diagnostics.before_step(self.step_index * self.task.period_s, inputs)
-            if actions.reset is not None:
-                self.task.restart()
-                boot_steps = round(diagnostics.description.reset_ms / 1000 / self.task.period_s)
-                self._booted_at_step = self.step_index + boot_steps
-                if boot_steps:
-                    return self.step()
         outputs = self.task.step(inputs)
         self.last_outputs = outputs
         frames = self.com.frames(outputs, self.step_index, self.deadline_misses)

@@ -16,7 +16,6 @@ from dataclasses import dataclass
 import can
 import isotp
 from etv_hil.ecu.diagnostics.dtc_memory import STATUS_BIT_NAMES
-from etv_hil.tools.diagnostics.tester import ISOTP_PARAMS, isotp_addresses
 
 READ_DTCS_BY_STATUS = bytes((0x19, 0x02, 0xFF))
 
@@ -39,6 +38,9 @@ def status_mask(names: Sequence[str]) -> int:
 
 class DtcReader:
     def __init__(self, steps: Sequence[int]) -> None:
+        # udsoncan (which the tester module brings) only for a run that reads DTCs.
+        from etv_hil.tools.diagnostics.tester import ISOTP_PARAMS, isotp_addresses
+
         physical, _ = isotp_addresses()
         self._response_id = physical.get_rx_arbitration_id()
         self._inbox: deque[can.Message] = deque()
