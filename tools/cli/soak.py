@@ -83,6 +83,16 @@ def run(args: argparse.Namespace) -> int:
         report_file.write_text(json.dumps(report, indent=2) + "\n")
     print(f"frames injected    {report['frames_injected']} ({_listing(report['injected_by_kind'])})")  # type: ignore[arg-type]
     print(f"frames rejected    {report['frames_rejected_total']} ({_listing(report['frames_rejected'])})")  # type: ignore[arg-type]
+    diagnostics: dict[str, int] = report.get("diagnostics", {})  # type: ignore[assignment]
+    if diagnostics:
+        isotp_errors = sum(v for k, v in diagnostics.items() if k.startswith("isotp_"))
+        nrcs = {k.removeprefix("nrc_"): v for k, v in diagnostics.items() if k.startswith("nrc_")}
+        print(
+            f"diagnostics        {diagnostics.get('frames_rx', 0)} frames on the request IDs: "
+            f"{diagnostics.get('requests', 0)} UDS requests served (NRC {_listing(nrcs)}), "
+            f"{diagnostics.get('frames_not_classic_data', 0)} not data frames, {isotp_errors} ISO-TP errors, "
+            f"{diagnostics.get('frames_dropped', 0)} dropped"
+        )
     print(f"ECU steps          {report['ecu_steps']}")
     print(f"reactions          {_listing(report['reactions'])}")  # type: ignore[arg-type]
     print(f"crashes            {report['crashes']}")
