@@ -395,3 +395,28 @@ def test_the_helpers_check_a_dtcs_bits_and_read_its_snapshot_by_name(hil, uds):
     snapshot = dtc_snapshot(uds, "P0120-1C")
     assert snapshot["TargetAngle"] == pytest.approx(0.5, abs=1e-3)
     assert snapshot["OperatingMode"] == 3  # LimpHome: the mode of the failure's period
+
+
+def test_the_sessions_security_and_negative_responses_hold_over_udp_multicast_in_a_namespace():
+    """The same udsoncan test with the loop's ECU and plant as processes on python-can's
+    udp_multicast (the plugin's session options), in a private network namespace."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from .test_any_bus import PRIVATE_MULTICAST, _namespaces_available
+
+    if not _namespaces_available():
+        pytest.skip("needs a private network namespace (root, unshare, ip)")
+    command = [sys.executable, "-m", "pytest", "-p", "no:cacheprovider", str(Path(__file__))]
+    command += ["-k", "every_negative_response_code or reads_the_live_values"]
+    command += ["--etv-hil-interface", "udp_multicast", "--etv-hil-channel", "239.74.163.8"]
+    done = subprocess.run(
+        ["unshare", "-n", "sh", "-c", PRIVATE_MULTICAST, "sh", *command],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=Path(__file__).parent.parent,
+    )
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "2 passed" in done.stdout
