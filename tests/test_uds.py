@@ -141,6 +141,21 @@ def test_clearing_the_dtcs_clears_the_memory_and_leaves_limp_home(hil, uds):
     assert uds.get_number_of_dtc_by_status_mask(CONFIRMED_DTC).service_data.dtc_count == 0
 
 
+def test_clearing_one_dtc_keeps_the_others_and_the_bench_request_clears_them_all(hil, uds):
+    hil.advance(0.1)
+    hil.inject_fault("TPS1Open")
+    hil.wait_for(lambda loop: loop.mode == "LimpHome", 0.2)
+    tps_range = dtc_number("P0120-1C")
+    hil.clear_faults()
+    uds.clear_dtc(dtc_number("P2135-00"))  # another DTC: the latched faults go, this one's memory stays
+    hil.wait_for(lambda loop: loop.mode == "Nominal", 0.2)
+    status = _status(uds, tps_range)
+    assert status & CONFIRMED_DTC and not status & TEST_FAILED
+    hil.clear_latched_faults()  # Bench_DiagRequest: every DTC
+    hil.advance(0.05)
+    assert not _status(uds, tps_range) & (CONFIRMED_DTC | TEST_FAILED_SINCE_LAST_CLEAR)
+
+
 def test_the_memory_and_a_written_identifier_survive_an_ecu_restart(hil_factory, uds_factory, tmp_path):
     nvm = tmp_path / "ecu-nvm.json"
     loop = hil_factory(nvm=nvm)

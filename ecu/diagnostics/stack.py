@@ -101,6 +101,7 @@ class EcuDiagnostics:
         self._routine_started_s = 0.0
         self._routine_steps = 0
         self._routine_target_rad = 0.0
+        self._bench_clear = False
         self._steady_target_rad = float("nan")
         self._steady_since_s = 0.0
         self._last: tuple[EcuInputs, EcuOutputs, int] | None = None
@@ -189,6 +190,7 @@ class EcuDiagnostics:
         for the node to do before this step)."""
         self._now_s = now_s
         self._budget = FRAMES_PER_PERIOD
+        self._bench_clear = inputs.clear_faults  # Bench_DiagRequest's clear: every DTC
         for layer, functional in ((self._physical, False), (self._functional, True)):
             layer.process()
             request = layer.recv()
@@ -226,8 +228,9 @@ class EcuDiagnostics:
     ) -> list[can.Message]:
         """Report the step's test results to the memory (unless ``report`` is false: the ECU
         boots); the frames to send with the step's."""
-        if inputs.clear_faults:
-            self.memory.clear()  # Bench_DiagRequest's clear (or ours): the memory too
+        if self._bench_clear:
+            self.memory.clear()  # Bench_DiagRequest clears the memory too (UDS clears its group itself)
+            self._bench_clear = False
         self._last = (inputs, outputs, deadline_misses)
         if report:
             self.memory.report(test_results(self.description, outputs), self._snapshot)
