@@ -7,6 +7,8 @@ import pytest
 from etv_hil.ecu.diagnostics.description import dtc_number, load_description, security_key
 from etv_hil.ecu.diagnostics.dtc_memory import CLEARED_STATUS, DtcMemory
 from etv_hil.ecu.diagnostics.uds_server import UdsServer
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 DESCRIPTION = load_description()
 JAM = dtc_number("P2119-71")
@@ -255,3 +257,17 @@ def test_routine_control_starts_pending_refuses_out_of_condition_and_reports_its
     assert _ask(server, "31020201") == "71020201"
     assert server.take_actions().routine == "stop"
     assert _ask(server, "31030201") == "71030201020000"  # stopped
+
+
+@given(request=st.binary(max_size=64), extended=st.booleans(), functional=st.booleans())
+@settings(max_examples=400, deadline=None, derandomize=True)
+def test_any_request_in_any_session_gets_its_positive_response_a_negative_one_or_none(
+    request, extended, functional
+):
+    server = _unlocked() if extended else _server()
+    server.routine_allowed = lambda: True
+    response = server.handle(request, 1.0, functional)
+    if response is not None:
+        assert response[0] in (request[0] + 0x40, 0x7F)
+        if response[0] == 0x7F:
+            assert response[1] == request[0] and len(response) == 3

@@ -292,7 +292,11 @@ class EcuDiagnostics:
 
     def _serve(self, request: bytes, functional: bool) -> None:
         self.statistics_counts["requests"] += 1
-        response = self.server.handle(request, self._now_s, functional)
+        try:
+            response = self.server.handle(request, self._now_s, functional)
+        except Exception:  # a fault in a service must not stop the control: generalReject, counted
+            self.statistics_counts["server_faults"] += 1
+            response = bytes((0x7F, request[0], 0x10))
         if response is not None:
             self._respond(response)
 
