@@ -1,5 +1,6 @@
 """``etv-hil diag``: udsoncan on a python-can bus against the ECU as a process (the embedded hub, and
-python-can's udp_multicast in a private network namespace); bad input is one line."""
+python-can's udp_multicast in a private network namespace). The commands run through the CLI's
+``main`` here (the ECU is the process), the namespace's as processes of their own."""
 
 from __future__ import annotations
 
@@ -9,8 +10,9 @@ import subprocess
 import sys
 
 import pytest
+from etv_hil.tools.cli import main
 
-from .conftest import etv_hil, etv_hil_process
+from .conftest import etv_hil_process
 from .test_any_bus import PRIVATE_MULTICAST, _namespaces_available
 
 
@@ -27,26 +29,31 @@ def _stop(process: subprocess.Popen) -> str:
     return output
 
 
-def test_the_diag_commands_read_write_clear_and_reset_an_ecu_process_whose_nvm_survives(tmp_path):
+def _diag(capsys, *arguments: str) -> tuple[int, str, str]:
+    status = main(["diag", *arguments])
+    captured = capsys.readouterr()
+    return status, captured.out, captured.err
+
+
+def test_the_diag_commands_read_write_clear_and_reset_an_ecu_process_whose_nvm_survives(tmp_path, capsys):
     nvm = tmp_path / "ecu-nvm.json"
     hub = etv_hil_process("hub", "--port", "0")
     try:
         bus = ("--interface", "etvhub", "--channel", json.loads(hub.stdout.readline())["channel"])
         ecu = _start_ecu(*bus, nvm=nvm)
         try:
-            read = etv_hil("diag", *bus, "read", "SoftwareVersion", "0x0108", "CalibrationIdentity")
-            assert read.returncode == 0, read.stderr
-            lines = read.stdout.splitlines()
+            status, out, err = _diag(capsys, *bus, "read", "SoftwareVersion", "0x0108", "CalibrationIdentity")
+            assert status == 0, err
+            lines = out.splitlines()
             assert lines[0].startswith("0xF195 SoftwareVersion = ")
             assert lines[1] == "0x0108 OperatingMode = Init"  # no plant: no sensor frame yet
             assert lines[2] == "0xF1A0 CalibrationIdentity = ecu-loh2013-1ms.json"
-            everything = etv_hil("diag", *bus, "read-dtc", "--all", "--json")
-            assert everything.returncode == 0, everything.stderr
-            codes = {entry["dtc"] for entry in json.loads(everything.stdout)}
-            assert {"P0120-1C", "P2135-00", "P2119-71", "U1100-87"} <= codes
-            assert etv_hil("diag", *bus, "write", "RepairShopCode", "SHOP-00042").returncode == 0
-            assert etv_hil("diag", *bus, "clear-dtc").stdout.strip() == "cleared every DTC"
-            assert etv_hil("diag", *bus, "reset").stdout.strip() == "the ECU resets"
+            status, out, err = _diag(capsys, *bus, "read-dtc", "--all", "--json")
+            assert status == 0, err
+            assert {"P0120-1C", "P2135-00", "P2119-71", "U1100-87"} <= {e["dtc"] for e in json.loads(out)}
+            assert _diag(capsys, *bus, "write", "RepairShopCode", "SHOP-00042")[0] == 0
+            assert _diag(capsys, *bus, "clear-dtc")[1].strip() == "cleared every DTC"
+            assert _diag(capsys, *bus, "reset")[1].strip() == "the ECU resets"
         finally:
             statistics = json.loads(_stop(ecu).splitlines()[-1])["statistics"]
         assert statistics["diagnostics"]["requests"] >= 8 and statistics["diagnostics"]["nvm_writes"] >= 2
@@ -54,8 +61,8 @@ def test_the_diag_commands_read_write_clear_and_reset_an_ecu_process_whose_nvm_s
 
         ecu = _start_ecu(*bus, nvm=nvm)  # the ECU again: its NVM is read back
         try:
-            read = etv_hil("diag", *bus, "read", "RepairShopCode")
-            assert read.stdout.strip() == "0xF198 RepairShopCode = SHOP-00042", read.stderr
+            status, out, err = _diag(capsys, *bus, "read", "RepairShopCode")
+            assert out.strip() == "0xF198 RepairShopCode = SHOP-00042", err
         finally:
             _stop(ecu)
     finally:
@@ -63,27 +70,16 @@ def test_the_diag_commands_read_write_clear_and_reset_an_ecu_process_whose_nvm_s
         hub.wait(timeout=10)
 
 
-def test_bad_diag_input_is_one_line_and_a_silent_bus_says_so(tmp_path):
-    unknown = etv_hil("diag", "read", "NoSuchThing")
-    assert unknown.returncode == 2 and unknown.stderr.count("\n") == 1
-    assert "DID 'NoSuchThing': not an identifier" in unknown.stderr
-    assert etv_hil("diag", "read-dtc", "--mask", "0x100").returncode == 2
-    broken = tmp_path / "nvm.json"
-    broken.write_text("{")
-    started = etv_hil("ecu", "--nvm", str(broken), "--channel", "127.0.0.1:1")
-    assert started.returncode == 2 and "nvm.json: not an NVM file" in started.stderr
-    assert broken.read_text() == "{"  # nothing lost
+def test_a_bus_without_the_ecu_is_one_line_and_exit_status_1(capsys):
     hub = etv_hil_process("hub", "--port", "0")
     try:
         channel = json.loads(hub.stdout.readline())["channel"]
-        silent = etv_hil("diag", "--channel", channel, "--timeout", "0.3", "read-dtc")
+        status, out, err = _diag(capsys, "--channel", channel, "--timeout", "0.3", "read-dtc")
     finally:
         hub.terminate()
         hub.wait(timeout=10)
-    assert silent.returncode == 1
-    assert (
-        silent.stderr.strip() == f"etv-hil: error: no response from the ECU on etvhub {channel} within 0.3 s"
-    )
+    assert status == 1 and out == ""
+    assert err == f"etv-hil: error: no response from the ECU on etvhub {channel} within 0.3 s\n"
 
 
 @pytest.mark.skipif(

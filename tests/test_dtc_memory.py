@@ -228,3 +228,17 @@ def test_a_failed_write_leaves_the_old_nvm_file(tmp_path, monkeypatch):
         save_nvm(path, {"value": 2})
     assert load_nvm(path)["value"] == 1
     assert [p.name for p in tmp_path.iterdir()] == ["nvm.json"]
+
+
+def test_an_ecu_with_a_broken_nvm_file_does_not_start_and_leaves_the_file_as_it_was(tmp_path):
+    from etv_hil.ecu.diagnostics.stack import DiagnosticsError, EcuDiagnostics
+
+    broken = tmp_path / "nvm.json"
+    memory = DtcMemory(DESCRIPTION).to_document()
+    text = json.dumps(
+        {"format": "etv-hil-nvm/1", "dtc_memory": memory, "identifiers": {"RepairShopCode": "zz"}}
+    )
+    broken.write_text(text)
+    with pytest.raises(DiagnosticsError, match=r"nvm\.json: identifiers\.RepairShopCode: not hexadecimal"):
+        EcuDiagnostics(0.001, {}, broken)
+    assert broken.read_text() == text

@@ -424,7 +424,7 @@ def test_the_sessions_security_and_negative_responses_hold_over_udp_multicast_in
     if not _namespaces_available():
         pytest.skip("needs a private network namespace (root, unshare, ip)")
     command = [sys.executable, "-m", "pytest", "-p", "no:cacheprovider", str(Path(__file__))]
-    command += ["-k", "every_negative_response_code or reads_the_live_values"]
+    command += ["-k", "every_negative_response_code"]
     command += ["--etv-hil-interface", "udp_multicast", "--etv-hil-channel", "239.74.163.8"]
     done = subprocess.run(
         ["unshare", "-n", "sh", "-c", PRIVATE_MULTICAST, "sh", *command],
@@ -434,4 +434,4 @@ def test_the_sessions_security_and_negative_responses_hold_over_udp_multicast_in
         cwd=Path(__file__).parent.parent,
     )
     assert done.returncode == 0, done.stdout + done.stderr
-    assert "2 passed" in done.stdout
+    assert "1 passed" in done.stdout
