@@ -15,6 +15,8 @@ from importlib import metadata
 
 from etv_hil.dbc import ContractError
 from etv_hil.ecu.calibration import CalibrationError
+from etv_hil.ecu.diagnostics.description import DescriptionError
+from etv_hil.ecu.diagnostics.stack import DiagnosticsError
 from etv_hil.ecu.firmware.native import CompilerMissingError, FirmwareBuildError
 from etv_hil.plant_emulator.profiles import ProfileError
 from etv_hil.tools.cli import (
@@ -23,6 +25,7 @@ from etv_hil.tools.cli import (
     compare,
     demo,
     design,
+    diag,
     ecu,
     firmware,
     hub,
@@ -39,7 +42,22 @@ from etv_hil.tools.runtime.bus import BusOpenError, BusSettingsError
 from etv_hil.tools.runtime.interruption import RunInterruptedError, handling_signals
 from etv_hil.tools.testbench.scenario import ScenarioError
 
-SUBCOMMANDS = (demo, run, compare, campaign, testbench, panel, ecu, plant, hub, design, firmware, soak, bench)
+SUBCOMMANDS = (
+    demo,
+    run,
+    compare,
+    campaign,
+    testbench,
+    panel,
+    ecu,
+    plant,
+    hub,
+    diag,
+    design,
+    firmware,
+    soak,
+    bench,
+)
 BAD_INPUT = (
     ScenarioError,
     ProfileError,
@@ -48,6 +66,8 @@ BAD_INPUT = (
     UsageError,
     BusSettingsError,
     CompilerMissingError,
+    DiagnosticsError,
+    DescriptionError,
 )
 """What a user's file or option can be wrong with: one line, exit status 2."""
 

@@ -83,6 +83,16 @@ def run(args: argparse.Namespace) -> int:
         report_file.write_text(json.dumps(report, indent=2) + "\n")
     print(f"frames injected    {report['frames_injected']} ({_listing(report['injected_by_kind'])})")  # type: ignore[arg-type]
     print(f"frames rejected    {report['frames_rejected_total']} ({_listing(report['frames_rejected'])})")  # type: ignore[arg-type]
+    diagnostics: dict[str, int] = report.get("diagnostics", {})  # type: ignore[assignment]
+    if diagnostics:
+        isotp_errors = sum(v for k, v in diagnostics.items() if k.startswith("isotp_"))
+        nrcs = {k.removeprefix("nrc_"): v for k, v in diagnostics.items() if k.startswith("nrc_")}
+        print(
+            f"diagnostics        {diagnostics.get('frames_rx', 0)} frames on the request IDs: "
+            f"{diagnostics.get('requests', 0)} UDS requests served (NRC {_listing(nrcs)}), "
+            f"{diagnostics.get('frames_not_classic_data', 0)} not data frames, {isotp_errors} ISO-TP errors, "
+            f"{diagnostics.get('frames_dropped', 0)} dropped"
+        )
     print(f"ECU steps          {report['ecu_steps']}")
     print(f"reactions          {_listing(report['reactions'])}")  # type: ignore[arg-type]
     print(f"crashes            {report['crashes']}")
@@ -94,6 +104,10 @@ def run(args: argparse.Namespace) -> int:
             f"flood              {f['frames_flooded']} foreign frames in {f['seconds']:g} s of real time: "  # type: ignore[index]
             f"ECU deadline misses {f['deadline_misses']} of {f['ecu_steps']} periods "  # type: ignore[index]
             f"(without: {f['deadline_misses_without_flood']} of {f['ecu_steps_without_flood']})"  # type: ignore[index]
+        )
+        print(
+            f"tester             {f['tester_requests_served']} UDS requests served: "  # type: ignore[index]
+            f"ECU deadline misses {f['deadline_misses_with_tester']} of {f['ecu_steps_with_tester']} periods"  # type: ignore[index]
         )
     interruption.raise_if_requested("the report above covers what ran")
     return 0 if report["crashes"] == 0 and report["unsafe_commands"] == 0 else EXIT_FAILURE

@@ -17,6 +17,7 @@ import can
 from etv_hil.dbc import choice_names, steps_per_transmission
 from etv_hil.dbc.com import Com
 from etv_hil.plant_emulator.faults import ScheduledFault
+from etv_hil.tools.testbench.diagnostics import DtcReader
 from etv_hil.tools.testbench.recorder import BASE_MESSAGE, Recorder
 from etv_hil.tools.testbench.scenario import ScheduledDiagnostic
 
@@ -39,6 +40,7 @@ class TestBench:
         fault_frames: Sequence[ScheduledFault] = (),
         base_message: str = BASE_MESSAGE,
         diagnostics: Sequence[ScheduledDiagnostic] = (),
+        dtc_read_steps: Sequence[int] = (),
     ) -> None:
         """``target_limits_rad``: the ECU's target clamp, for the table's ``requested_rad``
         (``tools.testbench.recorder``). ``open_ended``: ``total_steps`` moves as a test advances
@@ -48,7 +50,9 @@ class TestBench:
         not this bench's). ``base_message``: the plant's frame the table's rows follow
         (``TB_Sensors`` for a real rig, which sends no ``TB_Truth``). ``diagnostics``: requests to
         the ECU, each sent ahead of the first setpoint at or after its time (where a lockstep loop
-        across processes sends every frame of the bench's own, ``send_with_setpoint``)."""
+        across processes sends every frame of the bench's own, ``send_with_setpoint``).
+        ``dtc_read_steps``: steps at which the bench reads the ECU's DTC memory over UDS
+        (``tools.testbench.diagnostics``)."""
         self.com = com or Com(NODE_NAME, period_s)
         self.reference = reference
         self.period_s = period_s
@@ -76,6 +80,10 @@ class TestBench:
         self._with_setpoint: list[Callable[[], can.Message]] = []
         self.on_signals: Callable[[str, int, dict[str, float]], None] | None = None
         """Called with each received message's name, step and signals (a test's view of the loop)."""
+        self.on_frame_received: Callable[[can.Message], None] | None = None
+        """Called with every frame the bench receives but its own (a diagnostic tester's transport)."""
+        self._next_step: list[can.Message] = []
+        self.dtc_reader = DtcReader(dtc_read_steps) if dtc_read_steps else None
         self.step_index = 0
         setpoint = self.com.database.get_message_by_name("Bench_Setpoint")
         self._setpoint_every = steps_per_transmission(setpoint, period_s)
@@ -99,6 +107,10 @@ class TestBench:
     def on_frame(self, frame: can.Message) -> bool:
         if self.com.is_own(frame):
             return False  # an interface's echo of a frame the bench sent, and logged, itself
+        if self.on_frame_received is not None:
+            self.on_frame_received(frame)
+        if self.dtc_reader is not None:
+            self.dtc_reader.receive(frame)
         name = self.com.receive(frame, self.step_index)
         step = None
         if name is not None:
@@ -118,7 +130,11 @@ class TestBench:
 
     def step(self) -> list[can.Message]:
         self.com.take_fresh(self.base_message)
-        frames = []
+        frames = self._next_step
+        self._next_step = []
+        for frame in frames:
+            frame.timestamp = time.time()
+            self.recorder.log_frame(frame, self.step_index, sent=True)
         if self.com.scheduled("Bench_Setpoint", self.step_index):
             frames.extend(make() for make in self._with_setpoint)
             self._with_setpoint.clear()
@@ -130,6 +146,11 @@ class TestBench:
         while self._fault_edges and self._fault_edges[0][0] <= self.step_index:
             _, _, kind, active, value = self._fault_edges.pop(0)
             frames.append(self.fault_injection(kind, active, value))
+        if self.dtc_reader is not None:
+            for frame in self.dtc_reader.step(self.step_index):
+                frame.timestamp = time.time()
+                self.recorder.log_frame(frame, self.step_index, sent=True)
+                frames.append(frame)
         self.step_index += 1
         return frames
 
@@ -141,6 +162,11 @@ class TestBench:
         point of a lockstep loop across processes where the plant and the ECU both wait for the
         bench, so the plant applies it at the same step in every run (``tools.testing``)."""
         self._with_setpoint.append(make)
+
+    def send_next_step(self, frame: can.Message) -> None:
+        """Send a frame as it is with the bench's next step (a tester's ISO-TP frames: no E2E, and
+        they do not wait for a setpoint cycle)."""
+        self._next_step.append(frame)
 
     @property
     def sending(self) -> bool:
