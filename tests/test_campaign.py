@@ -93,7 +93,16 @@ def test_the_grid_runs_each_point_runs_times_with_the_last_key_fastest():
     runs = plan_campaign(campaign)
     assert campaign.runs == 4
     assert [run.parameters["controller.arith"] for run in runs] == ["fixed", "fixed", "float", "float"]
-    assert len({run.seed for run in runs}) == 4
+    assert len({run.seed for run in runs}) == 2
+
+
+def test_every_grid_point_runs_on_the_same_draws_so_that_its_values_compare_on_equal_terms():
+    campaign = parse_campaign(campaign_text())
+    runs = plan_campaign(campaign)
+    drawn = [{k: v for k, v in run.parameters.items() if k != "controller.arith"} for run in runs]
+    assert (runs[0].seed, drawn[0]) == (runs[2].seed, drawn[2])
+    assert (runs[1].seed, drawn[1]) == (runs[3].seed, drawn[3])
+    assert drawn[0] != drawn[1] and runs[0].seed != runs[1].seed
 
 
 def test_a_run_has_the_same_seed_and_values_alone_as_in_the_whole_campaign():
@@ -379,3 +388,86 @@ def test_the_progress_on_a_terminal_is_a_bar_with_the_failures():
         progress({"status": status})
     progress.close()
     assert "3/3 runs, 1 failed, 1 errors or timeouts [" in stream.getvalue().split("\r")[-1]
+
+
+# --- structured choices, a baseline, requirements judged when measured ------------------------------
+
+PAIRED = """
+seed = 3
+runs = 2
+baseline = {{ "controller.name" = "pid" }}
+requirements = ["rms_error_rad_vs_baseline <= {ratio}", "additive_detection_delay_s <= 0.02 when measured"]
+
+[scenario]
+duration_s = 0.3
+[scenario.reference]
+kind = "step"
+initial_rad = 0.3
+final_rad = 0.6
+[scenario.plant]
+initial_angle_rad = 0.3
+
+[grid]
+"controller.name" = ["fftc", "pid"]
+
+[vary.faults]
+choice = [
+    [],
+    [{{ kind = "actuator_voltage", start_s = {{ uniform = [0.15, 0.2] }}, end_s = 0.28, value = 1.0 }}],
+]
+"""
+
+
+def test_a_choice_picks_whole_tables_and_draws_the_numbers_inside_them():
+    campaign = parse_campaign(PAIRED.format(ratio=1.1))
+    for run in plan_campaign(campaign):
+        option = run.parameters["faults"]
+        assert option in (0, 1)
+        faults = run.scenario.faults
+        assert len(faults) == option
+        if faults:
+            assert 0.15 <= faults[0].start_s <= 0.2 and faults[0].value == 1.0
+
+
+def test_a_structured_option_whose_draw_can_leave_a_range_is_refused_at_load():
+    text = PAIRED.format(ratio=1.1).replace("uniform = [0.15, 0.2]", "uniform = [0.15, 0.4]")
+    with pytest.raises(CampaignError, match=r"end_s: expected a finite number > 0\.4"):
+        plan_campaign(parse_campaign(text, "p.toml"))
+
+
+def test_a_requirement_against_the_baseline_needs_one():
+    text = PAIRED.format(ratio=1.1).replace('baseline = { "controller.name" = "pid" }\n', "")
+    with pytest.raises(
+        CampaignError, match=r"requirements\[0\]: rms_error_rad_vs_baseline: the campaign has no baseline"
+    ):
+        parse_campaign(text, "p.toml")
+    wrong = PAIRED.format(ratio=1.1).replace('"controller.name" = "pid" }', '"controller.name" = "pdc" }')
+    with pytest.raises(CampaignError, match=r"baseline\.controller\.name: expected a value of \[grid\]"):
+        parse_campaign(wrong, "p.toml")
+
+
+def test_each_run_is_judged_against_the_baselines_run_on_its_draw(tmp_path):
+    campaign = parse_campaign(PAIRED.format(ratio=1.1))
+    result = run_campaign(campaign, plan_campaign(campaign), tmp_path / "out", workers=1, log=lambda _: None)
+    rows = {row["index"]: row for row in result.rows}
+    assert [rows[i]["status"] for i in (2, 3)] == ["baseline", "baseline"]
+    for index in (0, 1):
+        row, baseline = rows[index], rows[index + 2]
+        assert row["rms_error_rad_vs_baseline"] == pytest.approx(
+            row["rms_error_rad"] / baseline["rms_error_rad"]
+        )
+        assert row["status"] == ("pass" if row["rms_error_rad_vs_baseline"] <= 1.1 else "fail")
+    strict = parse_campaign(PAIRED.format(ratio=0.01))
+    failed = run_campaign(strict, plan_campaign(strict), tmp_path / "strict", workers=1, log=lambda _: None)
+    judged = [row for row in failed.rows if row["status"] != "baseline"]
+    assert all(row["status"] == "fail" and row["folder"] for row in judged)  # folders kept to look at
+
+
+def test_a_requirement_when_measured_passes_a_run_that_did_not_measure_it():
+    requirement = parse_requirement("additive_detection_delay_s <= 0.02 when measured")
+    assert requirement.passed({"additive_detection_delay_s": None})
+    assert requirement.passed({"additive_detection_delay_s": 0.003})
+    assert not requirement.passed({"additive_detection_delay_s": 0.03})
+    assert not parse_requirement("additive_detection_delay_s <= 0.02").passed(
+        {"additive_detection_delay_s": None}
+    )
