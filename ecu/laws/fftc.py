@@ -27,9 +27,14 @@ T-S model (``ecu.model.ts_model``) and with the certified gains of the ECU's cal
    know; at rest within the hold deadband ``d_c = 0`` leaves the stiction band centred, so that a
    fault's torque must exceed it to move the plate; at rest beyond the deadband the Coulomb voltage
    breaks the plate away, ramping up while it sticks.
-6. **Faults** ("Faults"): the detector watches ``|f_hat|`` with hysteresis and debounce; a fit of
-   ``f_hat = f_a + (eta - 1) u`` over the last half second tells an additive fault from a loss of
-   effectiveness once the command has varied enough, and then the law compensates it as a gain.
+6. **Faults** ("Faults"): the detector watches ``|f_hat|`` beyond an adaptive threshold, with
+   hysteresis and debounce; a fit of ``f_hat = f_a + (eta - 1) u`` over the last half second tells
+   an additive fault from a loss of effectiveness once the command has varied enough, and then the
+   law compensates it as a gain.
+7. **The part** ("Robust fault diagnosis"): the threshold is the armature observer's fault channel
+   run on a bound of what the calibration's tolerances can make of the model's equations now; the
+   winding resistance and the motor constant are identified while no fault is detected, fed to the
+   observers as known inputs and compensated in the command.
 
 The algebra is written out in scalars: this runs every millisecond.
 """
