@@ -242,3 +242,18 @@ def test_a_loss_of_effectiveness_overlapped_by_an_additive_fault_is_detected_at_
     metrics = result.metrics
     assert metrics["detection_delay_s"][0] is not None and metrics["detection_delay_s"][0] <= 0.01
     assert metrics["false_detections"] == 0
+
+
+def test_the_identified_part_is_compensated_so_a_hot_motor_follows_a_ramp_better_than_the_pid(tmp_path):
+    """With the resistance's error identified out of the fault estimate, the command has to carry
+    it as the estimate did: without that, ramps on off-nominal parts tracked 1.2-2.6x worse than the
+    PID (0.0086 against 0.0019 rad on this kind of part before identification)."""
+    text = (
+        "name='ramp'\nduration_s=3.6\nseed=2\n[reference]\nkind='points'\n"
+        "points=[[0.0,0.3],[0.4,0.3],[2.0,1.2],[2.5,0.9],[3.6,0.2]]\n[plant]\nprofile='loh2013'\n"
+        "initial_angle_rad=0.3\n[plant.overrides]\nresistance_ohm=1.85\n[controller]\nname='{name}'\n"
+    )
+    fftc = run_in_process(parse_scenario(text.format(name="fftc")), tmp_path / "fftc", figures=False)
+    pid = run_in_process(parse_scenario(text.format(name="pid")), tmp_path / "pid", figures=False)
+    assert fftc.metrics["false_detections"] == 0
+    assert fftc.metrics["rms_error_rad"] < 0.6 * pid.metrics["rms_error_rad"]
