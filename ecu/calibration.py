@@ -168,6 +168,9 @@ class FftcSettings:
     """Once identified, the resistance is taken to be known within this ..."""
     identified_motor_constant: float
     """... and the motor constant within this share."""
+    crossing_compensation_filter_s: float
+    """While the motor may be crossing the gear's backlash, the disturbance compensation follows
+    the mechanics' estimate through a low-pass of this time constant, not at once."""
     speed_error_filter_s: float
     """The speed estimate's error in a transient is taken as the inertia's tolerance times the
     speed's change over this (the mechanics observer's time constant)."""

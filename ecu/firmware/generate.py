@@ -120,6 +120,7 @@ TABLE: tuple[tuple[str, Callable[[Law], object], str], ...] = (
     ("speed_weight", lambda law: law._speed_weight, "the slow speed's low-pass weight"),
     ("backlash_rad", lambda law: law._backlash, "Q(ETV_Z)"),
     ("backlash_acceleration", lambda law: law._backlash_acceleration, "Kt_max / J_motor_min"),
+    ("crossing_weight", lambda law: law._crossing_weight, "the compensation's low-pass while crossing"),
     ("backlash_travel_rad", lambda law: law._backlash_travel, "the crossing is over beyond, Q(ETV_Z)"),
     ("reversal_current_a", lambda law: law._reversal_current, "Q(ETV_I)"),
     ("clean_v", lambda law: law._clean, "Q(ETV_V)"),

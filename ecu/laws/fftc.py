@@ -329,6 +329,7 @@ class FftcController:
         self._decay = math.exp(-throttle.resistance_ohm * self.period_s / throttle.inductance_h)
         self._residual_weight = self.period_s / (s.residual_filter_s + self.period_s)
         self._breakaway_debounce = max(1, round(s.breakaway_debounce_s / self.period_s))
+        self._crossing_weight = self.period_s / (s.crossing_compensation_filter_s + self.period_s)
         self._fit_settle = max(1, round(s.effectiveness_settle_s / self.period_s))
         robust = RobustDiagnosis.of(calibration)
         self._robust = robust
@@ -636,14 +637,20 @@ class FftcController:
         s = self.settings
         z1, z2 = self.estimate
         xr = self.reference
-        at_rest = (
-            abs(z2) < s.rest_speed_rad_s
-            and v_t == 0.0
-            and abs(xr[1]) < s.rest_speed_rad_s
-            and abs(xr[0] - z_t) < s.hold_deadband_rad
-        )
+        holding = v_t == 0.0 and abs(xr[1]) < s.rest_speed_rad_s and abs(xr[0] - z_t) < s.hold_deadband_rad
+        """The reference model rests at the target: a hold, whatever the plate does."""
+        at_rest = holding and abs(z2) < s.rest_speed_rad_s
         if not at_rest:
-            self.disturbance_compensation_v = self.disturbance_v
+            if holding and self._crossing:
+                # In a hold, while the motor may be crossing the gear's backlash, the mechanics'
+                # disturbance estimate swings with the gear's free play and impacts: followed at once,
+                # its swings sustained a 20-25 Hz limit cycle (ecu/DESIGN.md, "Robust fault diagnosis").
+                weight = self._crossing_weight
+                self.disturbance_compensation_v += weight * (
+                    self.disturbance_v - self.disturbance_compensation_v
+                )
+            else:
+                self.disturbance_compensation_v = self.disturbance_v
             self._stuck_periods = 0
             self._breaking_away = False
             return

@@ -415,6 +415,9 @@ class FixedPointFftcController:
             s.breakaway_limit * throttle.coulomb_friction_nm * throttle.volts_per_nm, V
         )
         self._breakaway_debounce = max(1, round(s.breakaway_debounce_s / self.period_s))
+        self._crossing_weight = coefficient(
+            self.period_s / (s.crossing_compensation_filter_s + self.period_s)
+        )
         self._fit_settle = max(1, round(s.effectiveness_settle_s / self.period_s))
         self._excitation = to_fixed(s.effectiveness_excitation_v**2, M2)
         self._threshold = to_fixed(s.effectiveness_threshold, MU)
@@ -836,14 +839,17 @@ class FixedPointFftcController:
     def _friction_compensation(self, z_t: int, v_t: int) -> None:
         z1, z2 = self.estimate
         xr = self.reference
-        at_rest = (
-            abs(z2) < self._rest_speed
-            and v_t == 0
-            and abs(xr[1]) < self._rest_speed
-            and abs(xr[0] - z_t) < self._deadband
-        )
+        holding = v_t == 0 and abs(xr[1]) < self._rest_speed and abs(xr[0] - z_t) < self._deadband
+        at_rest = holding and abs(z2) < self._rest_speed
         if not at_rest:
-            self.compensation = self.disturbance
+            if holding and self._crossing:
+                weight = self._crossing_weight
+                self.compensation = saturate32(
+                    self.compensation
+                    + product(self.disturbance - self.compensation, V, weight.raw, weight.frac, V)
+                )
+            else:
+                self.compensation = self.disturbance
             self._stuck_periods = 0
             self._breaking_away = False
             return

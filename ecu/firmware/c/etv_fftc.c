@@ -668,12 +668,18 @@ static void cascade(etv_fftc_state *s, const memberships *mu, int64_t y, int32_t
 static void friction_compensation(etv_fftc_state *s, int64_t z_t, int64_t v_t) {
     const int32_t z1 = s->estimate[0], z2 = s->estimate[1];
     const int32_t *xr = s->reference;
-    const int at_rest = abs64(z2) < cal->rest_speed_rad_s && v_t == 0 && abs64(xr[1]) < cal->rest_speed_rad_s &&
-                        abs64((int64_t)xr[0] - z_t) < cal->hold_deadband_rad;
+    /* the reference model rests at the target: a hold, whatever the plate does */
+    const int holding =
+        v_t == 0 && abs64(xr[1]) < cal->rest_speed_rad_s && abs64((int64_t)xr[0] - z_t) < cal->hold_deadband_rad;
+    const int at_rest = holding && abs64(z2) < cal->rest_speed_rad_s;
     int64_t error, push;
     int sign;
     if (!at_rest) {
-        s->compensation = s->disturbance;
+        /* low-passed while the motor may be crossing the gear's backlash */
+        s->compensation = holding && s->crossing ? saturate32((int64_t)s->compensation +
+                                                   product_q((int64_t)s->disturbance - s->compensation, ETV_V,
+                                                             cal->crossing_weight, ETV_V))
+                                      : s->disturbance;
         s->stuck_periods = 0;
         s->breaking_away = 0;
         return;

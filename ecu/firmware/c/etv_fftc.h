@@ -80,7 +80,7 @@ typedef struct {
     etv_q constant_tolerance, identified_constant, constant_max;
     etv_q inertia_share, speed_weight;
     int32_t backlash_rad, backlash_travel_rad; /* Q(ETV_Z) */
-    etv_q backlash_acceleration;
+    etv_q backlash_acceleration, crossing_weight;
     int32_t reversal_current_a, clean_v;
     etv_q identification_step, tracking_share, offset_share;
     int32_t offset_weight_squared; /* Q(ETV_M2) */
