@@ -207,7 +207,7 @@ def fftc_settings(safety: SafetyCalibration, model: ThrottleModel) -> FftcSettin
         # The mechanics observer's decay (>= 51 1/s, ecu/DESIGN.md "The fault observer").
         speed_error_filter_s=0.02,
         # Slower than the 20-25 Hz limit cycle a gap of 0.5-1.5 deg sustained in holds (measured:
-        # 0.027 -> 0.015 rad RMS on such a staircase), fast enough for the friction's break-away.
+        # 0.027 -> 0.019 rad RMS on such a staircase), fast enough for the friction's break-away.
         crossing_compensation_filter_s=0.03,
         residual_filter_s=0.005,
         effectiveness_settle_s=0.05,
