@@ -40,7 +40,13 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 from etv_hil.dbc import PositionSensorCharacteristic
-from etv_hil.ecu.calibration import EcuCalibration, FftcCalibration, ObserverGains, certificate_checks
+from etv_hil.ecu.calibration import (
+    EcuCalibration,
+    FftcCalibration,
+    FftcSettings,
+    ObserverGains,
+    certificate_checks,
+)
 from etv_hil.ecu.laws.fault_detection import OFFSET_REGRESSOR, HysteresisDetector
 from etv_hil.ecu.laws.fftc import MIN_EFFECTIVENESS, OBSERVERS, RobustDiagnosis
 from etv_hil.ecu.laws.fixed_point import (
@@ -277,17 +283,16 @@ class _Identification:
     the offset in Q24 (ohm, V), the motor constant's relative error in Q30, the excitations in Q24
     (A^2 s, V^2 s), the normalisation in Q20 (``M2``)."""
 
-    def __init__(self, robust: RobustDiagnosis, settings: object, period_s: float) -> None:
-        s = settings
-        self.step = coefficient(period_s / s.identification_time_s)  # type: ignore[attr-defined]
-        tracking = s.identification_time_s / s.identification_tracking_time_s  # type: ignore[attr-defined]
+    def __init__(self, robust: RobustDiagnosis, s: FftcSettings, period_s: float) -> None:
+        self.step = coefficient(period_s / s.identification_time_s)
+        tracking = s.identification_time_s / s.identification_tracking_time_s
         self.tracking_share = coefficient(tracking)
         """tracking_step / step: the identified parameters follow the part this much slower."""
         self.weight_squared = to_fixed(OFFSET_REGRESSOR**2, M2)
         self.offset_share = coefficient(OFFSET_REGRESSOR**2)
         self.resistance_range = tuple(to_fixed(v, R) for v in robust.resistance_range_ohm)
         self.constant_range = tuple(to_fixed(v, MU) for v in robust.constant_range)
-        self.offset_limit = to_fixed(s.detect_off_v, V)  # type: ignore[attr-defined]
+        self.offset_limit = to_fixed(s.detect_off_v, V)
         self.current_amount = to_fixed(robust.resistance_amount, X)
         self.speed_amount = to_fixed(robust.constant_amount, X)
         self.reset()
@@ -295,6 +300,14 @@ class _Identification:
     def reset(self) -> None:
         self.offset = self.resistance_error = self.constant_error = 0
         self.excitation_current = self.excitation_speed = 0
+
+    @property
+    def resistance_identified(self) -> bool:
+        return self.excitation_current >= self.current_amount
+
+    @property
+    def constant_identified(self) -> bool:
+        return self.excitation_speed >= self.speed_amount
 
     def update(self, fault: int, current: int, emf: int) -> None:
         error = saturate32(fault - self.offset)
@@ -305,8 +318,8 @@ class _Identification:
         gain = saturate32(_divide(product(error, V, step.raw, step.frac, V) << M2, norm))
         tracking = self.tracking_share
         slow = product(gain, V, tracking.raw, tracking.frac, V)
-        resistance_gain = slow if self.excitation_current >= self.current_amount else gain
-        constant_gain = slow if self.excitation_speed >= self.speed_amount else gain
+        resistance_gain = slow if self.resistance_identified else gain
+        constant_gain = slow if self.constant_identified else gain
         low, high = self.resistance_range
         self.resistance_error = min(
             max(self.resistance_error - product(resistance_gain, V, current, I, R), low), high
@@ -469,7 +482,6 @@ class FixedPointFftcController:
 
         # Robust diagnosis (FftcController._update_threshold, RobustDiagnosis)
         robust = RobustDiagnosis.of(calibration)
-        self.robust = robust
         self.threshold = _Threshold(self.ea, self.el)
         self.steady_threshold = _Threshold(self.ea, self.el)
         self.identification = _Identification(robust, s, self.period_s)
@@ -486,7 +498,6 @@ class FixedPointFftcController:
         self._backlash_travel = to_fixed(robust.backlash_travel_rad, Z)
         self._reversal_current = to_fixed(robust.reversal_current_a, I)
         self._clean = to_fixed(s.identification_clean_v, V)
-        self._resistance_nominal = coefficient(resistance)
         self.reset(model.theta0_rad)
 
     # --- state -----------------------------------------------------------------------------------
@@ -622,10 +633,11 @@ class FixedPointFftcController:
         z_t = min(max(z_t, self.target_min), self.target_max)
         y = self.measured_angle(tps1_counts, tps2_counts) - self.theta0
 
+        lsb = self._current_lsb
+        current = product(current_raw, 0, lsb.raw, lsb.frac, I)
         if self.compensate_faults:
             # less the identified part's voltage beyond the model's (FftcController.step)
-            identified, lsb, emf = self.identification, self._current_lsb, self._back_emf
-            current = product(current_raw, 0, lsb.raw, lsb.frac, I)
+            identified, emf = self.identification, self._back_emf
             back_emf = product(self.estimate[1], W, emf.raw, emf.frac, V)
             part = product(identified.resistance_error, R, current, I, V) + product(
                 identified.constant_error, MU, back_emf, V, V
@@ -665,7 +677,7 @@ class FixedPointFftcController:
             detected = self.detector.update(abs(self.residual))
             self.fault_kind = "Additive" if detected else "None"
         else:
-            self._cascade(mu, y, current_raw, applied, correction)
+            self._cascade(mu, y, current, applied, correction)
             self._friction_compensation(z_t, v_t)
             detected = self.detector.update(abs(self.fault), self.threshold_v, self.steady_threshold_v)
             self._faults(detected, u_n)
@@ -696,12 +708,12 @@ class FixedPointFftcController:
             return 1
         return 0
 
-    def _cascade(self, mu: tuple[int, ...], y: int, current_raw: int, applied: int, correction: int) -> None:
+    def _cascade(self, mu: tuple[int, ...], y: int, current: int, applied: int, correction: int) -> None:
+        """Both observers one period on, from the measured ``current`` (A, Q24)."""
         z1, z2 = self.estimate
         d, i_hat, f = self.disturbance, self.current, self.additive
-        lsb, emf = self._current_lsb, self._back_emf
+        emf = self._back_emf
         identified = self.identification
-        current = product(current_raw, 0, lsb.raw, lsb.frac, I)
         resistive = product(identified.resistance_error, R, current, I, V)
         constant = (1 << MU) + identified.constant_error
         back_emf = product(constant, MU, product(z2, W, emf.raw, emf.frac, V), V, V)
@@ -816,15 +828,9 @@ class FixedPointFftcController:
         )
         identified = self.identification
         resistance = (
-            self._identified_resistance
-            if identified.excitation_current >= identified.current_amount
-            else self._resistance_tolerance
+            self._identified_resistance if identified.resistance_identified else self._resistance_tolerance
         )
-        constant = (
-            self._identified_constant
-            if identified.excitation_speed >= identified.speed_amount
-            else self._constant_tolerance
-        )
+        constant = self._identified_constant if identified.constant_identified else self._constant_tolerance
         steady = mac(
             [
                 (abs(previous_current), I, resistance.raw, resistance.frac),

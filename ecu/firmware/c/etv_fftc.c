@@ -598,11 +598,11 @@ static int32_t update_threshold(etv_fftc_state *s, int32_t current) {
     return unidentified;
 }
 
-static void cascade(etv_fftc_state *s, const memberships *mu, int64_t y, int32_t current_raw, int64_t applied,
+/* current: the measured current, Q(ETV_I) */
+static void cascade(etv_fftc_state *s, const memberships *mu, int64_t y, int32_t current, int64_t applied,
                     int32_t correction) {
     const int32_t z1 = s->estimate[0], z2 = s->estimate[1], d = s->disturbance, i_hat = s->current,
                   f = s->additive;
-    const int32_t current = product_q(current_raw, 0, cal->current_lsb_a, ETV_I);
     const int32_t resistive = product(s->resistance_error, ETV_R, current, ETV_I, ETV_V);
     const int64_t constant = ETV_ONE + (int64_t)s->constant_error;
     int32_t back_emf = product(constant, ETV_MU, product_q(z2, ETV_W, cal->back_emf_v_s_per_rad, ETV_V), ETV_V, ETV_V);
@@ -830,7 +830,7 @@ void etv_fftc_step(etv_fftc_state *s, const etv_fftc_inputs *in, etv_fftc_output
         detected = detector_update(s, abs64(s->residual), 0, 0);
         s->fault_kind = detected ? ETV_FAULT_ADDITIVE : ETV_FAULT_NONE;
     } else {
-        cascade(s, &mu, y, in->current_raw, applied, correction);
+        cascade(s, &mu, y, current, applied, correction);
         friction_compensation(s, target[0], target[1]);
         detected = detector_update(s, abs64(s->fault), s->threshold_v, s->steady_threshold_v);
         classify_fault(s, detected, u_n);
