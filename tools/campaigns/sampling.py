@@ -48,9 +48,15 @@ def run_seed(campaign_seed: int, index: int, stream: int = SCENARIO_STREAM) -> i
     return int(state[0] >> np.uint64(1))
 
 
+def choose(rng: np.random.Generator, spec: Draw) -> tuple[int, Any]:
+    """A choice's option: its number, and its value with every draw inside it drawn."""
+    number = int(rng.integers(len(spec.options)))
+    return number, resolve(rng, spec.options[number])
+
+
 def draw(rng: np.random.Generator, spec: Draw) -> Any:
     if spec.kind == "choice":
-        return resolve(rng, spec.options[int(rng.integers(len(spec.options)))])
+        return choose(rng, spec)[1]
     if spec.kind == "uniform":
         return float(rng.uniform(spec.low, spec.high))
     a, b = (spec.low - spec.mean) / spec.std, (spec.high - spec.mean) / spec.std
@@ -136,8 +142,7 @@ def _values_at(campaign: Campaign, index: int) -> tuple[dict[str, Any], dict[str
     cells: dict[str, Scalar] = dict(values)
     for spec in campaign.draws:
         if spec.kind == "choice" and spec.structured:
-            number = int(rng.integers(len(spec.options)))
-            values[spec.key], cells[spec.key] = resolve(rng, spec.options[number]), number
+            cells[spec.key], values[spec.key] = choose(rng, spec)
         else:
             values[spec.key] = cells[spec.key] = draw(rng, spec)
     return values, cells

@@ -226,7 +226,7 @@ def _scalars(values: object, source: str, key: str, what: str) -> tuple[Scalar, 
     return tuple(values)
 
 
-def _options(values: object, source: str, where: str, key: str) -> tuple[Any, ...]:
+def _options(values: object, source: str, where: str) -> tuple[Any, ...]:
     """A choice's options: scalars, or tables and arrays (of scalars, tables, arrays and draws)."""
     if not isinstance(values, list) or not values:
         raise _fail(source, where, f"expected a non-empty list of options, got {values!r}")
@@ -280,7 +280,7 @@ def parse_draw(key: str, spec: object, source: str) -> Draw:
     if unknown:
         raise _fail(source, f"{where}.{unknown[0]}", f"unknown key (a {kind} draw has {', '.join(allowed)})")
     if kind == "choice":
-        return Draw(key, kind, options=_options(spec["choice"], source, f"{where}.choice", key))
+        return Draw(key, kind, options=_options(spec["choice"], source, f"{where}.choice"))
     if kind == "uniform":
         low, high = _pair(spec["uniform"], source, f"{where}.uniform", "low, high")
         if not low < high:
