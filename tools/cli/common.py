@@ -138,6 +138,20 @@ def port(text: str) -> int:
     return value
 
 
+def add_bind_options(parser: argparse.ArgumentParser, server: str, verb: str) -> None:
+    """``--host`` and ``--allow-remote`` of a server without authentication (``bind_address``)."""
+    parser.add_argument(
+        "--host",
+        default=LOOPBACK_HOST,
+        help=f"IP address to {verb} (default {LOOPBACK_HOST}); not a loopback one only with --allow-remote",
+    )
+    parser.add_argument(
+        "--allow-remote",
+        action="store_true",
+        help=f"allow a --host other machines can reach (the {server} has no authentication)",
+    )
+
+
 def bind_address(host: str, allow_remote: bool, server: str = "hub") -> tuple[str, bool]:
     """The address a server (``hub``, ``panel``) binds for ``--host`` and whether other machines
     can reach it: a server without authentication binds the loopback unless ``--allow-remote``."""

@@ -12,10 +12,18 @@ import json
 import signal
 import sys
 
-from etv_hil.tools.cli.common import EXIT_FAILURE, UsageError, bind_address, port, positive_int, warn_remote
+from etv_hil.tools.cli.common import (
+    EXIT_FAILURE,
+    UsageError,
+    add_bind_options,
+    bind_address,
+    port,
+    positive_int,
+    warn_remote,
+)
 from etv_hil.tools.runtime.interruption import StopRequest
 from etv_hil.tools.runtime.timing import CpuMeter
-from etv_hil.tools.runtime.transports import DEFAULT_HUB_PORT, LOOPBACK_HOST, REMOTE_VIRTUAL_CHANNEL
+from etv_hil.tools.runtime.transports import DEFAULT_HUB_PORT, REMOTE_VIRTUAL_CHANNEL
 from etv_hil.tools.runtime.transports.etvhub import DEFAULT_MAX_CLIENTS, EtvHub
 from etv_hil.tools.runtime.transports.remote import RemoteHub
 
@@ -24,16 +32,7 @@ def register(commands: argparse._SubParsersAction) -> None:
     hub = commands.add_parser(
         "hub", help="run the loopback hub between processes (etvhub, or python-can-remote's server)"
     )
-    hub.add_argument(
-        "--host",
-        default=LOOPBACK_HOST,
-        help=f"IP address to bind (default {LOOPBACK_HOST}); not a loopback one only with --allow-remote",
-    )
-    hub.add_argument(
-        "--allow-remote",
-        action="store_true",
-        help="allow a --host other machines can reach (the hub has no authentication)",
-    )
+    add_bind_options(hub, "hub", "bind")
     hub.add_argument(
         "--port",
         type=port,

@@ -19,6 +19,7 @@ from etv_hil.ecu.laws import CONTROLLERS
 from etv_hil.tools.cli.common import (
     ARITHMETIC_METAVAR,
     UsageError,
+    add_bind_options,
     arithmetic,
     bind_address,
     input_file,
@@ -31,7 +32,6 @@ from etv_hil.tools.cli.common import (
 from etv_hil.tools.panel.loop import SPEED_RANGE, PanelLoop, default_scenario
 from etv_hil.tools.panel.server import DEFAULT_MAX_CLIENTS, PanelServer, listening_socket, uvicorn_server
 from etv_hil.tools.runtime.bus import add_bus_arguments, names_a_bus, settings_from_args
-from etv_hil.tools.runtime.transports import LOOPBACK_HOST
 from etv_hil.tools.testbench.scenario import load_scenario
 
 DEFAULT_PORT = 8050
@@ -63,16 +63,7 @@ def register(commands: argparse._SubParsersAction) -> None:
     panel.add_argument(
         "--calibration", help="ECU calibration file (default: the scenario's [ecu], else the plant's)"
     )
-    panel.add_argument(
-        "--host",
-        default=LOOPBACK_HOST,
-        help=f"IP address to serve on (default {LOOPBACK_HOST}); not a loopback one only with --allow-remote",
-    )
-    panel.add_argument(
-        "--allow-remote",
-        action="store_true",
-        help="allow a --host other machines can reach (the panel has no authentication)",
-    )
+    add_bind_options(panel, "panel", "serve on")
     panel.add_argument(
         "--port",
         type=port,
