@@ -129,13 +129,14 @@ def run(args: argparse.Namespace) -> int:
     for name in ("UdsClient", "Connection", "isotp"):
         logging.getLogger(name).addHandler(logging.NullHandler())
         logging.getLogger(name).propagate = False
-    from etv_hil.tools.diagnostics.tester import bus_client
+    from etv_hil.tools.diagnostics.tester import bus_client, client_config
     from udsoncan.exceptions import NegativeResponseException, TimeoutException
 
+    config = client_config()  # before the bus: frames pile up in its buffer while this reads files
     bus = open_bus(settings)
     where = bus_name(settings)
     try:
-        with bus_client(bus, timeout_s=args.timeout) as client:
+        with bus_client(bus, timeout_s=args.timeout, config=config) as client:
             actions: dict[str, Callable[[Any], int]] = {
                 "read-dtc": lambda c: _read_dtc(c, args),
                 "clear-dtc": lambda c: _clear(c, group),

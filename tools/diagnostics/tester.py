@@ -5,6 +5,7 @@ key), and the ISO-TP transport (``can-isotp``) on a python-can bus with the DBC'
 from __future__ import annotations
 
 import copy
+import time
 from typing import Any
 
 import can
@@ -14,6 +15,7 @@ import udsoncan.configs
 from etv_hil.dbc import load_database
 from etv_hil.ecu.diagnostics.description import Description, DidDescription, load_description, security_key
 from udsoncan.client import Client
+from udsoncan.connections import PythonIsoTpConnection
 
 PADDING_BYTE = 0xCC
 SECURITY_LEVEL = 1
@@ -68,12 +70,54 @@ def isotp_addresses() -> tuple[isotp.Address, isotp.Address]:
 ISOTP_PARAMS: dict[str, Any] = {"tx_padding": PADDING_BYTE, "stmin": 0, "blocksize": 8}
 
 
-def bus_client(bus: can.BusABC, functional: bool = False, timeout_s: float = 2.0) -> Client:
-    """A client on a python-can bus (can-isotp's threaded stack); the caller opens and closes it."""
-    from udsoncan.connections import PythonIsoTpConnection
+STALE_DRAIN_S = 0.5
+"""How long a tester's bus may take to hand over the frames it buffered before the tester listened:
+far more than a full socket buffer takes to read, bounded so that a bus that never runs dry (traffic
+faster than it is read) still opens."""
 
+
+def discard_buffered(bus: can.BusABC, limit_s: float = STALE_DRAIN_S) -> int:
+    """Read and drop what the bus received before the tester listened; return how many frames.
+
+    A socket's receive buffer is bounded (about 270 udp_multicast datagrams at Linux's default
+    ``rmem_default``), and the kernel drops a datagram that finds it full. A tester that opens its
+    bus, then spends half a second on its imports and its configuration, finds that buffer full of
+    the ECU's cyclic frames; the ECU's answer to the first request, 2 ms later, was then dropped:
+    the multi-frame answer's first frame was never seen, so no flow control was sent and the ECU
+    waited. These frames are stale to a tester (it asked nothing yet), so they are dropped unread."""
+    deadline = time.monotonic() + limit_s
+    dropped = 0
+    while time.monotonic() < deadline and bus.recv(timeout=0) is not None:
+        dropped += 1
+    return dropped
+
+
+class _BusConnection(PythonIsoTpConnection):
+    """udsoncan's ISO-TP connection that starts listening on an empty receive buffer."""
+
+    def __init__(self, stack: isotp.CanStack, bus: can.BusABC) -> None:
+        super().__init__(stack)
+        self._bus = bus
+
+    def open(self) -> _BusConnection:
+        discard_buffered(self._bus)
+        super().open()
+        return self
+
+
+def bus_client(
+    bus: can.BusABC,
+    functional: bool = False,
+    timeout_s: float = 2.0,
+    config: dict[str, Any] | None = None,
+) -> Client:
+    """A client on a python-can bus (can-isotp's threaded stack); the caller opens and closes it.
+
+    Build ``config`` (``client_config()``, which reads the description) before the bus is opened, so
+    that little traffic piles up between the bus's opening and the stack's first read; what does
+    is dropped when the client opens (``discard_buffered``)."""
     physical, functional_address = isotp_addresses()
     stack = isotp.CanStack(bus, address=functional_address if functional else physical, params=ISOTP_PARAMS)
-    config = client_config()
+    config = dict(config) if config is not None else client_config()
     config["request_timeout"] = timeout_s
-    return Client(PythonIsoTpConnection(stack), config=config)
+    return Client(_BusConnection(stack, bus), config=config)
