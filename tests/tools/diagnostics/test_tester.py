@@ -75,9 +75,9 @@ def test_a_tester_that_does_not_drop_its_backlog_loses_the_answer_to_a_full_buff
     monkeypatch.setattr("etv_hil.tools.diagnostics.tester.discard_buffered", lambda bus: 0)
     bus = BoundedBus(capacity=64, backlog=64)
     try:
-        with bus_client(bus, timeout_s=0.5, config=client_config()) as client:
-            with pytest.raises(TimeoutException):
-                client.tester_present()
+        client = bus_client(bus, timeout_s=0.5, config=client_config())
+        with client, pytest.raises(TimeoutException):
+            client.tester_present()
         assert bus.dropped == 1
     finally:
         bus.shutdown()
