@@ -18,7 +18,13 @@ from pathlib import Path
 from typing import Any
 
 from etv_hil.dbc import choice_names, load_database
-from etv_hil.ecu.diagnostics.description import DidDescription, dtc_code, dtc_number, load_description
+from etv_hil.ecu.diagnostics.description import (
+    Description,
+    DidDescription,
+    dtc_code,
+    dtc_number,
+    load_description,
+)
 from etv_hil.ecu.diagnostics.dtc_memory import STATUS_BIT_NAMES
 from etv_hil.tools.cli import COMMANDS
 from etv_hil.tools.cli.common import EXIT_FAILURE, UsageError
@@ -97,17 +103,9 @@ def _status_text(status: int) -> str:
     return " ".join(name for bit, name in enumerate(STATUS_BIT_NAMES) if status & (1 << bit)) or "-"
 
 
-def run(args: argparse.Namespace) -> int:
-    if args.action == "export":
-        from etv_hil.tools.diagnostics.export import export_document
-
-        text = json.dumps(export_document(), indent=1)
-        if args.out is None:
-            print(text)
-        else:
-            args.out.write_text(text + "\n")
-        return 0
-    # Checked before a bus is opened: a bad DID or DTC is a usage error, whatever the bus.
+def _checked_action(args: argparse.Namespace) -> tuple[list[DidDescription], int]:
+    """The DIDs and the DTC group the action names, checked before a bus is opened: a bad DID or
+    DTC is a usage error, whatever the bus."""
     dids = [_did(text) for text in args.dids] if args.action == "read" else []
     if args.action == "write":
         dids = [_did(args.did)]
@@ -124,6 +122,24 @@ def run(args: argparse.Namespace) -> int:
             group = dtc_number(args.dtc)
         except ValueError as exc:
             raise UsageError(f"--dtc: {exc}") from None
+    return dids, group
+
+
+def _export(args: argparse.Namespace) -> int:
+    from etv_hil.tools.diagnostics.export import export_document
+
+    text = json.dumps(export_document(), indent=1)
+    if args.out is None:
+        print(text)
+    else:
+        args.out.write_text(text + "\n")
+    return 0
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.action == "export":
+        return _export(args)
+    dids, group = _checked_action(args)
     settings = settings_from_args(args)
     # udsoncan logs each timeout and negative response as a warning; this command says it once.
     for name in ("UdsClient", "Connection", "isotp"):
@@ -132,20 +148,20 @@ def run(args: argparse.Namespace) -> int:
     from etv_hil.tools.diagnostics.tester import bus_client, client_config
     from udsoncan.exceptions import NegativeResponseException, TimeoutException
 
+    actions: dict[str, Callable[[Any], int]] = {
+        "read-dtc": lambda c: _read_dtc(c, args),
+        "clear-dtc": lambda c: _clear(c, group),
+        "read": lambda c: _read(c, dids),
+        "write": lambda c: _write(c, dids[0], args.value),
+        "reset": lambda c: _reset(c, args.soft),
+    }
     config = client_config()  # before the bus: frames pile up in its buffer while this reads files
     bus = open_bus(settings)
-    where = bus_name(settings)
     try:
         with bus_client(bus, timeout_s=args.timeout, config=config) as client:
-            actions: dict[str, Callable[[Any], int]] = {
-                "read-dtc": lambda c: _read_dtc(c, args),
-                "clear-dtc": lambda c: _clear(c, group),
-                "read": lambda c: _read(c, dids),
-                "write": lambda c: _write(c, dids[0], args.value),
-                "reset": lambda c: _reset(c, args.soft),
-            }
             return actions[args.action](client)
     except TimeoutException:
+        where = bus_name(settings)
         print(
             f"etv-hil: error: no response from the ECU on {where} within {args.timeout:g} s", file=sys.stderr
         )
@@ -163,44 +179,46 @@ def run(args: argparse.Namespace) -> int:
             bus.shutdown()
 
 
-def _read_dtc(client: Any, args: argparse.Namespace) -> int:
-    description = load_description()
-    response = client.get_supported_dtc() if args.all else client.get_dtc_by_status_mask(args.mask)
-    entries = []
-    for dtc in response.service_data.dtcs:
-        known = description.dtc(dtc.id)
-        status = dtc.status.get_byte_as_int()
-        entry: dict[str, Any] = {
-            "dtc": dtc_code(dtc.id),
-            "status": status,
-            "bits": [name for bit, name in enumerate(STATUS_BIT_NAMES) if status & (1 << bit)],
-            "name": known.name if known else "",
-            "text": known.text if known else "",
-        }
-        if args.snapshot:
-            records = client.get_dtc_snapshot_by_dtc_number(dtc.id, 0xFF).service_data.dtcs
-            entry["snapshot"] = {
-                description.did(r.did).name if description.did(r.did) else f"0x{r.did:04X}": r.data
-                for record in records
-                for r in record.snapshots
-            }
-        if args.extended:
-            records = client.get_dtc_extended_data_by_dtc_number(dtc.id, 0xFF).service_data.dtcs
-            names = {
-                description.occurrence_record: "occurrence_counter",
-                description.aging_record: "aging_counter",
-            }
-            entry["extended"] = {
-                names.get(r.record_number, str(r.record_number)): r.raw_data[0]
-                for record in records
-                for r in record.extended_data
-            }
-        entries.append(entry)
-    if args.json:
-        print(json.dumps(entries, indent=1))
-        return 0
+def _did_name(description: Description, identifier: int) -> str:
+    did = description.did(identifier)
+    return did.name if did else f"0x{identifier:04X}"
+
+
+def _snapshot(client: Any, description: Description, dtc_id: int) -> dict[str, Any]:
+    records = client.get_dtc_snapshot_by_dtc_number(dtc_id, 0xFF).service_data.dtcs
+    return {_did_name(description, r.did): r.data for record in records for r in record.snapshots}
+
+
+def _extended(client: Any, description: Description, dtc_id: int) -> dict[str, int]:
+    records = client.get_dtc_extended_data_by_dtc_number(dtc_id, 0xFF).service_data.dtcs
+    names = {description.occurrence_record: "occurrence_counter", description.aging_record: "aging_counter"}
+    return {
+        names.get(r.record_number, str(r.record_number)): r.raw_data[0]
+        for record in records
+        for r in record.extended_data
+    }
+
+
+def _dtc_entry(client: Any, description: Description, dtc: Any, args: argparse.Namespace) -> dict[str, Any]:
+    known = description.dtc(dtc.id)
+    status = dtc.status.get_byte_as_int()
+    entry: dict[str, Any] = {
+        "dtc": dtc_code(dtc.id),
+        "status": status,
+        "bits": [name for bit, name in enumerate(STATUS_BIT_NAMES) if status & (1 << bit)],
+        "name": known.name if known else "",
+        "text": known.text if known else "",
+    }
+    if args.snapshot:
+        entry["snapshot"] = _snapshot(client, description, dtc.id)
+    if args.extended:
+        entry["extended"] = _extended(client, description, dtc.id)
+    return entry
+
+
+def _print_entries(entries: list[dict[str, Any]], mask: int) -> None:
     if not entries:
-        print(f"no DTC with a status bit of 0x{args.mask:02X}")
+        print(f"no DTC with a status bit of 0x{mask:02X}")
     for entry in entries:
         print(f"{entry['dtc']}  0x{entry['status']:02X}  {entry['name']:<28} {_status_text(entry['status'])}")
         for label in ("snapshot", "extended"):
@@ -209,6 +227,16 @@ def _read_dtc(client: Any, args: argparse.Namespace) -> int:
                     f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in entry[label].items()
                 )
                 print(f"    {label}: {values or 'none'}")
+
+
+def _read_dtc(client: Any, args: argparse.Namespace) -> int:
+    description = load_description()
+    response = client.get_supported_dtc() if args.all else client.get_dtc_by_status_mask(args.mask)
+    entries = [_dtc_entry(client, description, dtc, args) for dtc in response.service_data.dtcs]
+    if args.json:
+        print(json.dumps(entries, indent=1))
+    else:
+        _print_entries(entries, args.mask)
     return 0
 
 
