@@ -46,6 +46,15 @@ from dataclasses import dataclass
 
 from etv_hil.ecu.calibration import EcuCalibration, FftcCalibration, ObserverGains
 from etv_hil.ecu.laws.fault_detection import ArmatureIdentification, HysteresisDetector, ThresholdFilter
+from etv_hil.ecu.laws.fftc_logic import (
+    BacklashCrossing,
+    FaultClassifier,
+    FrictionCompensation,
+    TargetPredictor,
+    Verdicts,
+    held_on_stop,
+    stop_pressed,
+)
 from etv_hil.ecu.laws.interface import ControlInputs, ControlOutputs
 from etv_hil.ecu.model.ts_model import back_emf_speed_share
 
@@ -122,50 +131,16 @@ class _Rules:
         self.x_inverse = (x[1][1] / det, -x[0][1] / det, x[0][0] / det)
 
 
-class TargetPredictor:
-    """The target between setpoint frames: the last frame's value moved on at its estimated speed.
-
-    The speed is the setpoint's increment per frame, once two consecutive increments agree: a single
-    jump is a step (small or large), not the start of a ramp, and extrapolating it would overshoot
-    the new setpoint for a frame. An increment faster than ``step_speed`` is a step whatever follows
-    (the reference model slews to it). Without a new frame the target is extrapolated for at most
-    ``max_steps`` periods, then held."""
-
-    def __init__(self, period_s: float, step_speed_rad_s: float, max_steps: int) -> None:
-        self.period_s = period_s
-        self.step_speed = step_speed_rad_s
-        self.max_steps = max_steps
-        self.reset()
-
-    def reset(self) -> None:
-        self.setpoint: float | None = None
-        self.speed = 0.0
-        self.acceleration = 0.0
-        self.since = 0
-        self._last_rate = 0.0
-
-    def update(self, z_setpoint: float, fresh: bool) -> tuple[float, float, float]:
-        """``(position, speed, acceleration)`` of the target this period."""
-        if self.setpoint is None:
-            self.setpoint, self.since = z_setpoint, 0
-        elif fresh:
-            elapsed = self.since * self.period_s
-            rate = (z_setpoint - self.setpoint) / elapsed
-            agree = rate * self._last_rate > 0 and abs(rate - self._last_rate) <= 0.5 * max(
-                abs(rate), abs(self._last_rate)
-            )
-            if abs(rate) > self.step_speed or not agree:
-                speed, acceleration = 0.0, 0.0
-            else:
-                speed, acceleration = rate, (rate - self._last_rate) / elapsed
-            self._last_rate = 0.0 if abs(rate) > self.step_speed else rate
-            self.speed, self.acceleration = speed, acceleration
-            self.setpoint, self.since = z_setpoint, 0
-        ahead = min(self.since, self.max_steps)
-        self.since += 1
-        if ahead >= self.max_steps:  # the frames stopped: hold, do not run away
-            return self.setpoint + self.speed * ahead * self.period_s, 0.0, 0.0
-        return self.setpoint + self.speed * ahead * self.period_s, self.speed, self.acceleration
+def target_predictor(period_s: float, step_speed_rad_s: float, max_steps: int) -> TargetPredictor[float]:
+    """The target between setpoint frames (``ecu.laws.fftc_logic.TargetPredictor``) in floats."""
+    return TargetPredictor(
+        step_speed_rad_s,
+        max_steps,
+        0.0,
+        rate=lambda delta, periods: delta / (periods * period_s),
+        acceleration=lambda change, periods: change / (periods * period_s),
+        position=lambda setpoint, speed, periods: setpoint + speed * periods * period_s,
+    )
 
 
 class EffectivenessFit:
@@ -210,6 +185,10 @@ class EffectivenessFit:
         """``corr(f, u)^2``: the share of the residual's variance the slope explains."""
         residual_variance = max(self.mean_ff - self.mean_f * self.mean_f, 1e-12)
         return self.covariance() ** 2 / (self.variance() * residual_variance)
+
+    def explains(self, share: float) -> bool:
+        """``corr(f, u)^2 >= share``."""
+        return self.explained() >= share
 
 
 @dataclass(frozen=True)
@@ -309,7 +288,7 @@ REVERSAL_CURRENT_A = 0.1
 """Beyond the current sensor's noise (0.04 A at most in the tolerance campaign)."""
 
 
-class FftcController:
+class FftcController(Verdicts):
     """The FFTC control law behind the ECU's control-task interface (``ecu.laws.interface``)."""
 
     def __init__(
@@ -354,17 +333,47 @@ class FftcController:
             max(1, round(s.detect_on_s / self.period_s)),
             max(1, round(s.detect_off_s / self.period_s)),
         )
-        self.target = TargetPredictor(
+        self.target = target_predictor(
             self.period_s, s.step_speed_rad_s, round(s.prediction_frames * 0.01 / self.period_s)
         )
-        self.fit = EffectivenessFit(self.period_s, s.effectiveness_window_s)
         self._decay = math.exp(-throttle.resistance_ohm * self.period_s / throttle.inductance_h)
         self._residual_weight = self.period_s / (s.residual_filter_s + self.period_s)
-        self._breakaway_debounce = max(1, round(s.breakaway_debounce_s / self.period_s))
-        self._crossing_weight = self.period_s / (s.crossing_compensation_filter_s + self.period_s)
-        self._fit_settle = max(1, round(s.effectiveness_settle_s / self.period_s))
+        crossing_weight = self.period_s / (s.crossing_compensation_filter_s + self.period_s)
+        self.friction = FrictionCompensation(
+            rest_speed=s.rest_speed_rad_s,
+            deadband=s.hold_deadband_rad,
+            debounce=max(1, round(s.breakaway_debounce_s / self.period_s)),
+            coulomb=self._coulomb_v,
+            ramp=s.breakaway_ramp_v_s * self.period_s,
+            push_limit=s.breakaway_limit * self._coulomb_v,
+            zero=0.0,
+            follow=lambda compensation, disturbance: (
+                compensation + crossing_weight * (disturbance - compensation)
+            ),
+        )
+        self.faults = FaultClassifier(
+            EffectivenessFit(self.period_s, s.effectiveness_window_s),
+            settle=max(1, round(s.effectiveness_settle_s / self.period_s)),
+            excitation=s.effectiveness_excitation_v**2,
+            threshold=s.effectiveness_threshold,
+            explained=s.effectiveness_explained,
+            unexplained=1.0 - s.effectiveness_explained,
+            min_effectiveness=MIN_EFFECTIVENESS,
+            one=1.0,
+            effectiveness_of=lambda slope: 1.0 / (1.0 - slope),
+        )
         robust = RobustDiagnosis.of(calibration)
         self._robust = robust
+        period_s, backlash_rad = self.period_s, robust.backlash_rad
+        self.backlash = BacklashCrossing(
+            backlash=backlash_rad,
+            travel_limit=robust.backlash_travel_rad,
+            reversal_current=robust.reversal_current_a,
+            zero=0.0,
+            accelerate=lambda speed, current: speed + robust.backlash_acceleration * abs(current) * period_s,
+            advance=lambda travel, speed: travel + speed * period_s,
+            share=lambda speed, travel: speed * backlash_rad / travel,
+        )
         gains = (self._r.el[0], self._r.el[1])
         self.threshold = ThresholdFilter(self._r.ea, self._r.ea[1], gains)
         """The transient part of the threshold: inductance, speed error, backlash."""
@@ -389,15 +398,10 @@ class FftcController:
         self.disturbance_v = 0.0
         self.current_a = 0.0
         self.fault_estimate_v = 0.0
-        self.disturbance_compensation_v = 0.0
-        self._stuck_periods = 0
-        self._breaking_away = False
-        self._since_detection = 0
-        self.effectiveness = 1.0
+        self.friction.reset()
+        self.faults.reset()
         self.additive_fault_v = 0.0
-        self.fault_kind = "None"
         self.detector.reset()
-        self.fit.reset()
         self.target.reset()
         self.residual_v = 0.0
         self.threshold_v = 0.0
@@ -406,11 +410,7 @@ class FftcController:
         self.steady_threshold.reset()
         self.identification.reset()
         self._slow_speed = 0.0
-        self._current_sign = 0
-        self._crossing = False
-        """The motor may be crossing the gear's backlash: since the current changed sign."""
-        self._excess_speed = 0.0
-        self._excess_travel = 0.0
+        self.backlash.reset()
         self._last_period = (0.0, 0.0, 0.0)
         """Measured current, back-EMF speed and speed error bound of the last period."""
         self._previous: tuple[float, float, float] | None = None
@@ -489,7 +489,7 @@ class FftcController:
             eta, f_a = self.effectiveness, self.additive_fault_v - part_v
         else:
             eta, f_a = 1.0, 0.0
-        d_c = self.disturbance_compensation_v
+        d_c = self.friction.compensation
         # The nominal input the reference model may ask for: what the clamp lets through, and a little
         # more (the overdrive), so that in a full slew it never falls behind the plate and makes the
         # tracking term hold the plate below the clamp for the model's small errors.
@@ -513,14 +513,16 @@ class FftcController:
         if self.observer == "paper":
             self._paper_observer(mu, y, applied, low, high, inputs.motor_current_a)
             detected = self.detector.update(abs(self.residual_v))
-            self.fault_kind = "Additive" if detected else "None"
+            self.faults.detected_as_additive(detected)
         else:
             self._cascade(mu, y, inputs.motor_current_a, applied, low, high, correction)
-            self._friction(z_t, v_t)
+            self.friction.update(
+                z_t, v_t, self.reference, self.estimate, self.disturbance_v, self.backlash.crossing
+            )
             detected = self.detector.update(
                 abs(self.fault_estimate_v), self.threshold_v, self.steady_threshold_v
             )
-            self._faults(detected, u_n)
+            self.faults.update(detected, u_n, self.fault_estimate_v)
         self._advance_reference(mu_ref, u_r, low, high)
         return ControlOutputs(
             duty_pct=command / supply * 100.0,
@@ -537,14 +539,6 @@ class FftcController:
             identified_resistance_ohm=self._resistance_ohm + self.identification.resistance_error_ohm,
             identified_motor_constant=self._back_emf * (1.0 + self.identification.constant_error),
         )
-
-    def _pressed(self, y: float, predicted: float, low: float, high: float) -> int:
-        """-1 / +1 while the model drives the plate into the closed / open stop, else 0."""
-        if y <= low + self.settings.stop_zone_rad and predicted < low:
-            return -1
-        if y >= high - self.settings.stop_zone_rad and predicted > high:
-            return 1
-        return 0
 
     def _cascade(
         self,
@@ -587,13 +581,13 @@ class FftcController:
         drive = self.effectiveness * applied - emf * speed - resistive_v
         next_current = ea[0] * i_hat + ea[1] * f + eb[0] * drive + el[0] * current_innovation
         next_fault = ea[2] * i_hat + ea[3] * f + eb[1] * drive + el[1] * current_innovation
-        pressed = self._pressed(y, n1, low, high)
+        pressed = stop_pressed(y, n1, low, high, self.settings.stop_zone_rad)
         if pressed:
             # The model has no stops: pressed against one, the plate stands still whatever the
             # voltage, and the observer would learn the stop's reaction as a disturbance or a fault
             # (and the compensation would press harder still). Hold both estimates and keep the
             # state on the stop with no speed into it.
-            n1, n2 = (low, max(n2, 0.0)) if pressed < 0 else (high, min(n2, 0.0))
+            n1, n2 = held_on_stop(pressed, n1, n2, low, high, 0.0)
             n3, next_fault = d, f
         self.estimate = [n1, n2]
         self.disturbance_v = n3
@@ -616,26 +610,7 @@ class FftcController:
         robust = self._robust
         error = robust.inertia_share * abs(z2 - self._slow_speed)
         self._slow_speed += robust.speed_weight * (z2 - self._slow_speed)
-        return error + self._backlash_speed(current_a)
-
-    def _backlash_speed(self, current_a: float) -> float:
-        """The motor's speed beyond the plate's while it may cross the backlash after the current
-        changed sign. The fastest motor (the least inertia, ``a = Kt_max |i| / J_motor_min``) would
-        be at ``V = integral a dt`` having travelled ``S = integral V dt``; a motor ``k`` times
-        heavier is at ``V / k`` and crosses the gap when ``S / k`` reaches it: so no motor is faster
-        than ``V min(1, backlash / S)``, and once ``S`` exceeds the slowest one's travel
-        (``backlash_travel_rad``), every motor has crossed."""
-        if not self._crossing:
-            return 0.0
-        robust, period = self._robust, self.period_s
-        self._excess_speed += robust.backlash_acceleration * abs(current_a) * period
-        self._excess_travel += self._excess_speed * period
-        if self._excess_travel > robust.backlash_travel_rad:
-            self._crossing = False
-            return 0.0
-        if self._excess_travel <= robust.backlash_rad:
-            return self._excess_speed
-        return self._excess_speed * robust.backlash_rad / self._excess_travel
+        return error + self.backlash.speed(current_a)
 
     def _update_threshold(self, current_a: float) -> float:
         """Advance the adaptive threshold by the error bound of the period that has just ended,
@@ -643,13 +618,7 @@ class FftcController:
         return the part of it that no identification removes."""
         robust, identified = self._robust, self.identification
         # The motor current reversed: the motor crosses the gear's backlash (its flank changes).
-        limit = robust.reversal_current_a
-        sign = 1 if current_a > limit else -1 if current_a < -limit else 0
-        if sign and sign != self._current_sign:
-            # from rest too: which flank the gear rests on is not known
-            self._crossing = robust.backlash_rad > 0
-            self._excess_speed = self._excess_travel = 0.0
-            self._current_sign = sign
+        self.backlash.on_current(current_a)
         previous_current, previous_speed, speed_error = self._last_period
         unidentified = (
             robust.inductive_ohm * abs(current_a - previous_current) + robust.motor_constant_max * speed_error
@@ -665,87 +634,6 @@ class FftcController:
         self.threshold_v = self.threshold.update(unidentified) + self.steady_threshold_v
         return unidentified
 
-    def _friction(self, z_t: float, v_t: float) -> None:
-        """The disturbance compensation ``d_c`` for the next period (ecu/DESIGN.md, "Friction")."""
-        s = self.settings
-        z1, z2 = self.estimate
-        xr = self.reference
-        holding = v_t == 0.0 and abs(xr[1]) < s.rest_speed_rad_s and abs(xr[0] - z_t) < s.hold_deadband_rad
-        """The reference model rests at the target: a hold, whatever the plate does."""
-        at_rest = holding and abs(z2) < s.rest_speed_rad_s
-        if not at_rest:
-            if holding and self._crossing:
-                # In a hold, while the motor may be crossing the gear's backlash, the mechanics'
-                # disturbance estimate swings with the gear's free play and impacts: followed at once,
-                # its swings sustained a 20-25 Hz limit cycle (ecu/DESIGN.md, "Robust fault diagnosis").
-                weight = self._crossing_weight
-                self.disturbance_compensation_v += weight * (
-                    self.disturbance_v - self.disturbance_compensation_v
-                )
-            else:
-                self.disturbance_compensation_v = self.disturbance_v
-            self._stuck_periods = 0
-            self._breaking_away = False
-            return
-        error = z_t - z1
-        # Beyond the deadband for the debounce (the angle's noise alone must not start it), break
-        # away; back within half of it, hold again: a hysteresis, so that the push does not flicker.
-        self._stuck_periods = self._stuck_periods + 1 if abs(error) > s.hold_deadband_rad else 0
-        if self._stuck_periods >= self._breakaway_debounce:
-            self._breaking_away = True
-        elif abs(error) < 0.5 * s.hold_deadband_rad:
-            self._breaking_away = False
-        if not self._breaking_away:
-            # Held by stiction near the target: leave the band centred, so that a fault's torque has
-            # to overcome the whole break-away friction before it moves the plate.
-            self.disturbance_compensation_v = 0.0
-            return
-        # Stuck away from the target: the Coulomb voltage towards it, ramping up while it sticks.
-        sign = 1.0 if error > 0 else -1.0
-        push = max(-sign * self.disturbance_compensation_v, self._coulomb_v)
-        push = min(push + s.breakaway_ramp_v_s * self.period_s, s.breakaway_limit * self._coulomb_v)
-        self.disturbance_compensation_v = -sign * push
-
-    def _faults(self, detected: bool, demand_v: float) -> None:
-        """Additive fault or loss of effectiveness (ecu/DESIGN.md, "Faults").
-
-        The terminal error is fitted against the *demand* ``u_n`` (what the law wants the terminals
-        to get, before any fault compensation). An additive error does not follow the demand; a
-        loss of effectiveness does: whichever way it is compensated (as additive, or as a gain with
-        the armature observer taking the rest), at a steady demand the command settles at
-        ``u_n / eta`` and the error at ``f = (eta - 1) u = (1 - 1/eta) u_n``. Against the command
-        itself an additive fault would look like a gain: its compensation moves the command with the
-        fault. The fit starts once the loop has absorbed the fault's onset; once the demand has
-        varied enough and the fit explains the error, a loss is compensated as a gain (and the fit
-        goes on refining it); an additive verdict stays open to a loss later data show."""
-        s = self.settings
-        if not detected:
-            self.fault_kind, self.effectiveness = "None", 1.0
-            return
-        if self.fault_kind == "None":
-            self.fit.reset()
-            self.fault_kind = "Undetermined"
-            self._since_detection = 0
-        self._since_detection += 1
-        if self._since_detection <= self._fit_settle:
-            return
-        self.fit.update(demand_v, self.fault_estimate_v)
-        if self.fit.variance() < s.effectiveness_excitation_v**2:
-            return
-        slope = self.fit.slope()
-        effectiveness = 1.0 / (1.0 - slope) if slope < 0 else 1.0
-        loss = 1.0 - effectiveness
-        explained = self.fit.explained()
-        if loss > s.effectiveness_threshold and explained >= s.effectiveness_explained:
-            self.fault_kind = "Effectiveness"
-            self.effectiveness = max(effectiveness, MIN_EFFECTIVENESS)
-        elif self.fault_kind != "Effectiveness" and (
-            # Additive only when the data say so: a clearly small slope, or an error the demand
-            # does not explain; in between the verdict stays Undetermined (no guess on CAN).
-            2.0 * loss < s.effectiveness_threshold or explained < 1.0 - s.effectiveness_explained
-        ):
-            self.fault_kind, self.effectiveness = "Additive", 1.0
-
     def _paper_observer(
         self, mu: tuple[float, ...], y: float, applied: float, low: float, high: float, current_a: float
     ) -> None:
@@ -759,9 +647,9 @@ class FftcController:
             next1 += weight * k[0] * innovation
             next2 += weight * k[1] * innovation
             fault_rate += weight * gain * innovation
-        pressed = self._pressed(y, next1, low, high)
+        pressed = stop_pressed(y, next1, low, high, self.settings.stop_zone_rad)
         if pressed:
-            next1, next2 = (low, max(next2, 0.0)) if pressed < 0 else (high, min(next2, 0.0))
+            next1, next2 = held_on_stop(pressed, next1, next2, low, high, 0.0)
         else:
             self.fault_estimate_v += fault_rate
         self.estimate = [next1, next2]
@@ -780,7 +668,3 @@ class FftcController:
             )
             self.residual_v += self._residual_weight * (residual - self.residual_v)
         self._previous = (current_a, applied_v, speed_rad_s)
-
-    @property
-    def fault_detected(self) -> bool:
-        return self.detector.detected

@@ -47,6 +47,7 @@ from etv_hil.ecu.calibration import (
     ObserverGains,
     certificate_checks,
 )
+from etv_hil.ecu.laws import fftc_logic as logic
 from etv_hil.ecu.laws.fault_detection import OFFSET_REGRESSOR, HysteresisDetector
 from etv_hil.ecu.laws.fftc import MIN_EFFECTIVENESS, OBSERVERS, RobustDiagnosis, controller_type
 from etv_hil.ecu.laws.fixed_point import (
@@ -165,47 +166,21 @@ def _matrix(entries: list[_RuleEntry], mu: tuple[int, ...]) -> list[Coefficient]
     return [entry.blend(mu) for entry in entries]
 
 
-class _Predictor:
-    """``ecu.laws.fftc.TargetPredictor`` in integers: the target in Q24, its rate in Q20 (rad/s),
-    its acceleration in Q16."""
+def _target_predictor(period_s: float, step_speed_rad_s: float, max_steps: int) -> logic.TargetPredictor[int]:
+    """``ecu.laws.fftc_logic.TargetPredictor`` in integers: the target in Q24, its rate in Q20
+    (rad/s), its acceleration in Q16."""
+    per, period = coefficient(1.0 / period_s), coefficient(period_s)
 
-    def __init__(self, period_s: float, step_speed_rad_s: float, max_steps: int) -> None:
-        self.per_period = coefficient(1.0 / period_s)
-        self.period = coefficient(period_s)
-        self.step_speed = to_fixed(step_speed_rad_s, W)
-        self.max_steps = max_steps
-        self.reset()
+    def rate(delta: int, periods: int) -> int:  # delta / (periods Ts)
+        return _divide(product(delta, Z, per.raw, per.frac, W), periods)
 
-    def reset(self) -> None:
-        self.setpoint: int | None = None
-        self.speed = self.acceleration = 0
-        self.since = 0
-        self._last_rate = 0
+    def acceleration(change: int, periods: int) -> int:
+        return saturate32(_divide(product(change, W, per.raw, per.frac, ACC), periods))
 
-    def update(self, z_setpoint: int, fresh: bool) -> tuple[int, int, int]:
-        if self.setpoint is None:
-            self.setpoint, self.since = z_setpoint, 0
-        elif fresh:
-            per = self.per_period
-            # rate = delta / (since Ts), then acceleration = (rate - last) / (since Ts)
-            rate = _divide(product(z_setpoint - self.setpoint, Z, per.raw, per.frac, W), self.since)
-            last = self._last_rate
-            agree = _sign(rate) * _sign(last) > 0 and 2 * abs(rate - last) <= max(abs(rate), abs(last))
-            if abs(rate) > self.step_speed or not agree:
-                speed = acceleration = 0
-            else:
-                speed = rate
-                acceleration = _divide(product(rate - last, W, per.raw, per.frac, ACC), self.since)
-            self._last_rate = 0 if abs(rate) > self.step_speed else rate
-            self.speed, self.acceleration = speed, saturate32(acceleration)
-            self.setpoint, self.since = z_setpoint, 0
-        ahead = min(self.since, self.max_steps)
-        self.since += 1
-        period = self.period
-        position = saturate32(self.setpoint + ahead * product(self.speed, W, period.raw, period.frac, Z))
-        if ahead >= self.max_steps:
-            return position, 0, 0
-        return position, self.speed, self.acceleration
+    def position(setpoint: int, speed: int, periods: int) -> int:
+        return saturate32(setpoint + periods * product(speed, W, period.raw, period.frac, Z))
+
+    return logic.TargetPredictor(to_fixed(step_speed_rad_s, W), max_steps, 0, rate, acceleration, position)
 
 
 class _Fit:
@@ -341,7 +316,7 @@ class _Identification:
         )
 
 
-class FixedPointFftcController:
+class FixedPointFftcController(logic.Verdicts):
     """The FFTC control law in integers, behind the control-task interface of ``ecu.laws.interface``."""
 
     def __init__(
@@ -434,10 +409,37 @@ class FixedPointFftcController:
         self._explained = coefficient(s.effectiveness_explained)
         self._unexplained = coefficient(1.0 - s.effectiveness_explained)
         self._min_effectiveness = to_fixed(MIN_EFFECTIVENESS, MU)
-        self.target = _Predictor(
+        self.target = _target_predictor(
             self.period_s, s.step_speed_rad_s, round(s.prediction_frames * 0.01 / self.period_s)
         )
+        self._per_period = coefficient(1.0 / self.period_s)
         self.fit = _Fit(self.period_s, s.effectiveness_window_s)
+        one = 1 << MU
+        self.faults = logic.FaultClassifier(
+            self.fit,
+            settle=self._fit_settle,
+            excitation=self._excitation,
+            threshold=self._threshold,
+            explained=self._explained,
+            unexplained=self._unexplained,
+            min_effectiveness=self._min_effectiveness,
+            one=one,
+            effectiveness_of=lambda slope: _divide(one << MU, one - slope),
+        )
+        crossing_weight = self._crossing_weight
+        self.friction = logic.FrictionCompensation(
+            rest_speed=self._rest_speed,
+            deadband=self._deadband,
+            debounce=self._breakaway_debounce,
+            coulomb=self._coulomb,
+            ramp=self._ramp,
+            push_limit=self._push_limit,
+            zero=0,
+            follow=lambda compensation, disturbance: saturate32(
+                compensation
+                + product(disturbance - compensation, V, crossing_weight.raw, crossing_weight.frac, V)
+            ),
+        )
 
         span = max(abs(s.travel_low_rad - model.theta0_rad), abs(s.travel_high_rad - model.theta0_rad))
         # The T-S model's own functions (ecu.model.ts_model), tabulated as calibration curves.
@@ -491,9 +493,24 @@ class FixedPointFftcController:
         self._inertia_share = coefficient(robust.inertia_share)
         self._speed_weight = coefficient(robust.speed_weight)
         self._backlash = to_fixed(robust.backlash_rad, Z)
-        self._backlash_acceleration = coefficient(robust.backlash_acceleration)
+        self._backlash_acceleration = gain = coefficient(robust.backlash_acceleration)
         self._backlash_travel = to_fixed(robust.backlash_travel_rad, Z)
         self._reversal_current = to_fixed(robust.reversal_current_a, I)
+        period, backlash = self._period, self._backlash
+
+        def accelerate(speed: int, current: int) -> int:
+            acceleration = product(abs(current), I, gain.raw, gain.frac, ACC)
+            return saturate32(speed + product(acceleration, ACC, period.raw, period.frac, W))
+
+        self.backlash = logic.BacklashCrossing(
+            backlash=backlash,
+            travel_limit=self._backlash_travel,
+            reversal_current=self._reversal_current,
+            zero=0,
+            accelerate=accelerate,
+            advance=lambda travel, speed: saturate32(travel + product(speed, W, period.raw, period.frac, Z)),
+            share=lambda speed, travel: saturate32(_divide(speed * backlash, travel)),
+        )
         self._clean = to_fixed(s.identification_clean_v, V)
         self.reset(model.theta0_rad)
 
@@ -508,29 +525,18 @@ class FixedPointFftcController:
         self.additive = 0
         self.disturbance = 0
         self.current = 0
-        self.compensation = 0
-        """The disturbance compensation d_c (V, Q24)."""
-        self.effectiveness = 1 << MU
-        self.fault_kind = "None"
+        self.friction.reset()
+        self.faults.reset()
         self.detector.reset()
-        self.fit.reset()
         self.target.reset()
         self.residual = 0
-        self._stuck_periods = 0
-        self._breaking_away = False
-        self._since_detection = 0
         self._previous: tuple[int, int, int] | None = None
         self.threshold_v = self.steady_threshold_v = 0
         self.threshold.reset()
         self.steady_threshold.reset()
         self.identification.reset()
         self._slow_speed = 0
-        self._current_sign = 0
-        self._crossing = False
-        self._excess_speed = 0
-        """Q20 (rad/s)"""
-        self._excess_travel = 0
-        """Q24 (rad)"""
+        self.backlash.reset()
         self._last_period = (0, 0, 0)
         """Measured current (Q24), back-EMF speed (Q20) and speed error bound (Q20) of the last period."""
 
@@ -642,7 +648,7 @@ class FixedPointFftcController:
             eta, f_a = self.effectiveness, saturate32(self.additive - part)
         else:
             eta, f_a = 1 << MU, 0
-        d_c = self.compensation
+        d_c = self.friction.compensation
         reach = product(eta, MU, limit, V, V)
         low_v = saturate32(f_a - reach + d_c - self._overdrive)
         high_v = saturate32(f_a + reach + d_c + self._overdrive)
@@ -673,12 +679,14 @@ class FixedPointFftcController:
         if self.observer == "paper":
             self._paper_observer(mu, y, applied, current_raw)
             detected = self.detector.update(abs(self.residual))
-            self.fault_kind = "Additive" if detected else "None"
+            self.faults.detected_as_additive(detected)
         else:
             self._cascade(mu, y, current, applied, correction)
-            self._friction_compensation(z_t, v_t)
+            self.friction.update(
+                z_t, v_t, self.reference, self.estimate, self.disturbance, self.backlash.crossing
+            )
             detected = self.detector.update(abs(self.fault), self.threshold_v, self.steady_threshold_v)
-            self._faults(detected, u_n)
+            self.faults.update(detected, u_n, self.fault)
 
         ref1, ref2 = self._advance(mu_ref, xr, u_r)
         if ref1 <= self.low or ref1 >= self.high:
@@ -698,13 +706,6 @@ class FixedPointFftcController:
         if abs(travel) < self._small_travel:
             return min(max(_divide(z << MU, self._contact_width), -(1 << MU)), 1 << MU)
         return _divide((self._contact_area(z + travel) - self._contact_area(z)) << MU, travel)
-
-    def _pressed(self, y: int, predicted: int) -> int:
-        if y <= self.low + self.stop_zone and predicted < self.low:
-            return -1
-        if y >= self.high - self.stop_zone and predicted > self.high:
-            return 1
-        return 0
 
     def _cascade(self, mu: tuple[int, ...], y: int, current: int, applied: int, correction: int) -> None:
         """Both observers one period on, from the measured ``current`` (A, Q24)."""
@@ -763,9 +764,9 @@ class FixedPointFftcController:
             ],
             V,
         )
-        pressed = self._pressed(y, n1)
+        pressed = logic.stop_pressed(y, n1, self.low, self.high, self.stop_zone)
         if pressed:
-            n1, n2 = (self.low, max(n2, 0)) if pressed < 0 else (self.high, min(n2, 0))
+            n1, n2 = logic.held_on_stop(pressed, n1, n2, self.low, self.high, 0)
             n3, next_fault = d, f
         self.estimate = [n1, n2]
         self.disturbance = n3
@@ -786,35 +787,11 @@ class FixedPointFftcController:
         self._slow_speed = saturate32(
             self._slow_speed + product(z2 - self._slow_speed, W, weight.raw, weight.frac, W)
         )
-        return saturate32(error + self._backlash_speed(current))
-
-    def _backlash_speed(self, current: int) -> int:
-        """``FftcController._backlash_speed`` in integers (Q20)."""
-        if not self._crossing:
-            return 0
-        gain, period = self._backlash_acceleration, self._period
-        acceleration = product(abs(current), I, gain.raw, gain.frac, ACC)
-        self._excess_speed = saturate32(
-            self._excess_speed + product(acceleration, ACC, period.raw, period.frac, W)
-        )
-        self._excess_travel = saturate32(
-            self._excess_travel + product(self._excess_speed, W, period.raw, period.frac, Z)
-        )
-        if self._excess_travel > self._backlash_travel:
-            self._crossing = False
-            return 0
-        if self._excess_travel <= self._backlash:
-            return self._excess_speed
-        return saturate32(_divide(self._excess_speed * self._backlash, self._excess_travel))
+        return saturate32(error + self.backlash.speed(current))
 
     def _update_threshold(self, current: int) -> int:
         """``FftcController._update_threshold`` in integers (V, Q24)."""
-        limit = self._reversal_current
-        sign = 1 if current > limit else -1 if current < -limit else 0
-        if sign and sign != self._current_sign:
-            self._crossing = self._backlash > 0
-            self._excess_speed = self._excess_travel = 0
-            self._current_sign = sign
+        self.backlash.on_current(current)
         previous_current, previous_speed, speed_error = self._last_period
         inductive, constant_max = self._inductive, self._constant_max
         unidentified = mac(
@@ -840,63 +817,6 @@ class FixedPointFftcController:
         self.threshold_v = saturate32(self.threshold.update(unidentified) + self.steady_threshold_v)
         return unidentified
 
-    def _friction_compensation(self, z_t: int, v_t: int) -> None:
-        z1, z2 = self.estimate
-        xr = self.reference
-        holding = v_t == 0 and abs(xr[1]) < self._rest_speed and abs(xr[0] - z_t) < self._deadband
-        at_rest = holding and abs(z2) < self._rest_speed
-        if not at_rest:
-            if holding and self._crossing:
-                weight = self._crossing_weight
-                self.compensation = saturate32(
-                    self.compensation
-                    + product(self.disturbance - self.compensation, V, weight.raw, weight.frac, V)
-                )
-            else:
-                self.compensation = self.disturbance
-            self._stuck_periods = 0
-            self._breaking_away = False
-            return
-        error = z_t - z1
-        self._stuck_periods = self._stuck_periods + 1 if abs(error) > self._deadband else 0
-        if self._stuck_periods >= self._breakaway_debounce:
-            self._breaking_away = True
-        elif 2 * abs(error) < self._deadband:
-            self._breaking_away = False
-        if not self._breaking_away:
-            self.compensation = 0
-            return
-        sign = 1 if error > 0 else -1
-        push = max(-sign * self.compensation, self._coulomb)
-        push = min(push + self._ramp, self._push_limit)
-        self.compensation = -sign * push
-
-    def _faults(self, detected: bool, demand: int) -> None:
-        if not detected:
-            self.fault_kind, self.effectiveness = "None", 1 << MU
-            return
-        if self.fault_kind == "None":
-            self.fit.reset()
-            self.fault_kind = "Undetermined"
-            self._since_detection = 0
-        self._since_detection += 1
-        if self._since_detection <= self._fit_settle:
-            return
-        self.fit.update(demand, self.fault)
-        if self.fit.variance() < self._excitation:
-            return
-        slope = self.fit.slope()
-        one = 1 << MU
-        effectiveness = _divide(one << MU, one - slope) if slope < 0 else one
-        loss = one - effectiveness
-        if loss > self._threshold and self.fit.explains(self._explained):
-            self.fault_kind = "Effectiveness"
-            self.effectiveness = max(effectiveness, self._min_effectiveness)
-        elif self.fault_kind != "Effectiveness" and (
-            2 * loss < self._threshold or not self.fit.explains(self._unexplained)
-        ):
-            self.fault_kind, self.effectiveness = "Additive", one
-
     def _paper_observer(self, mu: tuple[int, ...], y: int, applied: int, current_raw: int) -> None:
         xh = self.estimate
         innovation = y - xh[0]
@@ -905,9 +825,9 @@ class FixedPointFftcController:
         next1, next2 = self._advance(mu, xh, saturate32(applied + self.fault))
         next1 = saturate32(next1 + product(innovation, Z, k[0].raw, k[0].frac, Z))
         next2 = saturate32(next2 + product(innovation, Z, k[1].raw, k[1].frac, W))
-        pressed = self._pressed(y, next1)
+        pressed = logic.stop_pressed(y, next1, self.low, self.high, self.stop_zone)
         if pressed:
-            next1, next2 = (self.low, max(next2, 0)) if pressed < 0 else (self.high, min(next2, 0))
+            next1, next2 = logic.held_on_stop(pressed, next1, next2, self.low, self.high, 0)
         else:
             self.fault = saturate32(self.fault + product(innovation, Z, gain.raw, gain.frac, V))
         self.estimate = [next1, next2]
@@ -935,10 +855,6 @@ class FixedPointFftcController:
                 self.residual + product(residual - self.residual, V, weight.raw, weight.frac, V)
             )
         self._previous = (current_raw, applied, speed)
-
-    @property
-    def fault_detected(self) -> bool:
-        return self.detector.detected
 
     def step(self, inputs: ControlInputs) -> ControlOutputs:
         xh = self.estimate

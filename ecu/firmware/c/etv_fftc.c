@@ -1,5 +1,6 @@
 /* The FFTC control task: see etv_fftc.h. Each function names the method of
- * etv_hil.ecu.laws.fftc_fixed it mirrors; the equations are documented there and in ecu.laws.fftc. */
+ * etv_hil.ecu.laws.fftc_fixed it mirrors, or of etv_hil.ecu.laws.fftc_logic for the decisions the
+ * float and the integer law share; the equations are documented there and in ecu.laws.fftc. */
 #include "etv_fftc.h"
 
 #define ETV_ONE ((int64_t)1 << ETV_MU)
@@ -302,7 +303,7 @@ static void advance(const memberships *m, int64_t x0, int64_t x1, int64_t u, int
     next[1] = MAC(ETV_W, T(x0, ETV_Z, a[2]), T(x1, ETV_W, a[3]), T(u, ETV_V, b[1]));
 }
 
-/* --- target predictor (fftc_fixed._Predictor) ------------------------------------------------- */
+/* --- target predictor (fftc_logic.TargetPredictor in fftc_fixed's integers) ----------------------- */
 
 static void predict_target(etv_fftc_state *s, int64_t z_setpoint, int fresh, int64_t *out) {
     int64_t ahead, position;
@@ -487,6 +488,7 @@ static int64_t contact_share(int64_t z, int64_t travel) {
     return divide((contact_area(z + travel) - contact_area(z)) * ETV_ONE, travel);
 }
 
+/* fftc_logic.stop_pressed */
 static int pressed(int64_t y, int64_t predicted) {
     if (y <= (int64_t)cal->travel_low_rad + cal->stop_zone_rad && predicted < cal->travel_low_rad) {
         return -1;
@@ -543,7 +545,7 @@ static void identification_update(etv_fftc_state *s, int32_t fault, int32_t curr
         cal->speed_amount);
 }
 
-/* fftc_fixed._backlash_speed: the motor's speed beyond the plate's while it may cross the
+/* fftc_logic.BacklashCrossing.speed: the motor's speed beyond the plate's while it may cross the
  * gear's backlash (Q(ETV_W)). */
 static int32_t backlash_speed(etv_fftc_state *s, int32_t current) {
     int32_t acceleration;
@@ -663,7 +665,7 @@ static void cascade(etv_fftc_state *s, const memberships *mu, int64_t y, int32_t
     s->residual = saturate32(abs64(s->fault) - s->threshold_v);
 }
 
-/* fftc_fixed._friction_compensation: the disturbance compensated in motion; at rest, nothing
+/* fftc_logic.FrictionCompensation.update: the disturbance compensated in motion; at rest, nothing
  * inside the deadband, a ramped break-away push outside it. */
 static void friction_compensation(etv_fftc_state *s, int64_t z_t, int64_t v_t) {
     const int32_t z1 = s->estimate[0], z2 = s->estimate[1];
@@ -701,7 +703,7 @@ static void friction_compensation(etv_fftc_state *s, int64_t z_t, int64_t v_t) {
     s->compensation = (int32_t)(-sign * push);
 }
 
-/* fftc_fixed._faults: tell an additive fault from a loss of effectiveness by the fit of the fault
+/* fftc_logic.FaultClassifier.update: tell an additive fault from a loss of effectiveness by the fit of the fault
  * estimate on the demand. */
 static void classify_fault(etv_fftc_state *s, int detected, int32_t demand) {
     int64_t slope, effectiveness, loss;

@@ -1,0 +1,327 @@
+"""The FFTC's decisions, written once for both of its arithmetics.
+
+The float law (``ecu.laws.fftc``) and the integer law (``ecu.laws.fftc_fixed``) compute the same
+equations in two number systems, and the generated C (``ecu.firmware``) is checked bit for bit
+against the integer law. What must never differ between them is the logic: when the target is a
+step or a ramp, when the plate is held, sticks or breaks away, when a fault is additive or a loss
+of effectiveness, when the motor crosses the gear's backlash. Each part here holds that logic and
+its state once; a law gives it its constants in its own numbers and the few operations whose
+arithmetic differs (a product in a Q format, a low-pass weight) as named callables, so that the
+float and the integer law cannot take different branches on the same signals.
+
+Comparisons are written so that they mean the same in both systems: ``2 * abs(e) < band`` rather
+than ``abs(e) < 0.5 * band`` (exact for floats, and the integer law has no 0.5), ``rate * last > 0``
+for "the same sign".
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Generic, TypeVar
+
+from etv_hil.ecu.laws.fault_detection import HysteresisDetector
+
+N = TypeVar("N", int, float)
+"""A number of the law's arithmetic: a float, or an integer in the Q format of its signal."""
+
+
+def stop_pressed(y: N, predicted: N, low: N, high: N, zone: N) -> int:
+    """-1 / +1 while the model drives the plate into the closed / open stop, else 0: within
+    ``zone`` of a stop and predicted beyond it (the model has no stops)."""
+    if y <= low + zone and predicted < low:
+        return -1
+    if y >= high - zone and predicted > high:
+        return 1
+    return 0
+
+
+def held_on_stop(pressed: int, angle: N, speed: N, low: N, high: N, zero: N) -> tuple[N, N]:
+    """The state kept on the stop it is pressed against, with no speed into it."""
+    if pressed < 0:
+        return low, max(speed, zero)
+    if pressed > 0:
+        return high, min(speed, zero)
+    return angle, speed
+
+
+class TargetPredictor(Generic[N]):
+    """The target between setpoint frames (ecu/DESIGN.md, "The reference model"): the last frame's
+    value moved on at its estimated speed.
+
+    The speed is the setpoint's increment per frame, once two consecutive increments agree: a single
+    jump is a step (small or large), not the start of a ramp, and extrapolating it would overshoot
+    the new setpoint for a frame. An increment faster than ``step_speed`` is a step whatever follows
+    (the reference model slews to it). Without a new frame the target is extrapolated for at most
+    ``max_steps`` periods, then held.
+
+    ``rate(delta, periods)``: the speed of a setpoint change over that many periods;
+    ``acceleration(change, periods)``: likewise of a speed change; ``position(setpoint, speed,
+    periods)``: the setpoint moved on at the speed for that many periods."""
+
+    def __init__(
+        self,
+        step_speed: N,
+        max_steps: int,
+        zero: N,
+        rate: Callable[[N, int], N],
+        acceleration: Callable[[N, int], N],
+        position: Callable[[N, N, int], N],
+    ) -> None:
+        self.step_speed = step_speed
+        self.max_steps = max_steps
+        self._zero = zero
+        self._rate, self._acceleration, self._position = rate, acceleration, position
+        self.reset()
+
+    def reset(self) -> None:
+        self.setpoint: N | None = None
+        self.speed = self.acceleration = self.last_rate = self._zero
+        self.since = 0
+
+    def update(self, z_setpoint: N, fresh: bool) -> tuple[N, N, N]:
+        """``(position, speed, acceleration)`` of the target this period."""
+        zero = self._zero
+        if self.setpoint is None:
+            self.setpoint, self.since = z_setpoint, 0
+        elif fresh:
+            rate = self._rate(z_setpoint - self.setpoint, self.since)
+            last = self.last_rate
+            step = abs(rate) > self.step_speed
+            agree = rate * last > 0 and 2 * abs(rate - last) <= max(abs(rate), abs(last))
+            if step or not agree:
+                self.speed = self.acceleration = zero
+            else:
+                self.speed, self.acceleration = rate, self._acceleration(rate - last, self.since)
+            self.last_rate = zero if step else rate
+            self.setpoint, self.since = z_setpoint, 0
+        ahead = min(self.since, self.max_steps)
+        self.since += 1
+        position = self._position(self.setpoint, self.speed, ahead)
+        if ahead >= self.max_steps:  # the frames stopped: hold, do not run away
+            return position, zero, zero
+        return position, self.speed, self.acceleration
+
+
+class FrictionCompensation(Generic[N]):
+    """The disturbance compensation ``d_c`` of eq. (29) for the next period (ecu/DESIGN.md,
+    "Friction"). While the plate moves, ``d_c = d_hat`` cancels what the model does not know (in a
+    hold while the motor may cross the backlash, low-passed by ``follow(d_c, d_hat)``: the estimate
+    swings with the gear's free play, and followed at once its swings sustained a 20-25 Hz limit
+    cycle). At rest within the hold deadband ``d_c = 0`` leaves the stiction band centred, so that a
+    fault's torque must exceed the whole break-away friction to move the plate. Stuck beyond the
+    deadband for ``debounce`` periods, the Coulomb voltage breaks the plate away, ramping up by
+    ``ramp`` a period up to ``push_limit``; back within half the deadband, it holds again (a
+    hysteresis, so that the push does not flicker)."""
+
+    def __init__(
+        self,
+        *,
+        rest_speed: N,
+        deadband: N,
+        debounce: int,
+        coulomb: N,
+        ramp: N,
+        push_limit: N,
+        zero: N,
+        follow: Callable[[N, N], N],
+    ) -> None:
+        self.rest_speed, self.deadband, self.debounce = rest_speed, deadband, debounce
+        self.coulomb, self.ramp, self.push_limit = coulomb, ramp, push_limit
+        self._zero, self._follow = zero, follow
+        self.reset()
+
+    def reset(self) -> None:
+        self.compensation = self._zero
+        self.stuck_periods = 0
+        self.breaking_away = False
+
+    def update(
+        self, z_t: N, v_t: N, reference: list[N], estimate: list[N], disturbance: N, crossing: bool
+    ) -> None:
+        """One period on, from the target, the reference model's and the observer's state, the
+        disturbance estimate and whether the motor may be crossing the backlash."""
+        rest_speed, deadband = self.rest_speed, self.deadband
+        # The reference model rests at the target: a hold, whatever the plate does.
+        holding = v_t == 0 and abs(reference[1]) < rest_speed and abs(reference[0] - z_t) < deadband
+        if not (holding and abs(estimate[1]) < rest_speed):
+            if holding and crossing:
+                self.compensation = self._follow(self.compensation, disturbance)
+            else:
+                self.compensation = disturbance
+            self.stuck_periods = 0
+            self.breaking_away = False
+            return
+        error = z_t - estimate[0]
+        # Beyond the deadband for the debounce (the angle's noise alone must not start it).
+        self.stuck_periods = self.stuck_periods + 1 if abs(error) > deadband else 0
+        if self.stuck_periods >= self.debounce:
+            self.breaking_away = True
+        elif 2 * abs(error) < deadband:
+            self.breaking_away = False
+        if not self.breaking_away:
+            self.compensation = self._zero
+            return
+        sign = 1 if error > 0 else -1
+        push = max(-sign * self.compensation, self.coulomb)
+        push = min(push + self.ramp, self.push_limit)
+        self.compensation = -sign * push
+
+
+class FaultClassifier(Generic[N]):
+    """Additive fault or loss of effectiveness (ecu/DESIGN.md, "Faults"), the kind by its name in
+    ``FAULT_KINDS`` of ``ecu.laws.fftc``.
+
+    The terminal error is fitted against the *demand* ``u_n`` (what the law wants the terminals to
+    get, before any fault compensation). An additive error does not follow the demand; a loss of
+    effectiveness does: whichever way it is compensated (as additive, or as a gain with the armature
+    observer taking the rest), at a steady demand the command settles at ``u_n / eta`` and the error
+    at ``f = (eta - 1) u = (1 - 1/eta) u_n``. Against the command itself an additive fault would
+    look like a gain: its compensation moves the command with the fault. The fit starts once the
+    loop has absorbed the fault's onset (``settle`` periods); once the demand has varied enough
+    (``excitation``, V^2) and the fit explains the error, a loss beyond ``threshold`` is compensated
+    as a gain ``eta = effectiveness_of(slope) = 1 / (1 - slope)`` (and the fit goes on refining
+    it); an additive verdict stays open to a loss later data show.
+
+    ``fit`` offers ``reset``, ``update(u, f)``, ``variance``, ``slope`` and ``explains(share)``
+    (``corr(f, u)^2 >= share``)."""
+
+    def __init__(
+        self,
+        fit: object,
+        *,
+        settle: int,
+        excitation: N,
+        threshold: N,
+        explained: object,
+        unexplained: object,
+        min_effectiveness: N,
+        one: N,
+        effectiveness_of: Callable[[N], N],
+    ) -> None:
+        self.fit = fit
+        self.settle, self.excitation, self.threshold = settle, excitation, threshold
+        self.explained, self.unexplained = explained, unexplained
+        self.min_effectiveness, self._one, self._effectiveness_of = min_effectiveness, one, effectiveness_of
+        self.reset()
+
+    def reset(self) -> None:
+        self.kind = "None"
+        self.effectiveness = self._one
+        self.since_detection = 0
+        self.fit.reset()
+
+    def detected_as_additive(self, detected: bool) -> None:
+        """The paper variant's verdict: any detected fault is additive (its observer sees no gain)."""
+        self.kind = "Additive" if detected else "None"
+
+    def update(self, detected: bool, demand: N, fault: N) -> None:
+        """One period of the detector's verdict ``detected``, the demand ``u_n`` and the fault
+        estimate as the terminal error it makes now."""
+        one = self._one
+        if not detected:
+            self.kind, self.effectiveness = "None", one
+            return
+        if self.kind == "None":
+            self.fit.reset()
+            self.kind = "Undetermined"
+            self.since_detection = 0
+        self.since_detection += 1
+        if self.since_detection <= self.settle:
+            return
+        fit = self.fit
+        fit.update(demand, fault)
+        if fit.variance() < self.excitation:
+            return
+        slope = fit.slope()
+        effectiveness = self._effectiveness_of(slope) if slope < 0 else one
+        loss = one - effectiveness
+        if loss > self.threshold and fit.explains(self.explained):
+            self.kind = "Effectiveness"
+            self.effectiveness = max(effectiveness, self.min_effectiveness)
+        elif self.kind != "Effectiveness" and (
+            # Additive only when the data say so: a clearly small slope, or an error the demand
+            # does not explain; in between the verdict stays Undetermined (no guess on CAN).
+            2 * loss < self.threshold or not fit.explains(self.unexplained)
+        ):
+            self.kind, self.effectiveness = "Additive", one
+
+
+class BacklashCrossing(Generic[N]):
+    """Whether, and how much faster than the plate, the motor may be moving while it crosses the
+    gear's backlash after its torque reversed (ecu/DESIGN.md, "Robust fault diagnosis").
+
+    A reversal is a current beyond ``reversal_current`` of the other sign (from rest too: which
+    flank the gear rests on is not known). The fastest motor (the least inertia) would then be at
+    ``V = accelerate``-d speed having travelled ``S``; a motor ``k`` times heavier is at ``V / k``
+    and crosses the gap when ``S / k`` reaches it: so no motor is faster than ``V min(1, backlash
+    / S)`` (``share(V, S)`` is ``V backlash / S``), and once ``S`` exceeds ``travel_limit`` (the
+    slowest one's travel), every motor has crossed.
+
+    ``accelerate(V, current)``: ``V + Kt_max |i| / J_motor_min Ts``; ``advance(S, V)``: ``S + V
+    Ts``."""
+
+    def __init__(
+        self,
+        *,
+        backlash: N,
+        travel_limit: N,
+        reversal_current: N,
+        zero: N,
+        accelerate: Callable[[N, N], N],
+        advance: Callable[[N, N], N],
+        share: Callable[[N, N], N],
+    ) -> None:
+        self.backlash, self.travel_limit, self.reversal_current = backlash, travel_limit, reversal_current
+        self._zero = zero
+        self._accelerate, self._advance, self._share = accelerate, advance, share
+        self.reset()
+
+    def reset(self) -> None:
+        self.current_sign = 0
+        self.crossing = False
+        self.excess_speed = self.excess_travel = self._zero
+
+    def on_current(self, current: N) -> None:
+        """Start a crossing when the motor current reverses."""
+        limit = self.reversal_current
+        sign = 1 if current > limit else -1 if current < -limit else 0
+        if sign and sign != self.current_sign:
+            self.crossing = self.backlash > 0
+            self.excess_speed = self.excess_travel = self._zero
+            self.current_sign = sign
+
+    def speed(self, current: N) -> N:
+        """The motor's speed beyond the plate's this period, at most."""
+        if not self.crossing:
+            return self._zero
+        self.excess_speed = self._accelerate(self.excess_speed, current)
+        self.excess_travel = self._advance(self.excess_travel, self.excess_speed)
+        if self.excess_travel > self.travel_limit:
+            self.crossing = False
+            return self._zero
+        if self.excess_travel <= self.backlash:
+            return self.excess_speed
+        return self._share(self.excess_speed, self.excess_travel)
+
+
+class Verdicts:
+    """What both laws tell of the actuator from their ``detector`` (``HysteresisDetector``) and
+    their ``faults`` (``FaultClassifier``)."""
+
+    detector: HysteresisDetector
+    faults: FaultClassifier
+
+    @property
+    def fault_detected(self) -> bool:
+        return self.detector.detected
+
+    @property
+    def fault_kind(self) -> str:
+        """One of ``FAULT_KINDS`` (``ecu.laws.fftc``)."""
+        return self.faults.kind
+
+    @property
+    def effectiveness(self) -> float | int:
+        """The identified effectiveness ``eta`` of the actuator, 1 (or Q30's one) unless a loss
+        is identified."""
+        return self.faults.effectiveness
