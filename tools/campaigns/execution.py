@@ -71,6 +71,19 @@ def execute(task: RunTask) -> dict[str, object]:
     so a pool or Dask pickles it by name)."""
     started = time.perf_counter()
     row: dict[str, object] = {"index": task.run.index, "seed": task.run.seed, **task.run.parameters}
+    row.update(_outcome(task, row))
+    row["wall_time_s"] = time.perf_counter() - started
+    # a run judged against its baseline later keeps its folder until then (pair_with_baseline)
+    awaits_baseline = row["status"] == "pass" and any(r.paired for r in task.requirements)
+    keep = task.keep_folder or awaits_baseline or row["status"] not in ("pass", "baseline")
+    if not keep:
+        shutil.rmtree(task.folder, ignore_errors=True)
+    row["folder"] = str(task.folder) if keep and task.folder.exists() else None
+    return row
+
+
+def _outcome(task: RunTask, row: dict[str, object]) -> dict[str, object]:
+    """The run's metrics, checks, status and error, to add to its ``row`` (its draw)."""
     try:
         result = run_in_process(
             task.run.scenario,
@@ -82,25 +95,15 @@ def execute(task: RunTask) -> dict[str, object]:
     except RunInterruptedError:
         raise  # the campaign is stopping: this run did not fail, it is run again on --resume
     except RunTimeoutError as exc:
-        row.update(status="timeout", error=_one_line(exc))
+        return {"status": "timeout", "error": _one_line(exc)}
     except Exception as exc:
-        row.update(status="error", error=_one_line(exc))
-    else:
-        row.update(scalar_metrics(result.metrics, result.table))
-        if task.baseline:
-            row.update(status="baseline", error=None)
-        else:
-            # a paired requirement is judged once the baseline has run too (pair_with_baseline)
-            checks = {r.column: r.passed(row) for r in task.requirements if not r.paired}
-            row.update(checks, status="pass" if all(checks.values()) else "fail", error=None)
-    row["wall_time_s"] = time.perf_counter() - started
-    # a run judged against its baseline later keeps its folder until then (pair_with_baseline)
-    awaits_baseline = row["status"] == "pass" and any(r.paired for r in task.requirements)
-    keep = task.keep_folder or awaits_baseline or row["status"] not in ("pass", "baseline")
-    if not keep:
-        shutil.rmtree(task.folder, ignore_errors=True)
-    row["folder"] = str(task.folder) if keep and task.folder.exists() else None
-    return row
+        return {"status": "error", "error": _one_line(exc)}
+    outcome: dict[str, object] = scalar_metrics(result.metrics, result.table)
+    if task.baseline:
+        return outcome | {"status": "baseline", "error": None}
+    # a paired requirement is judged once the baseline has run too (pair_with_baseline)
+    checks = {r.column: r.passed(row | outcome) for r in task.requirements if not r.paired}
+    return outcome | checks | {"status": "pass" if all(checks.values()) else "fail", "error": None}
 
 
 def table_columns(campaign: Campaign) -> list[str]:
@@ -238,42 +241,9 @@ def run_campaign(
     (out / CAMPAIGN_COPY).write_text(campaign.text, encoding="utf-8")
     header = table_columns(campaign)
     table = out / TABLE_CSV
-    parameters = {run.index: run.parameters for run in runs}
-    rows: list[dict[str, object]] = []
-    if resume and table.exists():
-        rows = read_rows(table, parameters)
-        write_csv(table, header, rows)  # without a last line a kill may have cut short
-    finished = {row["index"] for row in rows}
-    todo = [run for run in runs if run.index not in finished]
-    if finished:
-        log(f"--resume: {len(finished)} runs already in {table}, {len(todo)} to run")
-    if any(run.scenario.arith == "c" for run in todo):
-        # checked before the first run, not as an error row per run
-        try:
-            c_compiler()
-        except CompilerMissingError as exc:
-            reason = str(exc).removeprefix("--arith c: ")
-            raise CampaignError(f'{campaign.source}: controller.arith = "c": {reason}') from None
-    # Resolved here, once per calibration: one designed on first use is designed by this process
-    # alone, and a worker on another machine gets the calibration itself, not a path it cannot read.
-    calibrations: dict[tuple[object, ...], EcuCalibration] = {}
-    tasks = []
-    for run in todo:
-        scenario = run.scenario
-        key = (scenario.ecu_file, scenario.ecu_profile or scenario.profile, scenario.control_period_s)
-        if key not in calibrations:
-            calibrations[key] = scenario_calibration(scenario, None, log)[1]
-        tasks.append(
-            RunTask(
-                run,
-                calibrations[key],
-                out / RUNS_FOLDER / f"{run.index:06d}",
-                campaign.requirements,
-                timeout_s or campaign.run_timeout_s,
-                keep_all,
-                campaign.is_baseline(run.parameters),
-            )
-        )
+    rows, todo = _resumed(runs, table, header, resume, log)
+    _check_compiler(campaign, todo)
+    tasks = _tasks(campaign, todo, out, timeout_s or campaign.run_timeout_s, keep_all, log)
     progress = progress or CampaignProgress(len(tasks))
     writer = TableWriter(table, header)
     new_rows: list[dict[str, object]] = []
@@ -304,15 +274,76 @@ def run_campaign(
             progress.close()
         writer.close()
         rows = sorted(rows + new_rows, key=lambda row: row["index"])  # type: ignore[arg-type,return-value]
-        pair_with_baseline(campaign, rows)
-        if campaign.baseline and not keep_all:
-            _drop_passed_folders(rows)
-        write_csv(table, header, rows)
-        outputs = [table]
-        if write_parquet(out / TABLE_PARQUET, header, rows):
-            outputs.append(out / TABLE_PARQUET)
-        # imported here: a worker process (which imports this module for ``execute``) draws no figure
-        from etv_hil.tools.campaigns.report import write_report
-
-        outputs += write_report(campaign, rows, out)
+        outputs = _write_results(campaign, rows, out, header, keep_all)
     return CampaignResult(out, rows, len(new_rows), time.perf_counter() - started, outputs)
+
+
+def _resumed(
+    runs: Sequence[CampaignRun], table: Path, header: list[str], resume: bool, log: Callable[[str], None]
+) -> tuple[list[dict[str, object]], list[CampaignRun]]:
+    """The rows already in the table (with ``resume``) and the runs still to run."""
+    rows: list[dict[str, object]] = []
+    if resume and table.exists():
+        rows = read_rows(table, {run.index: run.parameters for run in runs})
+        write_csv(table, header, rows)  # without a last line a kill may have cut short
+    finished = {row["index"] for row in rows}
+    todo = [run for run in runs if run.index not in finished]
+    if finished:
+        log(f"--resume: {len(finished)} runs already in {table}, {len(todo)} to run")
+    return rows, todo
+
+
+def _check_compiler(campaign: Campaign, todo: Sequence[CampaignRun]) -> None:
+    """A C compiler for runs of the generated C: checked before the first run, not as an error row
+    per run."""
+    if any(run.scenario.arith == "c" for run in todo):
+        try:
+            c_compiler()
+        except CompilerMissingError as exc:
+            reason = str(exc).removeprefix("--arith c: ")
+            raise CampaignError(f'{campaign.source}: controller.arith = "c": {reason}') from None
+
+
+def _tasks(
+    campaign: Campaign,
+    todo: Sequence[CampaignRun],
+    out: Path,
+    timeout_s: float | None,
+    keep_all: bool,
+    log: Callable[[str], None],
+) -> list[RunTask]:
+    """A task per run. The calibrations are resolved here, once each: one designed on first use is
+    designed by this process alone, and a worker on another machine gets the calibration itself,
+    not a path it cannot read."""
+    calibrations: dict[tuple[object, ...], EcuCalibration] = {}
+    tasks = []
+    for run in todo:
+        scenario = run.scenario
+        key = (scenario.ecu_file, scenario.ecu_profile or scenario.profile, scenario.control_period_s)
+        if key not in calibrations:
+            calibrations[key] = scenario_calibration(scenario, None, log)[1]
+        folder = out / RUNS_FOLDER / f"{run.index:06d}"
+        baseline = campaign.is_baseline(run.parameters)
+        tasks.append(
+            RunTask(run, calibrations[key], folder, campaign.requirements, timeout_s, keep_all, baseline)
+        )
+    return tasks
+
+
+def _write_results(
+    campaign: Campaign, rows: list[dict[str, object]], out: Path, header: list[str], keep_all: bool
+) -> list[Path]:
+    """The rows paired with their baselines, as the table (CSV, and Parquet where it can) and the
+    report; the files written."""
+    pair_with_baseline(campaign, rows)
+    if campaign.baseline and not keep_all:
+        _drop_passed_folders(rows)
+    table = out / TABLE_CSV
+    write_csv(table, header, rows)
+    outputs = [table]
+    if write_parquet(out / TABLE_PARQUET, header, rows):
+        outputs.append(out / TABLE_PARQUET)
+    # imported here: a worker process (which imports this module for ``execute``) draws no figure
+    from etv_hil.tools.campaigns.report import write_report
+
+    return outputs + write_report(campaign, rows, out)

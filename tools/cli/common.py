@@ -256,17 +256,11 @@ def judge(requirements: Sequence[str], result: RunResult, external: Collection[s
     (``requirements``, ``passed``): 1 when a node sent nothing (a device under test that never
     answered: no ``ECU_Command`` from the ECU, no frame the rows follow from the plant) or when a
     requirement failed, else 0."""
-    import numpy as np
     from etv_hil.tools.campaigns.requirements import parse_requirement
     from etv_hil.tools.campaigns.results import scalar_metrics
 
     metrics = result.metrics
-    silent = []
-    duty = result.table.get("duty_pct")
-    if duty is None or not np.isfinite(duty).any():
-        silent.append("the ECU" + (" under test" if "ecu" in external else ""))
-    if not metrics.get("steps_recorded"):
-        silent.append("the plant" + (" under test" if "plant" in external else ""))
+    silent = _silent_nodes(result, external)
     row = scalar_metrics(metrics, result.table)
     verdicts = []
     for text in dict.fromkeys(requirements):
@@ -290,6 +284,19 @@ def judge(requirements: Sequence[str], result: RunResult, external: Collection[s
         log(f"etv-hil: {len(failed)} of {len(verdicts)} requirements failed; the run is in {result.folder}")
         return EXIT_FAILURE
     return 0
+
+
+def _silent_nodes(result: RunResult, external: Collection[str]) -> list[str]:
+    """The nodes that sent nothing: no finite duty from the ECU, no recorded step of the plant."""
+    import numpy as np
+
+    silent = []
+    duty = result.table.get("duty_pct")
+    if duty is None or not np.isfinite(duty).any():
+        silent.append("the ECU" + (" under test" if "ecu" in external else ""))
+    if not result.metrics.get("steps_recorded"):
+        silent.append("the plant" + (" under test" if "plant" in external else ""))
+    return silent
 
 
 def log_file(text: str) -> str:

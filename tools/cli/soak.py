@@ -88,6 +88,13 @@ def run(args: argparse.Namespace) -> int:
             report["flood"] = flood_deadlines(scenario, args.flood_seconds)
     if report_file is not None:
         report_file.write_text(json.dumps(report, indent=2) + "\n")
+    _print_report(report)
+    interruption.raise_if_requested("the report above covers what ran")
+    return 0 if report["crashes"] == 0 and report["unsafe_commands"] == 0 else EXIT_FAILURE
+
+
+def _print_report(report: dict[str, object]) -> None:
+    """The soak's report, one line a figure."""
     print(f"frames injected    {report['frames_injected']} ({_listing(report['injected_by_kind'])})")  # type: ignore[arg-type]
     print(f"frames rejected    {report['frames_rejected_total']} ({_listing(report['frames_rejected'])})")  # type: ignore[arg-type]
     diagnostics: dict[str, int] = report.get("diagnostics", {})  # type: ignore[assignment]
@@ -116,8 +123,6 @@ def run(args: argparse.Namespace) -> int:
             f"tester             {f['tester_requests_served']} UDS requests served: "  # type: ignore[index]
             f"ECU deadline misses {f['deadline_misses_with_tester']} of {f['ecu_steps_with_tester']} periods"  # type: ignore[index]
         )
-    interruption.raise_if_requested("the report above covers what ran")
-    return 0 if report["crashes"] == 0 and report["unsafe_commands"] == 0 else EXIT_FAILURE
 
 
 def run_hub(args: argparse.Namespace, report_file: Path | None) -> int:

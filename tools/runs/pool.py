@@ -57,32 +57,18 @@ def run_unordered(
             on_done(index, function(job))
         return
     own = executor is None
-    if executor is None:
-        # spawn, not fork: a fresh interpreter per worker on every platform, nothing inherited from
-        # a parent that may hold threads or open buses.
-        # Each worker dies with this process: a SIGKILLed campaign or compare left its workers behind.
-        executor = ProcessPoolExecutor(
-            max_workers=workers,
-            mp_context=multiprocessing.get_context("spawn"),
-            initializer=_worker_start,
-            initargs=(os.getpid(),),
-        )
+    pool = _process_pool(workers) if executor is None else executor
     futures: dict[Future[Result], int] = {}
     try:
         for index, job in enumerate(jobs):
-            futures[executor.submit(function, job)] = index
+            futures[pool.submit(function, job)] = index
         for future in as_completed(futures):
             on_done(futures[future], future.result())
     except RunInterruptedError:
-        for future in futures:
-            future.cancel()
-        finished, _ = wait([f for f in futures if not f.cancelled()], timeout=grace_s)
-        for future in finished:
-            with contextlib.suppress(Exception):  # a run that failed in its grace is not kept
-                on_done(futures[future], future.result())
+        _keep_graceful(futures, on_done, grace_s)
         if own:
             # workers still running past the grace are stopped, not waited for (60 s it took)
-            for process in list(getattr(executor, "_processes", {}).values()):
+            for process in list(getattr(pool, "_processes", {}).values()):
                 process.terminate()
         raise
     except BaseException:
@@ -91,4 +77,29 @@ def run_unordered(
         raise
     finally:
         if own:
-            executor.shutdown(wait=True, cancel_futures=True)
+            pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _process_pool(workers: int) -> ProcessPoolExecutor:
+    """A local pool of ``workers`` processes. Spawned, not forked: a fresh interpreter per worker on
+    every platform, nothing inherited from a parent that may hold threads or open buses. Each
+    worker dies with this process: a SIGKILLed campaign or compare left its workers behind."""
+    return ProcessPoolExecutor(
+        max_workers=workers,
+        mp_context=multiprocessing.get_context("spawn"),
+        initializer=_worker_start,
+        initargs=(os.getpid(),),
+    )
+
+
+def _keep_graceful(
+    futures: dict[Future[Result], int], on_done: Callable[[int, Result], None], grace_s: float
+) -> None:
+    """After a signal: cancel the jobs not started, and give ``on_done`` those in flight that
+    finish within ``grace_s``."""
+    for future in futures:
+        future.cancel()
+    finished, _ = wait([f for f in futures if not f.cancelled()], timeout=grace_s)
+    for future in finished:
+        with contextlib.suppress(Exception):  # a run that failed in its grace is not kept
+            on_done(futures[future], future.result())
