@@ -100,10 +100,13 @@ def _module_graph(folder: str) -> dict[str, set[str]]:
     return graph
 
 
-def test_the_ecu_modules_import_each_other_without_a_cycle():
+@pytest.mark.parametrize("folder", sorted(FOLDERS))
+def test_the_modules_of_a_folder_import_each_other_without_a_cycle(folder):
     """E.g. the law registry builds the C law from ``ecu.firmware``, which builds on the laws
-    without importing the registry (``ecu.laws`` itself imports none of its modules)."""
-    graph = _module_graph("ecu")
+    without importing the registry (``ecu.laws`` itself imports none of its modules); the bench
+    and the XCP load check share their scenario from a module of its own (``tools.checks.
+    bench_scenario``) instead of importing each other."""
+    graph = _module_graph(folder)
     done: set[str] = set()
 
     def visit(module: str, path: tuple[str, ...]) -> None:

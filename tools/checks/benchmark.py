@@ -27,6 +27,7 @@ from etv_hil.ecu.laws.interface import ControlInputs
 from etv_hil.ecu.laws.registry import build_law
 from etv_hil.plant_emulator.emulator import ThrottleEmulator
 from etv_hil.plant_emulator.profiles import DEFAULT_PROFILE, get_profile
+from etv_hil.tools.checks.bench_scenario import bench_scenario
 from etv_hil.tools.checks.campaign_speed import campaign_speed
 from etv_hil.tools.checks.firmware_size import cortex_m4_size
 from etv_hil.tools.checks.xcp_load import daq_cost
@@ -40,7 +41,7 @@ from etv_hil.tools.runtime.schedulers import run_lockstep_in_process
 from etv_hil.tools.runtime.timing import percentiles
 from etv_hil.tools.runtime.transports.direct import DirectBus
 from etv_hil.tools.testbench.node import TestBench
-from etv_hil.tools.testbench.scenario import Scenario, builtin_scenario, parse_scenario
+from etv_hil.tools.testbench.scenario import builtin_scenario
 
 PERIOD_S = 0.001
 PROFILE_FILE = "profile.txt"
@@ -214,14 +215,6 @@ def hub_floor(round_trips: int, folder: Path, transport: str, fd: bool = False) 
         hub.stop()
 
 
-def _scenario(duration_s: float) -> Scenario:
-    text = (
-        f'name = "bench"\nduration_s = {duration_s}\nseed = 1\n[reference]\nkind = "square"\nlow_rad = 0.2\n'
-        f'high_rad = 1.2\nfrequency_hz = 1.0\n[controller]\nname = "fftc"\narith = "fixed"\n'
-    )
-    return parse_scenario(text, "<bench>")
-
-
 USER_SCENARIO = "paper"
 """The scenario of the user's in-process run (``etv-hil run paper.toml --in-process``)."""
 NODES = ("ecu", "plant", "hub")
@@ -314,7 +307,7 @@ def profile_loop(folder: Path, duration_s: float, top: int = 15) -> list[dict[st
     import io
     import pstats
 
-    scenario = _scenario(duration_s)
+    scenario = bench_scenario(duration_s)
     plant, ecu = build_plant(scenario), build_ecu(_calibration(), "fftc", "fixed")
     bench = TestBench(scenario.reference, PERIOD_S, scenario.steps, folder / "profile.blf")
     channel = f"bench-profile-{uuid.uuid4().hex}"
@@ -366,7 +359,7 @@ def run_benchmark(quick: bool, folder: Path) -> dict[str, object]:
     report["plant"] = plant_cost(steps)
     report["firmware_cortex_m4"] = cortex_m4_size(_calibration())
 
-    scenario = _scenario(lockstep_s)
+    scenario = bench_scenario(lockstep_s)
     in_process_rate = _steady_rate(
         lambda progress: run_in_process(scenario, folder / "in-process", progress=progress, figures=False),
         scenario.steps,
@@ -421,7 +414,9 @@ def run_benchmark(quick: bool, folder: Path) -> dict[str, object]:
     report["campaign_realtime_factor_2_workers"] = speed["campaign_realtime_factor_2_workers"]
     report["dask_overhead_per_run_s"] = speed["dask_overhead_per_run_s"]
 
-    locked = run_processes(_scenario(realtime_s), "realtime", folder / "realtime-locked", lock_to_sensor=True)
+    locked = run_processes(
+        bench_scenario(realtime_s), "realtime", folder / "realtime-locked", lock_to_sensor=True
+    )
     locked_ecu = locked.metrics["process_statistics"]["ECU"]  # type: ignore[index]
     report["realtime_locked_to_sensor"] = {
         "deadline_misses": int(locked_ecu["deadline_misses"]),
@@ -430,7 +425,9 @@ def run_benchmark(quick: bool, folder: Path) -> dict[str, object]:
         "end_to_end_latency": locked.metrics["process_statistics"]["plant"]["response_latency"],  # type: ignore[index]
     }
     # The ECU on its own clock (--own-clock), where a late wake-up is a deadline miss by the clock.
-    realtime = run_processes(_scenario(realtime_s), "realtime", folder / "realtime", lock_to_sensor=False)
+    realtime = run_processes(
+        bench_scenario(realtime_s), "realtime", folder / "realtime", lock_to_sensor=False
+    )
     processes = realtime.metrics["process_statistics"]
     ecu = processes["ECU"]  # type: ignore[index]
     misses, ecu_steps = int(ecu["deadline_misses"]), int(ecu["steps"])

@@ -29,6 +29,7 @@ from etv_hil.dbc import load_database
 from etv_hil.ecu.diagnostics.description import security_key
 from etv_hil.ecu.xcp.memory import measurement
 from etv_hil.ecu.xcp.protocol import KEY_CONSTANT, MODE_TIMESTAMP, TIMESTAMP_SIZE, Cmd
+from etv_hil.tools.checks.bench_scenario import bench_scenario
 from etv_hil.tools.runtime.timing import percentiles
 
 NOMINAL_BIT_RATE = 500_000
@@ -319,7 +320,6 @@ def realtime_daq(seconds: float, folder: Path) -> dict[str, dict[str, object]]:
     (``HOT_1MS`` at 1 ms, ``SLOW_10MS`` at 10 ms), which a master on the hub sets up through the
     slave's commands as soon as the processes run: per case the ECU's steps, deadline misses,
     loop latency, CPU share of a core and the DTOs the slave sent."""
-    from etv_hil.tools.checks.benchmark import _scenario  # the bench's real-time run; not at import: a cycle
     from etv_hil.tools.runs.processes import run_processes
     from etv_hil.tools.runtime.bus import open_bus
     from etv_hil.tools.testing.xcp import embedded_hub
@@ -347,7 +347,7 @@ def realtime_daq(seconds: float, folder: Path) -> dict[str, dict[str, object]]:
                     master.shutdown()
 
             result = run_processes(
-                _scenario(seconds),
+                bench_scenario(seconds),
                 "realtime",
                 case_folder / "run",
                 bus=settings,
