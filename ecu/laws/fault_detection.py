@@ -103,7 +103,26 @@ about 5 % of what the two share and learns only what persists uncorrelated with 
 
 
 @dataclass
-class ArmatureIdentification:
+class Identified:
+    """Whether an identification (``ArmatureIdentification``, and the integer law's) has seen
+    excitation enough to know the resistance and the motor constant: its ``excitation_current``
+    and ``excitation_speed`` contractions reached their ``current_amount`` and ``speed_amount``."""
+
+    excitation_current: float
+    excitation_speed: float
+    current_amount: float
+    speed_amount: float
+
+    @property
+    def resistance_identified(self) -> bool:
+        return self.excitation_current >= self.current_amount
+
+    @property
+    def constant_identified(self) -> bool:
+        return self.excitation_speed >= self.speed_amount
+
+
+class ArmatureIdentification(Identified):
     """Slow identification of the winding resistance and the motor constant while no fault is
     detected: normalised least mean squares of the fault estimate on ``[1, i, Kv w]``.
 
@@ -159,11 +178,3 @@ class ArmatureIdentification:
             self.excitation_current + step_share * current_a * current_a, self.current_amount
         )
         self.excitation_speed = min(self.excitation_speed + step_share * emf_v * emf_v, self.speed_amount)
-
-    @property
-    def resistance_identified(self) -> bool:
-        return self.excitation_current >= self.current_amount
-
-    @property
-    def constant_identified(self) -> bool:
-        return self.excitation_speed >= self.speed_amount

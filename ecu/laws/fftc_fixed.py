@@ -48,7 +48,7 @@ from etv_hil.ecu.calibration import (
     certificate_checks,
 )
 from etv_hil.ecu.laws import fftc_logic as logic
-from etv_hil.ecu.laws.fault_detection import OFFSET_REGRESSOR, HysteresisDetector
+from etv_hil.ecu.laws.fault_detection import OFFSET_REGRESSOR, HysteresisDetector, Identified
 from etv_hil.ecu.laws.fftc import MIN_EFFECTIVENESS, OBSERVERS, RobustDiagnosis, controller_type
 from etv_hil.ecu.laws.fixed_point import (
     Coefficient,
@@ -253,7 +253,7 @@ class _Threshold:
         return self.fault_estimate
 
 
-class _Identification:
+class _Identification(Identified):
     """``ecu.laws.fault_detection.ArmatureIdentification`` in integers: the resistance error and
     the offset in Q24 (ohm, V), the motor constant's relative error in Q30, the excitations in Q24
     (A^2 s, V^2 s), the normalisation in Q20 (``M2``)."""
@@ -275,14 +275,6 @@ class _Identification:
     def reset(self) -> None:
         self.offset = self.resistance_error = self.constant_error = 0
         self.excitation_current = self.excitation_speed = 0
-
-    @property
-    def resistance_identified(self) -> bool:
-        return self.excitation_current >= self.current_amount
-
-    @property
-    def constant_identified(self) -> bool:
-        return self.excitation_speed >= self.speed_amount
 
     def update(self, fault: int, current: int, emf: int) -> None:
         error = saturate32(fault - self.offset)

@@ -140,8 +140,9 @@ def port(text: str) -> int:
     return value
 
 
-def add_bind_options(parser: argparse.ArgumentParser, server: str, verb: str) -> None:
-    """``--host`` and ``--allow-remote`` of a server without authentication (``bind_address``)."""
+def add_bind_options(parser: argparse.ArgumentParser, server: str, verb: str, default_port: int) -> None:
+    """``--host``, ``--allow-remote`` and ``--port`` of a server without authentication
+    (``bind_address``)."""
     parser.add_argument(
         "--host",
         default=LOOPBACK_HOST,
@@ -151,6 +152,12 @@ def add_bind_options(parser: argparse.ArgumentParser, server: str, verb: str) ->
         "--allow-remote",
         action="store_true",
         help=f"allow a --host other machines can reach (the {server} has no authentication)",
+    )
+    parser.add_argument(
+        "--port",
+        type=port,
+        default=default_port,
+        help=f"TCP port (default {default_port}; 0 picks a free one)",
     )
 
 

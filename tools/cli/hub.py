@@ -18,7 +18,6 @@ from etv_hil.tools.cli.common import (
     UsageError,
     add_bind_options,
     bind_address,
-    port,
     positive_int,
     warn_remote,
 )
@@ -31,13 +30,7 @@ from etv_hil.tools.runtime.transports.remote import RemoteHub
 
 def register(commands: argparse._SubParsersAction) -> None:
     hub = commands.add_parser("hub", help=COMMANDS["hub"])
-    add_bind_options(hub, "hub", "bind")
-    hub.add_argument(
-        "--port",
-        type=port,
-        default=DEFAULT_HUB_PORT,
-        help=f"TCP port (default {DEFAULT_HUB_PORT}; 0 picks a free one)",
-    )
+    add_bind_options(hub, "hub", "bind", DEFAULT_HUB_PORT)
     hub.add_argument(
         "--max-clients",
         type=positive_int,

@@ -24,7 +24,6 @@ from etv_hil.tools.cli.common import (
     bind_address,
     input_file,
     output_folder,
-    port,
     positive_float,
     positive_int,
     warn_remote,
@@ -65,13 +64,7 @@ def register(commands: argparse._SubParsersAction) -> None:
     panel.add_argument(
         "--calibration", help="ECU calibration file (default: the scenario's [ecu], else the plant's)"
     )
-    add_bind_options(panel, "panel", "serve on")
-    panel.add_argument(
-        "--port",
-        type=port,
-        default=DEFAULT_PORT,
-        help=f"TCP port (default {DEFAULT_PORT}; 0 picks a free one)",
-    )
+    add_bind_options(panel, "panel", "serve on", DEFAULT_PORT)
     panel.add_argument(
         "--speed", type=speed, default=1.0, help="simulated seconds per wall second (default 1)"
     )

@@ -187,11 +187,7 @@ def _fastest_pdc(
     region = cp.Parameter(nonneg=True)
     # No X <= I here: the ellipsoid must hold the region and the input bound caps M X^-1 M^T, which
     # fixes the scale of X; a fixed shape (X ~ I) would forbid the Lyapunov functions stiff vertices need.
-    constraints = [eps <= 1.0]
-    for _, condition in build(a, b, x, m, region, cp.bmat):
-        constraints.append(lmi.symmetric(condition) >> eps * np.eye(condition.shape[0]))
-    constraints += _bounds(x, m, u_max_v, points)
-    problem = cp.Problem(cp.Maximize(eps), constraints)
+    problem = _margin_problem(eps, build(a, b, x, m, region, cp.bmat), x, m, u_max_v, points)
     loosest, hardest = (LOOSEST_DECAY_PER_S, HARDEST_DECAY_PER_S) if continuous else (LOOSEST_RADIUS, 0.0)
     chosen, margin = _bisect_and_back_off(problem, region, eps, loosest, hardest, backoff, name)
     inverse = np.linalg.inv(x.value)
@@ -213,15 +209,24 @@ def _robust_certificate(
     m = [gain @ x for gain in gains]
     eps = cp.Variable()
     region = cp.Parameter(nonneg=True)
-    constraints = [eps <= 1.0]
-    for _, condition in lmi.angle_scheduled_conditions(a, b, x, m, 0.0, region, cp.bmat):
-        constraints.append(lmi.symmetric(condition) >> eps * np.eye(condition.shape[0]))
-    constraints += _bounds(x, m, u_max_v, points)
-    problem = cp.Problem(cp.Maximize(eps), constraints)
+    conditions = lmi.angle_scheduled_conditions(a, b, x, m, 0.0, region, cp.bmat)
+    problem = _margin_problem(eps, conditions, x, m, u_max_v, points)
     chosen, margin = _bisect_and_back_off(
         problem, region, eps, LOOSEST_RADIUS, 0.0, backoff, f"{name} (any mix of the speed vertices)"
     )
     return np.array(x.value), chosen, margin
+
+
+def _margin_problem(
+    eps: cp.Variable, conditions: list, x: cp.Variable, m: list, u_max_v: float, points: list[np.ndarray]
+) -> cp.Problem:
+    """Maximise the margin ``eps <= 1`` by which every condition is negative definite (each one
+    ``>> eps I``), within the region's bounds (``_bounds``)."""
+    constraints = [eps <= 1.0]
+    for _, condition in conditions:
+        constraints.append(lmi.symmetric(condition) >> eps * np.eye(condition.shape[0]))
+    constraints += _bounds(x, m, u_max_v, points)
+    return cp.Problem(cp.Maximize(eps), constraints)
 
 
 def _bounds(x: cp.Variable, m: list, u_max_v: float, points: list[np.ndarray]) -> list:
