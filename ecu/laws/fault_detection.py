@@ -102,7 +102,6 @@ constant and a resistance error look alike over a few seconds; at a quarter, the
 about 5 % of what the two share and learns only what persists uncorrelated with the current."""
 
 
-@dataclass
 class Identified:
     """Whether an identification (``ArmatureIdentification``, and the integer law's) has seen
     excitation enough to know the resistance and the motor constant: its ``excitation_current``
@@ -122,6 +121,7 @@ class Identified:
         return self.excitation_speed >= self.speed_amount
 
 
+@dataclass
 class ArmatureIdentification(Identified):
     """Slow identification of the winding resistance and the motor constant while no fault is
     detected: normalised least mean squares of the fault estimate on ``[1, i, Kv w]``.
