@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import re
 import shutil
 import subprocess
 from pathlib import Path
@@ -324,6 +325,28 @@ def test_cortex_m4_build_has_no_data_or_bss_and_reports_its_stack() -> None:
     assert size is not None
     assert size["code_data_bytes"] == size["code_bss_bytes"] == size["table_data_bytes"] == 0
     assert size["code_text_bytes"] > 0 and size["table_text_bytes"] > 0 and size["step_stack_bytes"] > 0
+
+
+def _struct_fields(header: str, name: str) -> list[str]:
+    """The field names of the C struct typedef ``name`` in ``header``, in their order."""
+    body = re.search(r"typedef struct \{([^}]*)\} " + name + ";", header)
+    assert body, name
+    code = re.sub(r"/\*.*?\*/", "", body.group(1), flags=re.S)
+    fields = []
+    for declaration in filter(None, (d.strip() for d in code.split(";"))):
+        _, names = declaration.split(maxsplit=1)
+        fields += [re.sub(r"\[.*\]", "", n).strip() for n in names.split(",")]
+    return fields
+
+
+def test_the_c_calibration_struct_has_the_generated_table_s_fields() -> None:
+    """A field of ``etv_fftc_calibration`` the generator's ``TABLE`` does not fill would be zero in
+    the C (designated initializers leave it so, without a warning): both name the same fields, each
+    once."""
+    header = (Path(generate.__file__).parent / "c" / "etv_fftc.h").read_text()
+    fields = _struct_fields(header, "etv_fftc_calibration")
+    assert sorted(fields) == sorted(name for name, _, _ in generate.TABLE)
+    assert len(set(fields)) == len(fields)
 
 
 HOSTILE_TEXT = '*/\n#include "/etc/passwd"\n#define ETV_Z 0\n__attribute__((constructor)) void f(void) {}\n/*'
