@@ -49,9 +49,9 @@ from etv_hil.ecu.laws.fault_detection import ArmatureIdentification, HysteresisD
 from etv_hil.ecu.laws.fftc_logic import (
     BacklashCrossing,
     FaultClassifier,
+    FftcParts,
     FrictionCompensation,
     TargetPredictor,
-    Verdicts,
     held_on_stop,
     stop_pressed,
 )
@@ -288,7 +288,7 @@ REVERSAL_CURRENT_A = 0.1
 """Beyond the current sensor's noise (0.04 A at most in the tolerance campaign)."""
 
 
-class FftcController(Verdicts):
+class FftcController(FftcParts):
     """The FFTC control law behind the ECU's control-task interface (``ecu.laws.interface``)."""
 
     def __init__(
@@ -391,6 +391,7 @@ class FftcController(Verdicts):
         self.reset(self._r.theta0)
 
     def reset(self, angle_rad: float) -> None:
+        self.reset_parts()
         z = angle_rad - self._r.theta0
         self.reference = [z, 0.0]
         self.estimate = [z, 0.0]
@@ -398,19 +399,11 @@ class FftcController(Verdicts):
         self.disturbance_v = 0.0
         self.current_a = 0.0
         self.fault_estimate_v = 0.0
-        self.friction.reset()
-        self.faults.reset()
         self.additive_fault_v = 0.0
-        self.detector.reset()
-        self.target.reset()
         self.residual_v = 0.0
         self.threshold_v = 0.0
         self.steady_threshold_v = 0.0
-        self.threshold.reset()
-        self.steady_threshold.reset()
-        self.identification.reset()
         self._slow_speed = 0.0
-        self.backlash.reset()
         self._last_period = (0.0, 0.0, 0.0)
         """Measured current, back-EMF speed and speed error bound of the last period."""
         self._previous: tuple[float, float, float] | None = None

@@ -308,7 +308,7 @@ class _Identification(Identified):
         )
 
 
-class FixedPointFftcController(logic.Verdicts):
+class FixedPointFftcController(logic.FftcParts):
     """The FFTC control law in integers, behind the control-task interface of ``ecu.laws.interface``."""
 
     def __init__(
@@ -509,6 +509,7 @@ class FixedPointFftcController(logic.Verdicts):
     # --- state -----------------------------------------------------------------------------------
 
     def reset(self, angle_rad: float) -> None:
+        self.reset_parts()
         z = to_fixed(angle_rad, Z) - self.theta0
         self.reference = [z, 0]
         self.estimate = [z, 0]
@@ -517,18 +518,10 @@ class FixedPointFftcController(logic.Verdicts):
         self.additive = 0
         self.disturbance = 0
         self.current = 0
-        self.friction.reset()
-        self.faults.reset()
-        self.detector.reset()
-        self.target.reset()
         self.residual = 0
         self._previous: tuple[int, int, int] | None = None
         self.threshold_v = self.steady_threshold_v = 0
-        self.threshold.reset()
-        self.steady_threshold.reset()
-        self.identification.reset()
         self._slow_speed = 0
-        self.backlash.reset()
         self._last_period = (0, 0, 0)
         """Measured current (Q24), back-EMF speed (Q20) and speed error bound (Q20) of the last period."""
 

@@ -17,7 +17,7 @@ for "the same sign".
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Generic, TypeVar
+from typing import Any, Generic, TypeVar
 
 from etv_hil.ecu.laws.fault_detection import HysteresisDetector
 
@@ -304,12 +304,35 @@ class BacklashCrossing(Generic[N]):
         return self._share(self.excess_speed, self.excess_travel)
 
 
-class Verdicts:
-    """What both laws tell of the actuator from their ``detector`` (``HysteresisDetector``) and
-    their ``faults`` (``FaultClassifier``)."""
+class FftcParts:
+    """What both laws hold alike: their parts, each reset by ``reset_parts``, and what they tell of
+    the actuator from their ``detector`` and their ``faults``."""
 
-    detector: HysteresisDetector
+    target: TargetPredictor
+    friction: FrictionCompensation
     faults: FaultClassifier
+    backlash: BacklashCrossing
+    detector: HysteresisDetector
+    threshold: Any
+    """The armature observer's fault channel on the error bound's transient part ..."""
+    steady_threshold: Any
+    """... and on its steady part (``ecu.laws.fault_detection.ThresholdFilter`` and its integers)."""
+    identification: Any
+    """The resistance and motor constant's identification (``ArmatureIdentification`` and its
+    integers)."""
+
+    def reset_parts(self) -> None:
+        for part in (
+            self.target,
+            self.friction,
+            self.faults,
+            self.backlash,
+            self.detector,
+            self.threshold,
+            self.steady_threshold,
+            self.identification,
+        ):
+            part.reset()
 
     @property
     def fault_detected(self) -> bool:
