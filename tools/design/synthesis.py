@@ -220,7 +220,7 @@ def _robust_certificate(
 def _margin_problem(
     eps: cp.Variable, conditions: list, x: cp.Variable, m: list, u_max_v: float, points: list[np.ndarray]
 ) -> cp.Problem:
-    """Maximise the margin ``eps <= 1`` by which every condition is negative definite (each one
+    """Maximise the margin ``eps <= 1`` by which every condition is positive definite (each one
     ``>> eps I``), within the region's bounds (``_bounds``)."""
     constraints = [eps <= 1.0]
     for _, condition in conditions:
