@@ -46,7 +46,7 @@ class DtcReader:
         self._inbox: deque[can.Message] = deque()
         self._outbox: list[can.Message] = []
         self._layer = isotp.TransportLayerLogic(
-            rxfn=lambda _timeout: self._next(),
+            rxfn=lambda _timeout: pop_isotp(self._inbox),
             txfn=self._send,
             address=physical,
             params=ISOTP_PARAMS | {"wait_func": lambda _s: None},
@@ -79,18 +79,24 @@ class DtcReader:
         frames, self._outbox = self._outbox, []
         return frames
 
-    def _next(self) -> isotp.CanMessage | None:
-        if not self._inbox:
-            return None
-        frame = self._inbox.popleft()
-        return isotp.CanMessage(
-            arbitration_id=frame.arbitration_id, dlc=frame.dlc, data=bytes(frame.data), extended_id=False
-        )
-
     def _send(self, message: isotp.CanMessage) -> None:
-        self._outbox.append(
-            can.Message(arbitration_id=message.arbitration_id, data=bytes(message.data), is_extended_id=False)
-        )
+        self._outbox.append(can_frame(message))
+
+
+def pop_isotp(received: deque[can.Message]) -> isotp.CanMessage | None:
+    """The oldest of the ``received`` frames as python-can-isotp's layer takes it (its ``rxfn``), or
+    None: a lockstep link has no timeout to wait."""
+    if not received:
+        return None
+    frame = received.popleft()
+    return isotp.CanMessage(
+        arbitration_id=frame.arbitration_id, dlc=frame.dlc, data=bytes(frame.data), extended_id=False
+    )
+
+
+def can_frame(message: isotp.CanMessage) -> can.Message:
+    """A frame python-can-isotp's layer sends, as a python-can message (standard ID)."""
+    return can.Message(arbitration_id=message.arbitration_id, data=bytes(message.data), is_extended_id=False)
 
 
 def judge(

@@ -21,6 +21,7 @@ import isotp
 from etv_hil.ecu.diagnostics.description import dtc_number, load_description
 from etv_hil.ecu.diagnostics.dtc_memory import STATUS_BIT_NAMES
 from etv_hil.tools.diagnostics.tester import ISOTP_PARAMS, client_config, isotp_addresses
+from etv_hil.tools.testbench.diagnostics import can_frame, pop_isotp
 from udsoncan.client import Client
 from udsoncan.connections import BaseConnection
 from udsoncan.exceptions import TimeoutException
@@ -41,25 +42,15 @@ class LoopConnection(BaseConnection):
         self._response_id = physical.get_rx_arbitration_id()
         self._received: deque[can.Message] = deque()
         self._layer = isotp.TransportLayerLogic(
-            rxfn=lambda _timeout: self._next(),
+            rxfn=lambda _timeout: pop_isotp(self._received),
             txfn=self._send_frame,
             address=address,
             params=ISOTP_PARAMS | {"wait_func": lambda _s: None},
         )
         self._opened = False
 
-    def _next(self) -> isotp.CanMessage | None:
-        if not self._received:
-            return None
-        frame = self._received.popleft()
-        return isotp.CanMessage(
-            arbitration_id=frame.arbitration_id, dlc=frame.dlc, data=bytes(frame.data), extended_id=False
-        )
-
     def _send_frame(self, message: isotp.CanMessage) -> None:
-        self.loop.bench.send_next_step(
-            can.Message(arbitration_id=message.arbitration_id, data=bytes(message.data), is_extended_id=False)
-        )
+        self.loop.bench.send_next_step(can_frame(message))
 
     def _on_frame(self, frame: can.Message) -> None:
         if frame.arbitration_id == self._response_id and not frame.is_extended_id:
