@@ -30,7 +30,7 @@ import sys
 import threading
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from concurrent.futures import Future
 from dataclasses import dataclass
 from pathlib import Path
@@ -370,11 +370,7 @@ class PanelLoop:
         return future
 
     def _run_requests(self) -> None:
-        while True:
-            try:
-                action, future = self._requests.get_nowait()
-            except queue.Empty:
-                return
+        for action, future in _drained(self._requests):
             try:
                 future.set_result(action())
             except PanelRequestError as exc:
@@ -384,11 +380,7 @@ class PanelLoop:
                 raise
 
     def _fail_pending(self) -> None:
-        while True:
-            try:
-                _, future = self._requests.get_nowait()
-            except queue.Empty:
-                return
+        for _, future in _drained(self._requests):
             future.set_exception(PanelRequestError("the panel stopped"))
 
     # --- inside the loop's thread ------------------------------------------------------------
@@ -737,3 +729,12 @@ class PanelLoop:
                 "# times are the bench's steps when each request went out; not a lockstep replay).\n"
             )
         return parse_scenario(text + to_toml(data), str(self._recording or "<panel>"))
+
+
+def _drained(requests: queue.Queue) -> Iterator:
+    """The queued requests, taken one by one until the queue is empty (never waiting)."""
+    while True:
+        try:
+            yield requests.get_nowait()
+        except queue.Empty:
+            return
