@@ -26,6 +26,7 @@ python-can code joins them. A test may still pass ``processes`` or ``bus`` to ``
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -100,26 +101,24 @@ def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo) -> Itera
 @pytest.fixture
 def hil_factory(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Callable[..., HilLoop]]:
     """Make HIL loops for this test; each is recorded under the test's ``tmp_path`` and closed after."""
-    loops: list[HilLoop] = []
     folders = request.node.stash.setdefault(FOLDERS_KEY, [])
     where = request.config.stash[WHERE_KEY]
+    with contextlib.ExitStack() as opened:
 
-    def make(scenario: Any = None, **options: Any) -> HilLoop:
-        from etv_hil.tools.testing.loop import HilLoop
+        def make(scenario: Any = None, **options: Any) -> HilLoop:
+            from etv_hil.tools.testing.loop import HilLoop
 
-        folder = tmp_path / f"etv-hil-run-{len(folders) + 1}"
-        folders.append(folder)  # before the loop: a loop that fails to start is reported with its logs
-        chosen = dict(where)
-        if options.get("processes") and "bus" not in options and chosen.get("in_process_bus"):
-            chosen.pop("bus")  # a test that asks for processes gets them, on their embedded hub
-        chosen.pop("in_process_bus", None)
-        loop = HilLoop(scenario, folder=folder, **{**chosen, **options})
-        loops.append(loop)
-        return loop
+            folder = tmp_path / f"etv-hil-run-{len(folders) + 1}"
+            folders.append(folder)  # before the loop: a loop that fails to start is reported with its logs
+            chosen = dict(where)
+            if options.get("processes") and "bus" not in options and chosen.get("in_process_bus"):
+                chosen.pop("bus")  # a test that asks for processes gets them, on their embedded hub
+            chosen.pop("in_process_bus", None)
+            return opened.enter_context(
+                contextlib.closing(HilLoop(scenario, folder=folder, **{**chosen, **options}))
+            )
 
-    yield make
-    for loop in loops:
-        loop.close()
+        yield make
 
 
 @pytest.fixture
@@ -131,18 +130,14 @@ def hil(hil_factory: Callable[..., HilLoop]) -> HilLoop:
 @pytest.fixture
 def uds_factory() -> Iterator[Callable[..., Any]]:
     """Make udsoncan clients on loops (``uds_factory(loop, functional=False)``), closed after the test."""
-    clients: list[Any] = []
+    with contextlib.ExitStack() as opened:
 
-    def make(loop: HilLoop, functional: bool = False) -> Any:
-        from etv_hil.tools.testing.uds import loop_client
+        def make(loop: HilLoop, functional: bool = False) -> Any:
+            from etv_hil.tools.testing.uds import loop_client
 
-        client = loop_client(loop, functional)
-        clients.append(client)
-        return client
+            return opened.enter_context(contextlib.closing(loop_client(loop, functional)))
 
-    yield make
-    for client in clients:
-        client.close()
+        yield make
 
 
 @pytest.fixture
@@ -155,8 +150,6 @@ def uds(hil: HilLoop, uds_factory: Callable[..., Any]) -> Any:
 def xcp_factory(hil_factory: Callable[..., HilLoop], tmp_path: Path) -> Iterator[Callable[..., Any]]:
     """Make pyxcp masters on loops of their own (``xcp_factory(**loop_options)``), connected and
     unlocked, each loop on an embedded hub of its own; all closed after the test."""
-    import contextlib
-
     with contextlib.ExitStack() as stack:
         made: list[Any] = []
 
