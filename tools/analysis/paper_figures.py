@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -10,6 +11,15 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 from etv_hil.ecu.model.ts_model import TSModel
+
+
+def _truth_and_estimate(
+    axis: Any, t: Any, truth: Any, color: str, truth_label: str, estimate: Any, symbol: str
+) -> None:
+    """The plant's truth and the ECU's estimate of it (labelled ``estimate SYMBOL``), one axis."""
+    axis.plot(t, truth, color=color, label=truth_label)
+    axis.plot(t, estimate, color="tab:orange", linewidth=0.8, label=f"estimate {symbol}".strip())
+    axis.legend(loc="upper right", fontsize=8)
 
 
 def _figure(title: str, ylabel: str):
@@ -51,9 +61,9 @@ def write_paper_figures(table: dict[str, np.ndarray], model: TSModel, folder: Pa
     paths.append(_save(figure, folder / "fig3_tracking_error.png"))
 
     figure, axis = _figure(f"Fig. 4 - actuator fault and its estimate ({label})", "fault [V]")
-    axis.plot(t, table["equivalent_fault_v"], color="k", label="applied fault f")
-    axis.plot(t, table["est_fault_v"], color="tab:orange", linewidth=0.8, label="estimate f_hat")
-    axis.legend(loc="upper right", fontsize=8)
+    _truth_and_estimate(
+        axis, t, table["equivalent_fault_v"], "k", "applied fault f", table["est_fault_v"], "f_hat"
+    )
     paths.append(_save(figure, folder / "fig4_fault_estimate.png"))
 
     figure, axis = _figure(f"Fig. 5 - control signal ({label})", "motor voltage [V]")
@@ -61,9 +71,7 @@ def write_paper_figures(table: dict[str, np.ndarray], model: TSModel, folder: Pa
     paths.append(_save(figure, folder / "fig5_control_signal.png"))
 
     figure, axis = _figure(f"Fig. 6 - angular velocity ({label})", "speed [rad/s]")
-    axis.plot(t, table["true_speed_rad_s"], color="tab:blue", label="true")
-    axis.plot(t, table["est_speed_rad_s"], color="tab:orange", linewidth=0.8, label="estimate")
-    axis.legend(loc="upper right", fontsize=8)
+    _truth_and_estimate(axis, t, table["true_speed_rad_s"], "tab:blue", "true", table["est_speed_rad_s"], "")
     paths.append(_save(figure, folder / "fig6_angular_velocity.png"))
 
     figure, axis = _figure(f"Fig. 7 - weighting functions mu_i ({label})", "weight")
