@@ -50,6 +50,7 @@ from etv_hil.ecu.laws.fftc_logic import (
     BacklashCrossing,
     FaultClassifier,
     FftcParts,
+    FloatNumbers,
     FrictionCompensation,
     TargetPredictor,
     held_on_stop,
@@ -59,9 +60,6 @@ from etv_hil.ecu.laws.interface import ControlInputs, ControlOutputs
 from etv_hil.ecu.model.ts_model import back_emf_speed_share
 
 OBSERVERS = ("cascade", "paper")
-MIN_EFFECTIVENESS = 0.2
-"""A fitted effectiveness below this is not compensated further: dividing by it would turn the
-command's noise into volts (and a bridge that weak is a case for limp-home, not for a gain)."""
 FAULT_KINDS = ("None", "Additive", "Effectiveness", "Undetermined")
 """The kinds of actuator fault the detector tells, by their code: the DBC's ActuatorFaultKind value
 table (a test ties the two) and the generated C's ``etv_fault_kind``."""
@@ -125,22 +123,6 @@ class _Rules:
         self.ea = _rows(electrical.a, (2, 2))[0]
         self.eb = _rows(electrical.b, (2, 1))[0]
         self.el = _rows(electrical.gains, (2, 1))[0]
-        x = calibration.document["controller"]["X"]
-        det = x[0][0] * x[1][1] - x[0][1] * x[1][0]
-        # X^-1 of the PDC's certified ellipsoid {x : x^T X^-1 x <= 1}
-        self.x_inverse = (x[1][1] / det, -x[0][1] / det, x[0][0] / det)
-
-
-def target_predictor(period_s: float, step_speed_rad_s: float, max_steps: int) -> TargetPredictor[float]:
-    """The target between setpoint frames (``ecu.laws.fftc_logic.TargetPredictor``) in floats."""
-    return TargetPredictor(
-        step_speed_rad_s,
-        max_steps,
-        0.0,
-        rate=lambda delta, periods: delta / (periods * period_s),
-        acceleration=lambda change, periods: change / (periods * period_s),
-        position=lambda setpoint, speed, periods: setpoint + speed * periods * period_s,
-    )
 
 
 class EffectivenessFit:
@@ -288,6 +270,89 @@ REVERSAL_CURRENT_A = 0.1
 """Beyond the current sensor's noise (0.04 A at most in the tolerance campaign)."""
 
 
+@dataclass(frozen=True)
+class LawConstants:
+    """The law's constants derived from its calibration, in floats and computed once for both
+    arithmetics: the float law uses them as they are, the integer law (``ecu.laws.fftc_fixed``)
+    quantises each in its format, and the generated C gets those integers. Periods are counted at
+    the calibration's control period."""
+
+    detect_on_periods: int
+    detect_off_periods: int
+    prediction_periods: int
+    """The target is extrapolated for this many periods without a new frame (``TargetPredictor``)."""
+    decay: float
+    """``a = exp(-R Ts / L)``: the armature current's decay over a period."""
+    current_average: float
+    """``(1 - a) L / (R Ts)``: where the current's mean over the period lies on its way from the
+    measured towards the steady current (the armature's exact solution)."""
+    speed_share: float
+    """Where in the period the back-EMF speed is taken (``back_emf_speed_share``)."""
+    residual_weight: float
+    """The paper variant's residual low-pass weight."""
+    velocity_gain: float
+    """The slew's velocity loop, V per rad/s."""
+    delay_s: float
+    """The current's lag ``L / R`` and the loop's dead time the slew allows for."""
+    x_inverse: tuple[float, float, float]
+    """``X^-1`` of the PDC's certified ellipsoid ``{x : x^T X^-1 x <= 1}``: [0][0], [0][1], [1][1]."""
+    coulomb_v: float
+    """The Coulomb friction as a voltage."""
+    breakaway_ramp_v: float
+    """The break-away push's growth per period ..."""
+    push_limit_v: float
+    """... and its limit."""
+    breakaway_debounce_periods: int
+    crossing_weight: float
+    """The compensation's low-pass weight while the motor may cross the backlash."""
+    fit_settle_periods: int
+    excitation_v2: float
+    """The demand's variance the effectiveness fit needs."""
+    unexplained_share: float
+    """``corr^2`` below which a detected fault is additive."""
+
+    @classmethod
+    def of(cls, calibration: EcuCalibration) -> LawConstants:
+        throttle, s, model = calibration.throttle, calibration.fftc.settings, calibration.fftc.model
+        period = calibration.period_s
+
+        def periods(seconds: float) -> int:
+            return max(1, round(seconds / period))
+
+        x = calibration.fftc.document["controller"]["X"]
+        det = x[0][0] * x[1][1] - x[0][1] * x[1][0]
+        coulomb_v = throttle.coulomb_friction_nm * throttle.volts_per_nm
+        return cls(
+            detect_on_periods=periods(s.detect_on_s),
+            detect_off_periods=periods(s.detect_off_s),
+            prediction_periods=round(s.prediction_frames * 0.01 / period),
+            decay=math.exp(-throttle.resistance_ohm * period / throttle.inductance_h),
+            current_average=(
+                (1 - math.exp(-throttle.resistance_ohm * period / throttle.inductance_h))
+                * throttle.inductance_h
+                / (throttle.resistance_ohm * period)
+            ),
+            # The speed rises through the period (by up to 2.4 rad/s in a slew at 2 ms), and the
+            # armature weighs the late part of its back-EMF more: for a speed linear in time the
+            # exact solution of L di/dt = -R i - K w + u is the ZOH one at the speed taken this
+            # share of the way from the period's start to its end (a first-order hold of the
+            # back-EMF; 0.58 at 1 ms).
+            speed_share=back_emf_speed_share(throttle, period),
+            residual_weight=period / (s.residual_filter_s + period),
+            velocity_gain=s.velocity_loop / (model.input_gain * period),
+            delay_s=throttle.inductance_h / throttle.resistance_ohm + s.braking_delay_periods * period,
+            x_inverse=(x[1][1] / det, -x[0][1] / det, x[0][0] / det),
+            coulomb_v=coulomb_v,
+            breakaway_ramp_v=s.breakaway_ramp_v_s * period,
+            push_limit_v=s.breakaway_limit * coulomb_v,
+            breakaway_debounce_periods=periods(s.breakaway_debounce_s),
+            crossing_weight=period / (s.crossing_compensation_filter_s + period),
+            fit_settle_periods=periods(s.effectiveness_settle_s),
+            excitation_v2=s.effectiveness_excitation_v**2,
+            unexplained_share=1.0 - s.effectiveness_explained,
+        )
+
+
 class FftcController(FftcParts):
     """The FFTC control law behind the ECU's control-task interface (``ecu.laws.interface``)."""
 
@@ -309,71 +374,25 @@ class FftcController(FftcParts):
         throttle = calibration.throttle
         self._resistance_ohm = throttle.resistance_ohm
         self._back_emf = throttle.back_emf_v_s_per_rad
-        self._coulomb_v = throttle.coulomb_friction_nm * throttle.volts_per_nm
         self._duty_limit_pct = calibration.safety.duty_limit_pct
         self._r = _Rules(calibration.fftc)
         s = self.settings
-        self._velocity_gain = s.velocity_loop / (self.model.input_gain * self.period_s)
-        self._delay_s = (
-            throttle.inductance_h / throttle.resistance_ohm + s.braking_delay_periods * self.period_s
-        )
-        self._current_average = (
-            (1 - math.exp(-throttle.resistance_ohm * self.period_s / throttle.inductance_h))
-            * throttle.inductance_h
-            / (throttle.resistance_ohm * self.period_s)
-        )
-        # The speed rises through the period (by up to 2.4 rad/s in a slew at 2 ms), and the armature
-        # weighs the late part of its back-EMF more: for a speed linear in time the exact solution
-        # of L di/dt = -R i - K w + u is the ZOH one at the speed taken this share of the way from
-        # the period's start to its end (a first-order hold of the back-EMF; 0.58 at 1 ms).
-        self._speed_share = back_emf_speed_share(throttle, self.period_s)
+        k = self.constants = LawConstants.of(calibration)
+        self._velocity_gain, self._delay_s = k.velocity_gain, k.delay_s
+        self._current_average, self._speed_share = k.current_average, k.speed_share
+        self._decay, self._residual_weight = k.decay, k.residual_weight
         self.detector = HysteresisDetector(
-            s.detect_on_v,
-            s.detect_off_v,
-            max(1, round(s.detect_on_s / self.period_s)),
-            max(1, round(s.detect_off_s / self.period_s)),
+            s.detect_on_v, s.detect_off_v, k.detect_on_periods, k.detect_off_periods
         )
-        self.target = target_predictor(
-            self.period_s, s.step_speed_rad_s, round(s.prediction_frames * 0.01 / self.period_s)
-        )
-        self._decay = math.exp(-throttle.resistance_ohm * self.period_s / throttle.inductance_h)
-        self._residual_weight = self.period_s / (s.residual_filter_s + self.period_s)
-        crossing_weight = self.period_s / (s.crossing_compensation_filter_s + self.period_s)
-        self.friction = FrictionCompensation(
-            rest_speed=s.rest_speed_rad_s,
-            deadband=s.hold_deadband_rad,
-            debounce=max(1, round(s.breakaway_debounce_s / self.period_s)),
-            coulomb=self._coulomb_v,
-            ramp=s.breakaway_ramp_v_s * self.period_s,
-            push_limit=s.breakaway_limit * self._coulomb_v,
-            zero=0.0,
-            follow=lambda compensation, disturbance: (
-                compensation + crossing_weight * (disturbance - compensation)
-            ),
-        )
+        numbers = FloatNumbers(self.period_s)
+        self.target = TargetPredictor.of(numbers, k, s)
+        self.friction = FrictionCompensation(numbers, k, s)
         self.faults = FaultClassifier(
-            EffectivenessFit(self.period_s, s.effectiveness_window_s),
-            settle=max(1, round(s.effectiveness_settle_s / self.period_s)),
-            excitation=s.effectiveness_excitation_v**2,
-            threshold=s.effectiveness_threshold,
-            explained=s.effectiveness_explained,
-            unexplained=1.0 - s.effectiveness_explained,
-            min_effectiveness=MIN_EFFECTIVENESS,
-            one=1.0,
-            effectiveness_of=lambda slope: 1.0 / (1.0 - slope),
+            numbers, EffectivenessFit(self.period_s, s.effectiveness_window_s), k, s
         )
         robust = RobustDiagnosis.of(calibration)
         self._robust = robust
-        period_s, backlash_rad = self.period_s, robust.backlash_rad
-        self.backlash = BacklashCrossing(
-            backlash=backlash_rad,
-            travel_limit=robust.backlash_travel_rad,
-            reversal_current=robust.reversal_current_a,
-            zero=0.0,
-            accelerate=lambda speed, current: speed + robust.backlash_acceleration * abs(current) * period_s,
-            advance=lambda travel, speed: travel + speed * period_s,
-            share=lambda speed, travel: speed * backlash_rad / travel,
-        )
+        self.backlash = BacklashCrossing(numbers, robust)
         gains = (self._r.el[0], self._r.el[1])
         self.threshold = ThresholdFilter(self._r.ea, self._r.ea[1], gains)
         """The transient part of the threshold: inductance, speed error, backlash."""
@@ -390,24 +409,22 @@ class FftcController(FftcParts):
         )
         self.reset(self._r.theta0)
 
+    ZEROED = (
+        "disturbance_v",
+        "current_a",
+        "fault_estimate_v",
+        "additive_fault_v",
+        "residual_v",
+        "threshold_v",
+        "steady_threshold_v",
+        "_slow_speed",
+    )
+    """The state a reset zeroes beside the parts' (``FftcParts.reset_state``)."""
+
     def reset(self, angle_rad: float) -> None:
-        self.reset_parts()
-        z = angle_rad - self._r.theta0
-        self.reference = [z, 0.0]
-        self.estimate = [z, 0.0]
-        """Angle and speed (the mechanical observer's, or the paper observer's)."""
-        self.disturbance_v = 0.0
-        self.current_a = 0.0
-        self.fault_estimate_v = 0.0
-        self.additive_fault_v = 0.0
-        self.residual_v = 0.0
-        self.threshold_v = 0.0
-        self.steady_threshold_v = 0.0
-        self._slow_speed = 0.0
-        self._last_period = (0.0, 0.0, 0.0)
-        """Measured current, back-EMF speed and speed error bound of the last period."""
-        self._previous: tuple[float, float, float] | None = None
-        """Current, applied voltage and estimated speed of the previous period (paper variant)."""
+        """Angle and speed (``estimate``: the mechanical observer's, or the paper observer's) and
+        the reference model at ``angle_rad`` at rest, everything else as at start."""
+        self.reset_state(angle_rad - self._r.theta0, 0.0)
 
     def _blend(self, mu: tuple[float, ...], x: list[float], u: float) -> tuple[float, float]:
         """``sum_i mu_i (Ad_i x + Bd_i u)`` of the reduced model."""
@@ -428,7 +445,7 @@ class FftcController(FftcParts):
         mu = model.memberships(xr[0], xr[1])
         feed_forward = model.holding_voltage_v(z_t) + model.motion_voltage_v(v_t, a_t)
         d1, d2 = xr[0] - z_t, xr[1] - v_t
-        xi = r.x_inverse
+        xi = self.constants.x_inverse
         if xi[0] * d1 * d1 + 2 * xi[1] * d1 * d2 + xi[2] * d2 * d2 <= s.handover_level**2:
             u_r = feed_forward
             for weight, f in zip(mu, r.f, strict=True):

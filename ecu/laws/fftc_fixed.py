@@ -49,10 +49,12 @@ from etv_hil.ecu.calibration import (
 )
 from etv_hil.ecu.laws import fftc_logic as logic
 from etv_hil.ecu.laws.fault_detection import OFFSET_REGRESSOR, HysteresisDetector, Identified
-from etv_hil.ecu.laws.fftc import MIN_EFFECTIVENESS, OBSERVERS, RobustDiagnosis, controller_type
+from etv_hil.ecu.laws.fftc import OBSERVERS, LawConstants, RobustDiagnosis, controller_type
+from etv_hil.ecu.laws.fftc_logic import ACC, M2, MU, I, R, V, W, X, Z
 from etv_hil.ecu.laws.fixed_point import (
     Coefficient,
     coefficient,
+    divide,
     mac,
     product,
     saturate32,
@@ -61,17 +63,8 @@ from etv_hil.ecu.laws.fixed_point import (
     to_float,
 )
 from etv_hil.ecu.laws.interface import ControlInputs, ControlOutputs
-from etv_hil.ecu.model.ts_model import back_emf_speed_share, rule_weights
+from etv_hil.ecu.model.ts_model import rule_weights
 
-Z = 24
-W = 20
-ACC = 16
-V = 24
-I = 24  # noqa: E741 - the current's format, named like the others
-MU = 30
-M2 = 20
-R = 24
-X = 24
 CURVE_POINTS = 513
 """Axis points of each calibration curve: 129 left 0.9 % duty between fixed and float on the paper
 run (interpolation error of the sharp membership peaks), 513 leave 0.3 % (measured, 25 s run)."""
@@ -150,37 +143,12 @@ def _q30_product(a: int, b: int) -> int:
     return product(a, MU, b, MU, MU)
 
 
-def _divide(numerator: int, denominator: int) -> int:
-    """Integer division rounded to nearest, halves away from zero."""
-    quotient, remainder = divmod(abs(numerator), abs(denominator))
-    if 2 * remainder >= abs(denominator):
-        quotient += 1
-    return quotient if (numerator >= 0) == (denominator > 0) else -quotient
-
-
 def _sign(value: int) -> int:
     return 1 if value > 0 else -1 if value < 0 else 0
 
 
 def _matrix(entries: list[_RuleEntry], mu: tuple[int, ...]) -> list[Coefficient]:
     return [entry.blend(mu) for entry in entries]
-
-
-def _target_predictor(period_s: float, step_speed_rad_s: float, max_steps: int) -> logic.TargetPredictor[int]:
-    """``ecu.laws.fftc_logic.TargetPredictor`` in integers: the target in Q24, its rate in Q20
-    (rad/s), its acceleration in Q16."""
-    per, period = coefficient(1.0 / period_s), coefficient(period_s)
-
-    def rate(delta: int, periods: int) -> int:  # delta / (periods Ts)
-        return _divide(product(delta, Z, per.raw, per.frac, W), periods)
-
-    def acceleration(change: int, periods: int) -> int:
-        return saturate32(_divide(product(change, W, per.raw, per.frac, ACC), periods))
-
-    def position(setpoint: int, speed: int, periods: int) -> int:
-        return saturate32(setpoint + periods * product(speed, W, period.raw, period.frac, Z))
-
-    return logic.TargetPredictor(to_fixed(step_speed_rad_s, W), max_steps, 0, rate, acceleration, position)
 
 
 class _Fit:
@@ -219,7 +187,7 @@ class _Fit:
 
     def slope(self) -> int:
         """cov / var in Q30 (the variance is checked non-zero by the caller)."""
-        return saturate32(_divide(self.covariance() << MU, self.variance()))
+        return saturate32(divide(self.covariance() << MU, self.variance()))
 
     def explains(self, share: Coefficient) -> bool:
         """``corr(f, u)^2 >= share``, without dividing: ``cov^2 >= share var var_f``."""
@@ -282,7 +250,7 @@ class _Identification(Identified):
         emf_squared = product(emf, V, emf, V, M2)
         norm = max(self.weight_squared + current_squared + emf_squared, 1)
         step = self.step
-        gain = saturate32(_divide(product(error, V, step.raw, step.frac, V) << M2, norm))
+        gain = saturate32(divide(product(error, V, step.raw, step.frac, V) << M2, norm))
         tracking = self.tracking_share
         slow = product(gain, V, tracking.raw, tracking.frac, V)
         resistance_gain = slow if self.resistance_identified else gain
@@ -299,11 +267,11 @@ class _Identification(Identified):
         )
         # the contraction of each error: step i^2 / norm, step (Kv w)^2 / norm (Q24)
         self.excitation_current = min(
-            self.excitation_current + product(_divide(current_squared << X, norm), X, step.raw, step.frac, X),
+            self.excitation_current + product(divide(current_squared << X, norm), X, step.raw, step.frac, X),
             self.current_amount,
         )
         self.excitation_speed = min(
-            self.excitation_speed + product(_divide(emf_squared << X, norm), X, step.raw, step.frac, X),
+            self.excitation_speed + product(divide(emf_squared << X, norm), X, step.raw, step.frac, X),
             self.speed_amount,
         )
 
@@ -344,94 +312,38 @@ class FixedPointFftcController(logic.FftcParts):
         self.low = to_fixed(s.travel_low_rad - model.theta0_rad, Z)
         self.high = to_fixed(s.travel_high_rad - model.theta0_rad, Z)
         self.stop_zone = to_fixed(s.stop_zone_rad, Z)
+        k = LawConstants.of(calibration)
         self.detector = HysteresisDetector(
-            to_fixed(s.detect_on_v, V),
-            to_fixed(s.detect_off_v, V),
-            max(1, round(s.detect_on_s / self.period_s)),
-            max(1, round(s.detect_off_s / self.period_s)),
+            to_fixed(s.detect_on_v, V), to_fixed(s.detect_off_v, V), k.detect_on_periods, k.detect_off_periods
         )
-        resistance = throttle.resistance_ohm
-        decay = math.exp(-resistance * self.period_s / throttle.inductance_h)
+        resistance, decay = throttle.resistance_ohm, k.decay
         # r = R (i+ - a i) / (1 - a) - u + Kv w, with the currents as raw DBC counts (paper variant).
         self._current_now = coefficient(resistance / (1 - decay) * CURRENT_LSB_A)
         self._current_before = coefficient(-resistance * decay / (1 - decay) * CURRENT_LSB_A)
         self._current_lsb = coefficient(CURRENT_LSB_A)
         self._back_emf = coefficient(throttle.back_emf_v_s_per_rad)
-        self._speed_share = coefficient(back_emf_speed_share(throttle, self.period_s))
-        self._residual_weight = coefficient(self.period_s / (s.residual_filter_s + self.period_s))
+        self._speed_share = coefficient(k.speed_share)
+        self._residual_weight = coefficient(k.residual_weight)
         self._conductance = coefficient(1.0 / resistance)
-        self._current_average = coefficient(
-            (1 - decay) * throttle.inductance_h / (resistance * self.period_s)
-        )
-        self._coulomb = to_fixed(throttle.coulomb_friction_nm * throttle.volts_per_nm, V)
+        self._current_average = coefficient(k.current_average)
 
         # The reference model's slew (see FftcController._reference_voltage)
         self._input_gain = coefficient(model.input_gain)
         self._inverse_gain = coefficient(1.0 / model.input_gain)
         self._friction = to_fixed(model.friction, ACC)
         self._braking_share = coefficient(s.braking_share)
-        self._delay = coefficient(
-            throttle.inductance_h / resistance + s.braking_delay_periods * self.period_s
-        )
-        self._velocity_gain = coefficient(s.velocity_loop / (model.input_gain * self.period_s))
+        self._delay = coefficient(k.delay_s)
+        self._velocity_gain = coefficient(k.velocity_gain)
         self._overdrive = to_fixed(s.reference_overdrive_v, V)
-        x = fftc.document["controller"]["X"]
-        det = x[0][0] * x[1][1] - x[0][1] * x[1][0]
-        self._x_inverse = [
-            coefficient(x[1][1] / det),
-            coefficient(-x[0][1] / det),
-            coefficient(x[0][0] / det),
-        ]
+        self._x_inverse = [coefficient(value) for value in k.x_inverse]
         self._handover = to_fixed(s.handover_level**2, MU)
 
         # Friction handling and the fit
-        self._deadband = to_fixed(s.hold_deadband_rad, Z)
-        self._rest_speed = to_fixed(s.rest_speed_rad_s, W)
-        self._ramp = to_fixed(s.breakaway_ramp_v_s * self.period_s, V)
-        self._push_limit = to_fixed(
-            s.breakaway_limit * throttle.coulomb_friction_nm * throttle.volts_per_nm, V
-        )
-        self._breakaway_debounce = max(1, round(s.breakaway_debounce_s / self.period_s))
-        self._crossing_weight = coefficient(
-            self.period_s / (s.crossing_compensation_filter_s + self.period_s)
-        )
-        self._fit_settle = max(1, round(s.effectiveness_settle_s / self.period_s))
-        self._excitation = to_fixed(s.effectiveness_excitation_v**2, M2)
-        self._threshold = to_fixed(s.effectiveness_threshold, MU)
-        self._explained = coefficient(s.effectiveness_explained)
-        self._unexplained = coefficient(1.0 - s.effectiveness_explained)
-        self._min_effectiveness = to_fixed(MIN_EFFECTIVENESS, MU)
-        self.target = _target_predictor(
-            self.period_s, s.step_speed_rad_s, round(s.prediction_frames * 0.01 / self.period_s)
-        )
-        self._per_period = coefficient(1.0 / self.period_s)
+        self.numbers = numbers = logic.FixedNumbers(self.period_s)
+        self.target = logic.TargetPredictor.of(numbers, k, s)
         self.fit = _Fit(self.period_s, s.effectiveness_window_s)
-        one = 1 << MU
-        self.faults = logic.FaultClassifier(
-            self.fit,
-            settle=self._fit_settle,
-            excitation=self._excitation,
-            threshold=self._threshold,
-            explained=self._explained,
-            unexplained=self._unexplained,
-            min_effectiveness=self._min_effectiveness,
-            one=one,
-            effectiveness_of=lambda slope: _divide(one << MU, one - slope),
-        )
-        crossing_weight = self._crossing_weight
-        self.friction = logic.FrictionCompensation(
-            rest_speed=self._rest_speed,
-            deadband=self._deadband,
-            debounce=self._breakaway_debounce,
-            coulomb=self._coulomb,
-            ramp=self._ramp,
-            push_limit=self._push_limit,
-            zero=0,
-            follow=lambda compensation, disturbance: saturate32(
-                compensation
-                + product(disturbance - compensation, V, crossing_weight.raw, crossing_weight.frac, V)
-            ),
-        )
+        self.faults = logic.FaultClassifier(numbers, self.fit, k, s)
+        self.friction = logic.FrictionCompensation(numbers, k, s)
 
         span = max(abs(s.travel_low_rad - model.theta0_rad), abs(s.travel_high_rad - model.theta0_rad))
         # The T-S model's own functions (ecu.model.ts_model), tabulated as calibration curves.
@@ -452,7 +364,7 @@ class FixedPointFftcController(logic.FftcParts):
         self._contact_curvature = coefficient(1.0 / (2.0 * w))
         self._small_travel = to_fixed(1e-3 * w, Z)
         self._preload_v = coefficient(model.preload_voltage_v)
-        self._period = coefficient(self.period_s)
+        self._period = numbers.period
         self.motion_voltage = _tabulate(lambda v: model.motion_voltage_v(v, 0.0), axis_speed, W, V)
 
         self.a = _entries(fftc.a)
@@ -484,46 +396,28 @@ class FixedPointFftcController(logic.FftcParts):
         self._constant_max = coefficient(robust.motor_constant_max)
         self._inertia_share = coefficient(robust.inertia_share)
         self._speed_weight = coefficient(robust.speed_weight)
-        self._backlash = to_fixed(robust.backlash_rad, Z)
-        self._backlash_acceleration = gain = coefficient(robust.backlash_acceleration)
-        self._backlash_travel = to_fixed(robust.backlash_travel_rad, Z)
-        self._reversal_current = to_fixed(robust.reversal_current_a, I)
-        period, backlash = self._period, self._backlash
-
-        def accelerate(speed: int, current: int) -> int:
-            acceleration = product(abs(current), I, gain.raw, gain.frac, ACC)
-            return saturate32(speed + product(acceleration, ACC, period.raw, period.frac, W))
-
-        self.backlash = logic.BacklashCrossing(
-            backlash=backlash,
-            travel_limit=self._backlash_travel,
-            reversal_current=self._reversal_current,
-            zero=0,
-            accelerate=accelerate,
-            advance=lambda travel, speed: saturate32(travel + product(speed, W, period.raw, period.frac, Z)),
-            share=lambda speed, travel: saturate32(_divide(speed * backlash, travel)),
-        )
+        self.backlash = logic.BacklashCrossing(numbers, robust)
         self._clean = to_fixed(s.identification_clean_v, V)
         self.reset(model.theta0_rad)
 
     # --- state -----------------------------------------------------------------------------------
 
+    ZEROED = (
+        "fault",
+        "additive",
+        "disturbance",
+        "current",
+        "residual",
+        "threshold_v",
+        "steady_threshold_v",
+        "_slow_speed",
+    )
+    """The state a reset zeroes beside the parts' (``FftcParts.reset_state``); ``fault`` is the fault
+    estimate as the terminal error it makes now (V, Q24), ``_last_period`` the measured current
+    (Q24), back-EMF speed (Q20) and speed error bound (Q20) of the last period."""
+
     def reset(self, angle_rad: float) -> None:
-        self.reset_parts()
-        z = to_fixed(angle_rad, Z) - self.theta0
-        self.reference = [z, 0]
-        self.estimate = [z, 0]
-        self.fault = 0
-        """The fault estimate as the terminal error it makes now (V, Q24)."""
-        self.additive = 0
-        self.disturbance = 0
-        self.current = 0
-        self.residual = 0
-        self._previous: tuple[int, int, int] | None = None
-        self.threshold_v = self.steady_threshold_v = 0
-        self._slow_speed = 0
-        self._last_period = (0, 0, 0)
-        """Measured current (Q24), back-EMF speed (Q20) and speed error bound (Q20) of the last period."""
+        self.reset_state(to_fixed(angle_rad, Z) - self.theta0, 0)
 
     def memberships(self, z1: int, z2: int) -> tuple[int, int, int, int]:
         """``mu_1 .. mu_4`` in Q30 from the two interpolated partitions (eq. 17-18, 26)."""
@@ -592,7 +486,7 @@ class FixedPointFftcController(logic.FftcParts):
             radicand = lead * lead + shift_round(2 * deceleration * abs(error), ACC + Z - 2 * W)
             root = max(math.isqrt(max(radicand, 0)), 1)
             curve = root - lead
-            acceleration = -sign * _divide(deceleration * curve, root)
+            acceleration = -sign * divide(deceleration * curve, root)
             velocity = self._velocity_gain
             u_r = saturate32(
                 feed_forward
@@ -655,11 +549,11 @@ class FixedPointFftcController(logic.FftcParts):
             + correction
             + mac([(xr[0] - xh[0], Z, g[0].raw, g[0].frac), (xr[1] - xh[1], W, g[1].raw, g[1].frac)], V)
         )
-        command = min(max(saturate32(_divide((u_n - f_a) << MU, eta)), -limit), limit)
-        duty = _divide(command * round(100 / DUTY_LSB_PCT), supply)
+        command = min(max(saturate32(divide((u_n - f_a) << MU, eta)), -limit), limit)
+        duty = divide(command * round(100 / DUTY_LSB_PCT), supply)
         applied = command
         if applied_duty_raw is not None:
-            applied = _divide(applied_duty_raw * supply, round(100 / DUTY_LSB_PCT))
+            applied = divide(applied_duty_raw * supply, round(100 / DUTY_LSB_PCT))
 
         if self.observer == "paper":
             self._paper_observer(mu, y, applied, current_raw)
@@ -689,8 +583,8 @@ class FixedPointFftcController(logic.FftcParts):
     def _contact_share(self, z: int, travel: int) -> int:
         """``clip(z / w)``, or its mean over ``[z, z + travel]``, in Q(MU)."""
         if abs(travel) < self._small_travel:
-            return min(max(_divide(z << MU, self._contact_width), -(1 << MU)), 1 << MU)
-        return _divide((self._contact_area(z + travel) - self._contact_area(z)) << MU, travel)
+            return min(max(divide(z << MU, self._contact_width), -(1 << MU)), 1 << MU)
+        return divide((self._contact_area(z + travel) - self._contact_area(z)) << MU, travel)
 
     def _cascade(self, mu: tuple[int, ...], y: int, current: int, applied: int, correction: int) -> None:
         """Both observers one period on, from the measured ``current`` (A, Q24)."""

@@ -5,9 +5,11 @@ equations in two number systems, and the generated C (``ecu.firmware``) is check
 against the integer law. What must never differ between them is the logic: when the target is a
 step or a ramp, when the plate is held, sticks or breaks away, when a fault is additive or a loss
 of effectiveness, when the motor crosses the gear's backlash. Each part here holds that logic and
-its state once; a law gives it its constants in its own numbers and the few operations whose
-arithmetic differs (a product in a Q format, a low-pass weight) as named callables, so that the
-float and the integer law cannot take different branches on the same signals.
+its state once, and builds itself (``of``) from the law's constants (``ecu.laws.fftc.LawConstants``,
+the calibration's settings) through the law's numbers: ``FloatNumbers`` or ``FixedNumbers``, which
+quantise each constant in the format named here and do the few operations whose arithmetic differs
+(a product in a Q format, a division rounded to nearest, a saturation). So the float and the integer
+law cannot take different branches on the same signals, nor build a part from different constants.
 
 Comparisons are written so that they mean the same in both systems: ``2 * abs(e) < band`` rather
 than ``abs(e) < 0.5 * band`` (exact for floats, and the integer law has no 0.5), ``rate * last > 0``
@@ -16,13 +18,131 @@ for "the same sign".
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from typing import Any, Generic, TypeVar
+from typing import TYPE_CHECKING, Any, Generic, TypeVar
 
 from etv_hil.ecu.laws.fault_detection import HysteresisDetector
+from etv_hil.ecu.laws.fixed_point import Coefficient, coefficient, divide, product, saturate32, to_fixed
+
+if TYPE_CHECKING:
+    from etv_hil.ecu.calibration import FftcSettings
+    from etv_hil.ecu.laws.fftc import LawConstants, RobustDiagnosis
 
 N = TypeVar("N", int, float)
 """A number of the law's arithmetic: a float, or an integer in the Q format of its signal."""
+
+# The Q formats of the integer law's signals (the table in ecu.laws.fftc_fixed's docstring).
+Z = 24
+W = 20
+ACC = 16
+V = 24
+I = 24  # noqa: E741 - the current's format, named like the others
+MU = 30
+M2 = 20
+R = 24
+X = 24
+
+MIN_EFFECTIVENESS = 0.2
+"""A fitted effectiveness below this is not compensated further: dividing by it would turn the
+command's noise into volts (and a bridge that weak is a case for limp-home, not for a gain)."""
+
+
+class FloatNumbers:
+    """The float law's numbers: a constant is its value, formats are ignored, nothing saturates."""
+
+    zero = 0.0
+    one = 1.0
+
+    def __init__(self, period_s: float) -> None:
+        self.period = period_s
+
+    @staticmethod
+    def signal(value: float, frac: int) -> float:
+        return value
+
+    @staticmethod
+    def gain(value: float) -> float:
+        return value
+
+    @staticmethod
+    def add(a: float, b: float) -> float:
+        return a + b
+
+    @staticmethod
+    def saturate(value: float) -> float:
+        return value
+
+    @staticmethod
+    def scale(x: float, x_frac: int, c: float, out_frac: int) -> float:
+        return x * c
+
+    @staticmethod
+    def ratio(a: float, b: float, out_frac: int) -> float:
+        return a / b
+
+    @staticmethod
+    def mul_div(a: float, b: float, c: float) -> float:
+        return a * b / c
+
+    @staticmethod
+    def toward(value: float, target: float, weight: float, frac: int) -> float:
+        return value + weight * (target - value)
+
+    def per_periods(self, x: float, x_frac: int, out_frac: int, periods: int) -> float:
+        """``x`` per ``periods`` control periods (a rate)."""
+        return x / (periods * self.period)
+
+    def over_periods(self, x: float, x_frac: int, out_frac: int, periods: int) -> float:
+        """A rate ``x`` over ``periods`` control periods."""
+        return x * periods * self.period
+
+
+class FixedNumbers:
+    """The integer law's numbers: a signal's constant in its Q format (``to_fixed``), a gain in the
+    format its value needs (``coefficient``); products exact and rounded once, divisions rounded to
+    nearest, stores saturated to 32 bits (``ecu.laws.fixed_point``)."""
+
+    zero = 0
+    one = 1 << MU
+
+    def __init__(self, period_s: float) -> None:
+        self.period = coefficient(period_s)
+        self.per_period = coefficient(1.0 / period_s)
+
+    signal = staticmethod(to_fixed)
+    gain = staticmethod(coefficient)
+    saturate = staticmethod(saturate32)
+
+    @staticmethod
+    def add(a: int, b: int) -> int:
+        return saturate32(a + b)
+
+    @staticmethod
+    def scale(x: int, x_frac: int, c: Coefficient, out_frac: int) -> int:
+        return product(x, x_frac, c.raw, c.frac, out_frac)
+
+    @staticmethod
+    def ratio(a: int, b: int, out_frac: int) -> int:
+        """``a / b`` in ``Q(out_frac)`` for ``a`` and ``b`` in one format."""
+        return divide(a << out_frac, b)
+
+    @staticmethod
+    def mul_div(a: int, b: int, c: int) -> int:
+        return saturate32(divide(a * b, c))
+
+    @staticmethod
+    def toward(value: int, target: int, weight: Coefficient, frac: int) -> int:
+        return saturate32(value + product(target - value, frac, weight.raw, weight.frac, frac))
+
+    def per_periods(self, x: int, x_frac: int, out_frac: int, periods: int) -> int:
+        per = self.per_period
+        return divide(product(x, x_frac, per.raw, per.frac, out_frac), periods)
+
+    def over_periods(self, x: int, x_frac: int, out_frac: int, periods: int) -> int:
+        period = self.period
+        return periods * product(x, x_frac, period.raw, period.frac, out_frac)
+
+
+Numbers = FloatNumbers | FixedNumbers
 
 
 def stop_pressed(y: N, predicted: N, low: N, high: N, zone: N) -> int:
@@ -52,26 +172,19 @@ class TargetPredictor(Generic[N]):
     jump is a step (small or large), not the start of a ramp, and extrapolating it would overshoot
     the new setpoint for a frame. An increment faster than ``step_speed`` is a step whatever follows
     (the reference model slews to it). Without a new frame the target is extrapolated for at most
-    ``max_steps`` periods, then held.
+    ``max_steps`` periods, then held. The target in Q(Z), its speed in Q(W), its acceleration in
+    Q(ACC)."""
 
-    ``rate(delta, periods)``: the speed of a setpoint change over that many periods;
-    ``acceleration(change, periods)``: likewise of a speed change; ``position(setpoint, speed,
-    periods)``: the setpoint moved on at the speed for that many periods."""
-
-    def __init__(
-        self,
-        step_speed: N,
-        max_steps: int,
-        zero: N,
-        rate: Callable[[N, int], N],
-        acceleration: Callable[[N, int], N],
-        position: Callable[[N, N, int], N],
-    ) -> None:
+    def __init__(self, numbers: Numbers, step_speed: N, max_steps: int) -> None:
         self.step_speed = step_speed
         self.max_steps = max_steps
-        self._zero = zero
-        self._rate, self._acceleration, self._position = rate, acceleration, position
+        self._numbers = numbers
+        self._zero = numbers.zero
         self.reset()
+
+    @classmethod
+    def of(cls, numbers: Numbers, constants: LawConstants, settings: FftcSettings) -> TargetPredictor:
+        return cls(numbers, numbers.signal(settings.step_speed_rad_s, W), constants.prediction_periods)
 
     def reset(self) -> None:
         self.setpoint: N | None = None
@@ -80,23 +193,24 @@ class TargetPredictor(Generic[N]):
 
     def update(self, z_setpoint: N, fresh: bool) -> tuple[N, N, N]:
         """``(position, speed, acceleration)`` of the target this period."""
-        zero = self._zero
+        zero, n = self._zero, self._numbers
         if self.setpoint is None:
             self.setpoint, self.since = z_setpoint, 0
         elif fresh:
-            rate = self._rate(z_setpoint - self.setpoint, self.since)
+            rate = n.per_periods(z_setpoint - self.setpoint, Z, W, self.since)
             last = self.last_rate
             step = abs(rate) > self.step_speed
             agree = rate * last > 0 and 2 * abs(rate - last) <= max(abs(rate), abs(last))
             if step or not agree:
                 self.speed = self.acceleration = zero
             else:
-                self.speed, self.acceleration = rate, self._acceleration(rate - last, self.since)
+                self.speed = rate
+                self.acceleration = n.saturate(n.per_periods(rate - last, W, ACC, self.since))
             self.last_rate = zero if step else rate
             self.setpoint, self.since = z_setpoint, 0
         ahead = min(self.since, self.max_steps)
         self.since += 1
-        position = self._position(self.setpoint, self.speed, ahead)
+        position = n.add(self.setpoint, n.over_periods(self.speed, W, Z, ahead))
         if ahead >= self.max_steps:  # the frames stopped: hold, do not run away
             return position, zero, zero
         return position, self.speed, self.acceleration
@@ -111,23 +225,18 @@ class FrictionCompensation(Generic[N]):
     fault's torque must exceed the whole break-away friction to move the plate. Stuck beyond the
     deadband for ``debounce`` periods, the Coulomb voltage breaks the plate away, ramping up by
     ``ramp`` a period up to ``push_limit``; back within half the deadband, it holds again (a
-    hysteresis, so that the push does not flicker)."""
+    hysteresis, so that the push does not flicker). Angles in Q(Z), speeds Q(W), voltages Q(V)."""
 
-    def __init__(
-        self,
-        *,
-        rest_speed: N,
-        deadband: N,
-        debounce: int,
-        coulomb: N,
-        ramp: N,
-        push_limit: N,
-        zero: N,
-        follow: Callable[[N, N], N],
-    ) -> None:
-        self.rest_speed, self.deadband, self.debounce = rest_speed, deadband, debounce
-        self.coulomb, self.ramp, self.push_limit = coulomb, ramp, push_limit
-        self._zero, self._follow = zero, follow
+    def __init__(self, numbers: Numbers, constants: LawConstants, settings: FftcSettings) -> None:
+        n, k = numbers, constants
+        self.rest_speed = n.signal(settings.rest_speed_rad_s, W)
+        self.deadband = n.signal(settings.hold_deadband_rad, Z)
+        self.debounce = k.breakaway_debounce_periods
+        self.coulomb = n.signal(k.coulomb_v, V)
+        self.ramp = n.signal(k.breakaway_ramp_v, V)
+        self.push_limit = n.signal(k.push_limit_v, V)
+        self.crossing_weight = n.gain(k.crossing_weight)
+        self._numbers, self._zero = n, n.zero
         self.reset()
 
     def reset(self) -> None:
@@ -145,7 +254,9 @@ class FrictionCompensation(Generic[N]):
         holding = v_t == 0 and abs(reference[1]) < rest_speed and abs(reference[0] - z_t) < deadband
         if not (holding and abs(estimate[1]) < rest_speed):
             if holding and crossing:
-                self.compensation = self._follow(self.compensation, disturbance)
+                self.compensation = self._numbers.toward(
+                    self.compensation, disturbance, self.crossing_weight, V
+                )
             else:
                 self.compensation = disturbance
             self.stuck_periods = 0
@@ -180,28 +291,22 @@ class FaultClassifier(Generic[N]):
     loop has absorbed the fault's onset (``settle`` periods); once the demand has varied enough
     (``excitation``, V^2) and the fit explains the error, a loss beyond ``threshold`` is compensated
     as a gain ``eta = effectiveness_of(slope) = 1 / (1 - slope)`` (and the fit goes on refining
-    it); an additive verdict stays open to a loss later data show.
+    it); an additive verdict stays open to a loss later data show. The effectiveness in Q(MU), the
+    fit's variance in Q(M2).
 
     ``fit`` offers ``reset``, ``update(u, f)``, ``variance``, ``slope`` and ``explains(share)``
     (``corr(f, u)^2 >= share``)."""
 
-    def __init__(
-        self,
-        fit: object,
-        *,
-        settle: int,
-        excitation: N,
-        threshold: N,
-        explained: object,
-        unexplained: object,
-        min_effectiveness: N,
-        one: N,
-        effectiveness_of: Callable[[N], N],
-    ) -> None:
+    def __init__(self, numbers: Numbers, fit: Any, constants: LawConstants, settings: FftcSettings) -> None:
+        n = numbers
         self.fit = fit
-        self.settle, self.excitation, self.threshold = settle, excitation, threshold
-        self.explained, self.unexplained = explained, unexplained
-        self.min_effectiveness, self._one, self._effectiveness_of = min_effectiveness, one, effectiveness_of
+        self.settle = constants.fit_settle_periods
+        self.excitation = n.signal(constants.excitation_v2, M2)
+        self.threshold = n.signal(settings.effectiveness_threshold, MU)
+        self.explained = n.gain(settings.effectiveness_explained)
+        self.unexplained = n.gain(constants.unexplained_share)
+        self.min_effectiveness = n.signal(MIN_EFFECTIVENESS, MU)
+        self._numbers, self._one = n, n.one
         self.reset()
 
     def reset(self) -> None:
@@ -233,7 +338,7 @@ class FaultClassifier(Generic[N]):
         if fit.variance() < self.excitation:
             return
         slope = fit.slope()
-        effectiveness = self._effectiveness_of(slope) if slope < 0 else one
+        effectiveness = self._numbers.ratio(one, one - slope, MU) if slope < 0 else one
         loss = one - effectiveness
         if loss > self.threshold and fit.explains(self.explained):
             self.kind = "Effectiveness"
@@ -251,29 +356,20 @@ class BacklashCrossing(Generic[N]):
     gear's backlash after its torque reversed (ecu/DESIGN.md, "Robust fault diagnosis").
 
     A reversal is a current beyond ``reversal_current`` of the other sign (from rest too: which
-    flank the gear rests on is not known). The fastest motor (the least inertia) would then be at
-    ``V = accelerate``-d speed having travelled ``S``; a motor ``k`` times heavier is at ``V / k``
-    and crosses the gap when ``S / k`` reaches it: so no motor is faster than ``V min(1, backlash
-    / S)`` (``share(V, S)`` is ``V backlash / S``), and once ``S`` exceeds ``travel_limit`` (the
-    slowest one's travel), every motor has crossed.
+    flank the gear rests on is not known). The fastest motor (the least inertia, ``a = Kt_max |i|
+    / J_motor_min``) would then be at ``V = integral a dt`` having travelled ``S = integral V dt``;
+    a motor ``k`` times heavier is at ``V / k`` and crosses the gap when ``S / k`` reaches it: so
+    no motor is faster than ``V min(1, backlash / S)``, and once ``S`` exceeds ``travel_limit`` (the
+    slowest one's travel), every motor has crossed. ``V`` in Q(W), ``S`` and the gap in Q(Z), the
+    current in Q(I); the fastest motor accelerates by ``Kt_max |i| / J_motor_min`` (Q(ACC))."""
 
-    ``accelerate(V, current)``: ``V + Kt_max |i| / J_motor_min Ts``; ``advance(S, V)``: ``S + V
-    Ts``."""
-
-    def __init__(
-        self,
-        *,
-        backlash: N,
-        travel_limit: N,
-        reversal_current: N,
-        zero: N,
-        accelerate: Callable[[N, N], N],
-        advance: Callable[[N, N], N],
-        share: Callable[[N, N], N],
-    ) -> None:
-        self.backlash, self.travel_limit, self.reversal_current = backlash, travel_limit, reversal_current
-        self._zero = zero
-        self._accelerate, self._advance, self._share = accelerate, advance, share
+    def __init__(self, numbers: Numbers, robust: RobustDiagnosis) -> None:
+        n = numbers
+        self.backlash = n.signal(robust.backlash_rad, Z)
+        self.travel_limit = n.signal(robust.backlash_travel_rad, Z)
+        self.reversal_current = n.signal(robust.reversal_current_a, I)
+        self.acceleration_gain = n.gain(robust.backlash_acceleration)
+        self._numbers, self._zero = n, n.zero
         self.reset()
 
     def reset(self) -> None:
@@ -294,14 +390,16 @@ class BacklashCrossing(Generic[N]):
         """The motor's speed beyond the plate's this period, at most."""
         if not self.crossing:
             return self._zero
-        self.excess_speed = self._accelerate(self.excess_speed, current)
-        self.excess_travel = self._advance(self.excess_travel, self.excess_speed)
+        n = self._numbers
+        acceleration = n.scale(abs(current), I, self.acceleration_gain, ACC)
+        self.excess_speed = n.add(self.excess_speed, n.scale(acceleration, ACC, n.period, W))
+        self.excess_travel = n.add(self.excess_travel, n.scale(self.excess_speed, W, n.period, Z))
         if self.excess_travel > self.travel_limit:
             self.crossing = False
             return self._zero
         if self.excess_travel <= self.backlash:
             return self.excess_speed
-        return self._share(self.excess_speed, self.excess_travel)
+        return self._numbers.mul_div(self.excess_speed, self.backlash, self.excess_travel)
 
 
 class FftcParts:
@@ -320,6 +418,28 @@ class FftcParts:
     identification: Any
     """The resistance and motor constant's identification (``ArmatureIdentification`` and its
     integers)."""
+
+    ZEROED: tuple[str, ...]
+    """The law's state a reset zeroes, by attribute name (each law names its own)."""
+    reference: list
+    """The reference model's angle and speed (eq. 25)."""
+    estimate: list
+    """The observer's angle and speed."""
+    _last_period: tuple
+    """The measured current, back-EMF speed and speed error bound of the last period."""
+    _previous: tuple | None
+    """The paper variant's current, applied voltage and estimated speed of the previous period."""
+
+    def reset_state(self, angle: N, zero: N) -> None:
+        """The plate at ``angle`` (relative to the model's rest angle) at rest, in the law's numbers:
+        the parts reset, the reference model and the observer there, every other state zero."""
+        self.reset_parts()
+        self.reference = [angle, zero]
+        self.estimate = [angle, zero]
+        for name in self.ZEROED:
+            setattr(self, name, zero)
+        self._last_period = (zero, zero, zero)
+        self._previous = None
 
     def reset_parts(self) -> None:
         for part in (

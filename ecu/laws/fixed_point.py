@@ -81,3 +81,11 @@ def mac(terms: list[tuple[int, int, int, int]], out_frac: int, accumulator_frac:
     for a_raw, a_frac, b_raw, b_frac in terms:
         total = saturate64(total + shift_round(a_raw * b_raw, a_frac + b_frac - accumulator_frac))
     return saturate32(shift_round(total, accumulator_frac - out_frac))
+
+
+def divide(numerator: int, denominator: int) -> int:
+    """Integer division rounded to nearest, halves away from zero."""
+    quotient, remainder = divmod(abs(numerator), abs(denominator))
+    if 2 * remainder >= abs(denominator):
+        quotient += 1
+    return quotient if (numerator >= 0) == (denominator > 0) else -quotient

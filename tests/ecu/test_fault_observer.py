@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 from etv_hil.dbc import position_sensor_characteristics
 from etv_hil.ecu.calibration import CalibrationError, content_hash, load_calibration, shipped_calibration
-from etv_hil.ecu.laws.fftc import EffectivenessFit, target_predictor
+from etv_hil.ecu.laws.fftc import EffectivenessFit
 from etv_hil.ecu.laws.fftc_fixed import FixedPointFftcController
+from etv_hil.ecu.laws.fftc_logic import FloatNumbers, TargetPredictor
 from etv_hil.ecu.model import lmi
 from etv_hil.ecu.model.ts_model import C_ELECTRICAL, C_MECHANICAL
 from etv_hil.tools.runs.in_process import run_in_process
@@ -173,13 +174,13 @@ def test_the_back_emf_share_makes_the_zoh_armature_exact_for_a_speed_linear_in_t
 
 def test_the_target_predictor_extrapolates_a_ramp_but_not_a_step():
     period = 0.001
-    predictor = target_predictor(period, step_speed_rad_s=10.0, max_steps=20)
+    predictor = TargetPredictor(FloatNumbers(period), step_speed=10.0, max_steps=20)
     outputs = []
     for k in range(60):  # a ramp of 1 rad/s in 10 ms frames
         outputs.append(predictor.update(0.3 + 0.01 * (k // 10), k % 10 == 0))
     position, speed, _ = outputs[-1]
     assert speed == pytest.approx(1.0) and position == pytest.approx(0.3 + 0.059, abs=1e-9)
-    step = target_predictor(period, 10.0, 20)
+    step = TargetPredictor(FloatNumbers(period), 10.0, 20)
     values = [step.update(0.5 if k < 10 else 0.53, k % 10 == 0) for k in range(30)]
     # A single jump of 0.03 rad is a small step, not the start of a ramp: nothing is extrapolated.
     assert all(v[1] == 0.0 for v in values) and values[-1][0] == pytest.approx(0.53)

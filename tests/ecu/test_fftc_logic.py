@@ -86,7 +86,9 @@ def test_both_arithmetics_break_a_stuck_plate_away_and_hold_it_again_on_the_same
     pushes = [(f, x) for (_, f), (_, x) in zip(trace["float"], trace["fixed"], strict=True)]
     # the ramp's step is 1e-8 V coarser in Q24: over 120 periods the push is 1.2e-6 V apart
     assert all(f == pytest.approx(x, abs=1e-5) for f, x in pushes)
-    assert max(abs(f) for f, _ in pushes) > floating._coulomb_v  # it ramped beyond the Coulomb voltage
+    assert (
+        max(abs(f) for f, _ in pushes) > floating.constants.coulomb_v
+    )  # it ramped beyond the Coulomb voltage
 
 
 def test_both_arithmetics_follow_a_ramp_and_take_a_jump_for_a_step():

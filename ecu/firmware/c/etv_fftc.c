@@ -189,7 +189,7 @@ static int32_t mac(const term *terms, int n, int32_t out_frac, int32_t accumulat
 #define MAC(out, ...) mac((const term[]){__VA_ARGS__}, (int)(sizeof((const term[]){__VA_ARGS__}) / sizeof(term)), (out), ETV_MAC_FRAC)
 #define T(a, af, c) {(a), (af), (c).raw, (c).frac}
 
-/* fftc_fixed._divide: integer division rounded to nearest, halves away from zero. */
+/* fixed_point.divide: integer division rounded to nearest, halves away from zero. */
 static int64_t divide(int64_t numerator, int64_t denominator) {
     const uint64_t n = magnitude(numerator), d = magnitude(denominator);
     uint64_t q = n / d;
