@@ -52,12 +52,12 @@ from etv_hil.ecu.laws.fftc_logic import (
     FftcParts,
     FloatNumbers,
     FrictionCompensation,
+    LawConstants,
     TargetPredictor,
     held_on_stop,
     stop_pressed,
 )
 from etv_hil.ecu.laws.interface import ControlInputs, ControlOutputs
-from etv_hil.ecu.model.ts_model import back_emf_speed_share
 
 OBSERVERS = ("cascade", "paper")
 FAULT_KINDS = ("None", "Additive", "Effectiveness", "Undetermined")
@@ -268,89 +268,6 @@ def _contraction(tolerance: float, identified: float) -> float:
 
 REVERSAL_CURRENT_A = 0.1
 """Beyond the current sensor's noise (0.04 A at most in the tolerance campaign)."""
-
-
-@dataclass(frozen=True)
-class LawConstants:
-    """The law's constants derived from its calibration, in floats and computed once for both
-    arithmetics: the float law uses them as they are, the integer law (``ecu.laws.fftc_fixed``)
-    quantises each in its format, and the generated C gets those integers. Periods are counted at
-    the calibration's control period."""
-
-    detect_on_periods: int
-    detect_off_periods: int
-    prediction_periods: int
-    """The target is extrapolated for this many periods without a new frame (``TargetPredictor``)."""
-    decay: float
-    """``a = exp(-R Ts / L)``: the armature current's decay over a period."""
-    current_average: float
-    """``(1 - a) L / (R Ts)``: where the current's mean over the period lies on its way from the
-    measured towards the steady current (the armature's exact solution)."""
-    speed_share: float
-    """Where in the period the back-EMF speed is taken (``back_emf_speed_share``)."""
-    residual_weight: float
-    """The paper variant's residual low-pass weight."""
-    velocity_gain: float
-    """The slew's velocity loop, V per rad/s."""
-    delay_s: float
-    """The current's lag ``L / R`` and the loop's dead time the slew allows for."""
-    x_inverse: tuple[float, float, float]
-    """``X^-1`` of the PDC's certified ellipsoid ``{x : x^T X^-1 x <= 1}``: [0][0], [0][1], [1][1]."""
-    coulomb_v: float
-    """The Coulomb friction as a voltage."""
-    breakaway_ramp_v: float
-    """The break-away push's growth per period ..."""
-    push_limit_v: float
-    """... and its limit."""
-    breakaway_debounce_periods: int
-    crossing_weight: float
-    """The compensation's low-pass weight while the motor may cross the backlash."""
-    fit_settle_periods: int
-    excitation_v2: float
-    """The demand's variance the effectiveness fit needs."""
-    unexplained_share: float
-    """``corr^2`` below which a detected fault is additive."""
-
-    @classmethod
-    def of(cls, calibration: EcuCalibration) -> LawConstants:
-        throttle, s, model = calibration.throttle, calibration.fftc.settings, calibration.fftc.model
-        period = calibration.period_s
-
-        def periods(seconds: float) -> int:
-            return max(1, round(seconds / period))
-
-        x = calibration.fftc.document["controller"]["X"]
-        det = x[0][0] * x[1][1] - x[0][1] * x[1][0]
-        coulomb_v = throttle.coulomb_friction_nm * throttle.volts_per_nm
-        return cls(
-            detect_on_periods=periods(s.detect_on_s),
-            detect_off_periods=periods(s.detect_off_s),
-            prediction_periods=round(s.prediction_frames * 0.01 / period),
-            decay=math.exp(-throttle.resistance_ohm * period / throttle.inductance_h),
-            current_average=(
-                (1 - math.exp(-throttle.resistance_ohm * period / throttle.inductance_h))
-                * throttle.inductance_h
-                / (throttle.resistance_ohm * period)
-            ),
-            # The speed rises through the period (by up to 2.4 rad/s in a slew at 2 ms), and the
-            # armature weighs the late part of its back-EMF more: for a speed linear in time the
-            # exact solution of L di/dt = -R i - K w + u is the ZOH one at the speed taken this
-            # share of the way from the period's start to its end (a first-order hold of the
-            # back-EMF; 0.58 at 1 ms).
-            speed_share=back_emf_speed_share(throttle, period),
-            residual_weight=period / (s.residual_filter_s + period),
-            velocity_gain=s.velocity_loop / (model.input_gain * period),
-            delay_s=throttle.inductance_h / throttle.resistance_ohm + s.braking_delay_periods * period,
-            x_inverse=(x[1][1] / det, -x[0][1] / det, x[0][0] / det),
-            coulomb_v=coulomb_v,
-            breakaway_ramp_v=s.breakaway_ramp_v_s * period,
-            push_limit_v=s.breakaway_limit * coulomb_v,
-            breakaway_debounce_periods=periods(s.breakaway_debounce_s),
-            crossing_weight=period / (s.crossing_compensation_filter_s + period),
-            fit_settle_periods=periods(s.effectiveness_settle_s),
-            excitation_v2=s.effectiveness_excitation_v**2,
-            unexplained_share=1.0 - s.effectiveness_explained,
-        )
 
 
 class FftcController(FftcParts):

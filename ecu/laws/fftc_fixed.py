@@ -49,7 +49,7 @@ from etv_hil.ecu.calibration import (
 )
 from etv_hil.ecu.laws import fftc_logic as logic
 from etv_hil.ecu.laws.fault_detection import OFFSET_REGRESSOR, HysteresisDetector, Identified
-from etv_hil.ecu.laws.fftc import OBSERVERS, LawConstants, RobustDiagnosis, controller_type
+from etv_hil.ecu.laws.fftc import OBSERVERS, RobustDiagnosis, controller_type
 from etv_hil.ecu.laws.fftc_logic import ACC, M2, MU, I, R, V, W, X, Z
 from etv_hil.ecu.laws.fixed_point import (
     Coefficient,
@@ -312,7 +312,7 @@ class FixedPointFftcController(logic.FftcParts):
         self.low = to_fixed(s.travel_low_rad - model.theta0_rad, Z)
         self.high = to_fixed(s.travel_high_rad - model.theta0_rad, Z)
         self.stop_zone = to_fixed(s.stop_zone_rad, Z)
-        k = LawConstants.of(calibration)
+        k = logic.LawConstants.of(calibration)
         self.detector = HysteresisDetector(
             to_fixed(s.detect_on_v, V), to_fixed(s.detect_off_v, V), k.detect_on_periods, k.detect_off_periods
         )
