@@ -250,7 +250,19 @@ def held_on_stop(pressed: int, angle: N, speed: N, low: N, high: N, zero: N) -> 
     return angle, speed
 
 
-class TargetPredictor(Generic[N]):
+class _Part:
+    """A part of the law in its numbers: its state starts as a reset leaves it."""
+
+    def __init__(self, numbers: Numbers) -> None:
+        self._numbers = numbers
+        self._zero = numbers.zero
+        self.reset()
+
+    def reset(self) -> None:
+        raise NotImplementedError
+
+
+class TargetPredictor(_Part, Generic[N]):
     """The target between setpoint frames (ecu/DESIGN.md, "The reference model"): the last frame's
     value moved on at its estimated speed.
 
@@ -264,9 +276,7 @@ class TargetPredictor(Generic[N]):
     def __init__(self, numbers: Numbers, step_speed: N, max_steps: int) -> None:
         self.step_speed = step_speed
         self.max_steps = max_steps
-        self._numbers = numbers
-        self._zero = numbers.zero
-        self.reset()
+        super().__init__(numbers)
 
     @classmethod
     def of(cls, numbers: Numbers, constants: LawConstants, settings: FftcSettings) -> TargetPredictor:
@@ -302,7 +312,7 @@ class TargetPredictor(Generic[N]):
         return position, self.speed, self.acceleration
 
 
-class FrictionCompensation(Generic[N]):
+class FrictionCompensation(_Part, Generic[N]):
     """The disturbance compensation ``d_c`` of eq. (29) for the next period (ecu/DESIGN.md,
     "Friction"). While the plate moves, ``d_c = d_hat`` cancels what the model does not know (in a
     hold while the motor may cross the backlash, low-passed by ``follow(d_c, d_hat)``: the estimate
@@ -318,12 +328,12 @@ class FrictionCompensation(Generic[N]):
         self.rest_speed = n.signal(settings.rest_speed_rad_s, W)
         self.deadband = n.signal(settings.hold_deadband_rad, Z)
         self.debounce = k.breakaway_debounce_periods
-        self.coulomb = n.signal(k.coulomb_v, V)
-        self.ramp = n.signal(k.breakaway_ramp_v, V)
-        self.push_limit = n.signal(k.push_limit_v, V)
+        # the Coulomb voltage, the push's growth a period and its limit, all voltages
+        self.coulomb, self.ramp, self.push_limit = (
+            n.signal(volts, V) for volts in (k.coulomb_v, k.breakaway_ramp_v, k.push_limit_v)
+        )
         self.crossing_weight = n.gain(k.crossing_weight)
-        self._numbers, self._zero = n, n.zero
-        self.reset()
+        super().__init__(n)
 
     def reset(self) -> None:
         self.compensation = self._zero
@@ -364,7 +374,7 @@ class FrictionCompensation(Generic[N]):
         self.compensation = -sign * push
 
 
-class FaultClassifier(Generic[N]):
+class FaultClassifier(_Part, Generic[N]):
     """Additive fault or loss of effectiveness (ecu/DESIGN.md, "Faults"), the kind by its name in
     ``FAULT_KINDS`` of ``ecu.laws.fftc``.
 
@@ -392,8 +402,8 @@ class FaultClassifier(Generic[N]):
         self.explained = n.gain(settings.effectiveness_explained)
         self.unexplained = n.gain(constants.unexplained_share)
         self.min_effectiveness = n.signal(MIN_EFFECTIVENESS, MU)
-        self._numbers, self._one = n, n.one
-        self.reset()
+        self._one = n.one
+        super().__init__(n)
 
     def reset(self) -> None:
         self.kind = "None"
@@ -437,7 +447,7 @@ class FaultClassifier(Generic[N]):
             self.kind, self.effectiveness = "Additive", one
 
 
-class BacklashCrossing(Generic[N]):
+class BacklashCrossing(_Part, Generic[N]):
     """Whether, and how much faster than the plate, the motor may be moving while it crosses the
     gear's backlash after its torque reversed (ecu/DESIGN.md, "Robust fault diagnosis").
 
@@ -456,8 +466,7 @@ class BacklashCrossing(Generic[N]):
         self.travel_limit = n.signal(robust.backlash_travel_rad, Z)
         self.reversal_current = n.signal(robust.reversal_current_a, I)
         self.acceleration_gain = n.gain(robust.backlash_acceleration)
-        self._numbers, self._zero = n, n.zero
-        self.reset()
+        super().__init__(n)
 
     def reset(self) -> None:
         self.current_sign = 0
