@@ -47,11 +47,14 @@ from etv_hil.ecu.calibration import (
     ObserverGains,
     certificate_checks,
 )
-from etv_hil.ecu.laws.fault_detection import OFFSET_REGRESSOR, HysteresisDetector
-from etv_hil.ecu.laws.fftc import MIN_EFFECTIVENESS, OBSERVERS, RobustDiagnosis, controller_type
+from etv_hil.ecu.laws import fftc_logic as logic
+from etv_hil.ecu.laws.fault_detection import OFFSET_REGRESSOR, HysteresisDetector, Identified
+from etv_hil.ecu.laws.fftc import OBSERVERS, RobustDiagnosis, controller_type
+from etv_hil.ecu.laws.fftc_logic import ACC, M2, MU, I, R, V, W, X, Z
 from etv_hil.ecu.laws.fixed_point import (
     Coefficient,
     coefficient,
+    divide,
     mac,
     product,
     saturate32,
@@ -60,17 +63,8 @@ from etv_hil.ecu.laws.fixed_point import (
     to_float,
 )
 from etv_hil.ecu.laws.interface import ControlInputs, ControlOutputs
-from etv_hil.ecu.model.ts_model import back_emf_speed_share, rule_weights
+from etv_hil.ecu.model.ts_model import rule_weights
 
-Z = 24
-W = 20
-ACC = 16
-V = 24
-I = 24  # noqa: E741 - the current's format, named like the others
-MU = 30
-M2 = 20
-R = 24
-X = 24
 CURVE_POINTS = 513
 """Axis points of each calibration curve: 129 left 0.9 % duty between fixed and float on the paper
 run (interpolation error of the sharp membership peaks), 513 leave 0.3 % (measured, 25 s run)."""
@@ -149,63 +143,12 @@ def _q30_product(a: int, b: int) -> int:
     return product(a, MU, b, MU, MU)
 
 
-def _divide(numerator: int, denominator: int) -> int:
-    """Integer division rounded to nearest, halves away from zero."""
-    quotient, remainder = divmod(abs(numerator), abs(denominator))
-    if 2 * remainder >= abs(denominator):
-        quotient += 1
-    return quotient if (numerator >= 0) == (denominator > 0) else -quotient
-
-
 def _sign(value: int) -> int:
     return 1 if value > 0 else -1 if value < 0 else 0
 
 
 def _matrix(entries: list[_RuleEntry], mu: tuple[int, ...]) -> list[Coefficient]:
     return [entry.blend(mu) for entry in entries]
-
-
-class _Predictor:
-    """``ecu.laws.fftc.TargetPredictor`` in integers: the target in Q24, its rate in Q20 (rad/s),
-    its acceleration in Q16."""
-
-    def __init__(self, period_s: float, step_speed_rad_s: float, max_steps: int) -> None:
-        self.per_period = coefficient(1.0 / period_s)
-        self.period = coefficient(period_s)
-        self.step_speed = to_fixed(step_speed_rad_s, W)
-        self.max_steps = max_steps
-        self.reset()
-
-    def reset(self) -> None:
-        self.setpoint: int | None = None
-        self.speed = self.acceleration = 0
-        self.since = 0
-        self._last_rate = 0
-
-    def update(self, z_setpoint: int, fresh: bool) -> tuple[int, int, int]:
-        if self.setpoint is None:
-            self.setpoint, self.since = z_setpoint, 0
-        elif fresh:
-            per = self.per_period
-            # rate = delta / (since Ts), then acceleration = (rate - last) / (since Ts)
-            rate = _divide(product(z_setpoint - self.setpoint, Z, per.raw, per.frac, W), self.since)
-            last = self._last_rate
-            agree = _sign(rate) * _sign(last) > 0 and 2 * abs(rate - last) <= max(abs(rate), abs(last))
-            if abs(rate) > self.step_speed or not agree:
-                speed = acceleration = 0
-            else:
-                speed = rate
-                acceleration = _divide(product(rate - last, W, per.raw, per.frac, ACC), self.since)
-            self._last_rate = 0 if abs(rate) > self.step_speed else rate
-            self.speed, self.acceleration = speed, saturate32(acceleration)
-            self.setpoint, self.since = z_setpoint, 0
-        ahead = min(self.since, self.max_steps)
-        self.since += 1
-        period = self.period
-        position = saturate32(self.setpoint + ahead * product(self.speed, W, period.raw, period.frac, Z))
-        if ahead >= self.max_steps:
-            return position, 0, 0
-        return position, self.speed, self.acceleration
 
 
 class _Fit:
@@ -244,7 +187,7 @@ class _Fit:
 
     def slope(self) -> int:
         """cov / var in Q30 (the variance is checked non-zero by the caller)."""
-        return saturate32(_divide(self.covariance() << MU, self.variance()))
+        return saturate32(divide(self.covariance() << MU, self.variance()))
 
     def explains(self, share: Coefficient) -> bool:
         """``corr(f, u)^2 >= share``, without dividing: ``cov^2 >= share var var_f``."""
@@ -278,7 +221,7 @@ class _Threshold:
         return self.fault_estimate
 
 
-class _Identification:
+class _Identification(Identified):
     """``ecu.laws.fault_detection.ArmatureIdentification`` in integers: the resistance error and
     the offset in Q24 (ohm, V), the motor constant's relative error in Q30, the excitations in Q24
     (A^2 s, V^2 s), the normalisation in Q20 (``M2``)."""
@@ -301,21 +244,13 @@ class _Identification:
         self.offset = self.resistance_error = self.constant_error = 0
         self.excitation_current = self.excitation_speed = 0
 
-    @property
-    def resistance_identified(self) -> bool:
-        return self.excitation_current >= self.current_amount
-
-    @property
-    def constant_identified(self) -> bool:
-        return self.excitation_speed >= self.speed_amount
-
     def update(self, fault: int, current: int, emf: int) -> None:
         error = saturate32(fault - self.offset)
         current_squared = product(current, I, current, I, M2)
         emf_squared = product(emf, V, emf, V, M2)
         norm = max(self.weight_squared + current_squared + emf_squared, 1)
         step = self.step
-        gain = saturate32(_divide(product(error, V, step.raw, step.frac, V) << M2, norm))
+        gain = saturate32(divide(product(error, V, step.raw, step.frac, V) << M2, norm))
         tracking = self.tracking_share
         slow = product(gain, V, tracking.raw, tracking.frac, V)
         resistance_gain = slow if self.resistance_identified else gain
@@ -332,16 +267,16 @@ class _Identification:
         )
         # the contraction of each error: step i^2 / norm, step (Kv w)^2 / norm (Q24)
         self.excitation_current = min(
-            self.excitation_current + product(_divide(current_squared << X, norm), X, step.raw, step.frac, X),
+            self.excitation_current + product(divide(current_squared << X, norm), X, step.raw, step.frac, X),
             self.current_amount,
         )
         self.excitation_speed = min(
-            self.excitation_speed + product(_divide(emf_squared << X, norm), X, step.raw, step.frac, X),
+            self.excitation_speed + product(divide(emf_squared << X, norm), X, step.raw, step.frac, X),
             self.speed_amount,
         )
 
 
-class FixedPointFftcController:
+class FixedPointFftcController(logic.FftcParts):
     """The FFTC control law in integers, behind the control-task interface of ``ecu.laws.interface``."""
 
     def __init__(
@@ -377,67 +312,38 @@ class FixedPointFftcController:
         self.low = to_fixed(s.travel_low_rad - model.theta0_rad, Z)
         self.high = to_fixed(s.travel_high_rad - model.theta0_rad, Z)
         self.stop_zone = to_fixed(s.stop_zone_rad, Z)
+        k = logic.LawConstants.of(calibration)
         self.detector = HysteresisDetector(
-            to_fixed(s.detect_on_v, V),
-            to_fixed(s.detect_off_v, V),
-            max(1, round(s.detect_on_s / self.period_s)),
-            max(1, round(s.detect_off_s / self.period_s)),
+            to_fixed(s.detect_on_v, V), to_fixed(s.detect_off_v, V), k.detect_on_periods, k.detect_off_periods
         )
-        resistance = throttle.resistance_ohm
-        decay = math.exp(-resistance * self.period_s / throttle.inductance_h)
+        resistance, decay = throttle.resistance_ohm, k.decay
         # r = R (i+ - a i) / (1 - a) - u + Kv w, with the currents as raw DBC counts (paper variant).
         self._current_now = coefficient(resistance / (1 - decay) * CURRENT_LSB_A)
         self._current_before = coefficient(-resistance * decay / (1 - decay) * CURRENT_LSB_A)
         self._current_lsb = coefficient(CURRENT_LSB_A)
         self._back_emf = coefficient(throttle.back_emf_v_s_per_rad)
-        self._speed_share = coefficient(back_emf_speed_share(throttle, self.period_s))
-        self._residual_weight = coefficient(self.period_s / (s.residual_filter_s + self.period_s))
+        self._speed_share = coefficient(k.speed_share)
+        self._residual_weight = coefficient(k.residual_weight)
         self._conductance = coefficient(1.0 / resistance)
-        self._current_average = coefficient(
-            (1 - decay) * throttle.inductance_h / (resistance * self.period_s)
-        )
-        self._coulomb = to_fixed(throttle.coulomb_friction_nm * throttle.volts_per_nm, V)
+        self._current_average = coefficient(k.current_average)
 
         # The reference model's slew (see FftcController._reference_voltage)
         self._input_gain = coefficient(model.input_gain)
         self._inverse_gain = coefficient(1.0 / model.input_gain)
         self._friction = to_fixed(model.friction, ACC)
         self._braking_share = coefficient(s.braking_share)
-        self._delay = coefficient(
-            throttle.inductance_h / resistance + s.braking_delay_periods * self.period_s
-        )
-        self._velocity_gain = coefficient(s.velocity_loop / (model.input_gain * self.period_s))
+        self._delay = coefficient(k.delay_s)
+        self._velocity_gain = coefficient(k.velocity_gain)
         self._overdrive = to_fixed(s.reference_overdrive_v, V)
-        x = fftc.document["controller"]["X"]
-        det = x[0][0] * x[1][1] - x[0][1] * x[1][0]
-        self._x_inverse = [
-            coefficient(x[1][1] / det),
-            coefficient(-x[0][1] / det),
-            coefficient(x[0][0] / det),
-        ]
+        self._x_inverse = [coefficient(value) for value in k.x_inverse]
         self._handover = to_fixed(s.handover_level**2, MU)
 
         # Friction handling and the fit
-        self._deadband = to_fixed(s.hold_deadband_rad, Z)
-        self._rest_speed = to_fixed(s.rest_speed_rad_s, W)
-        self._ramp = to_fixed(s.breakaway_ramp_v_s * self.period_s, V)
-        self._push_limit = to_fixed(
-            s.breakaway_limit * throttle.coulomb_friction_nm * throttle.volts_per_nm, V
-        )
-        self._breakaway_debounce = max(1, round(s.breakaway_debounce_s / self.period_s))
-        self._crossing_weight = coefficient(
-            self.period_s / (s.crossing_compensation_filter_s + self.period_s)
-        )
-        self._fit_settle = max(1, round(s.effectiveness_settle_s / self.period_s))
-        self._excitation = to_fixed(s.effectiveness_excitation_v**2, M2)
-        self._threshold = to_fixed(s.effectiveness_threshold, MU)
-        self._explained = coefficient(s.effectiveness_explained)
-        self._unexplained = coefficient(1.0 - s.effectiveness_explained)
-        self._min_effectiveness = to_fixed(MIN_EFFECTIVENESS, MU)
-        self.target = _Predictor(
-            self.period_s, s.step_speed_rad_s, round(s.prediction_frames * 0.01 / self.period_s)
-        )
+        self.numbers = numbers = logic.FixedNumbers(self.period_s)
+        self.target = logic.TargetPredictor.of(numbers, k, s)
         self.fit = _Fit(self.period_s, s.effectiveness_window_s)
+        self.faults = logic.FaultClassifier(numbers, self.fit, k, s)
+        self.friction = logic.FrictionCompensation(numbers, k, s)
 
         span = max(abs(s.travel_low_rad - model.theta0_rad), abs(s.travel_high_rad - model.theta0_rad))
         # The T-S model's own functions (ecu.model.ts_model), tabulated as calibration curves.
@@ -458,7 +364,7 @@ class FixedPointFftcController:
         self._contact_curvature = coefficient(1.0 / (2.0 * w))
         self._small_travel = to_fixed(1e-3 * w, Z)
         self._preload_v = coefficient(model.preload_voltage_v)
-        self._period = coefficient(self.period_s)
+        self._period = numbers.period
         self.motion_voltage = _tabulate(lambda v: model.motion_voltage_v(v, 0.0), axis_speed, W, V)
 
         self.a = _entries(fftc.a)
@@ -490,49 +396,28 @@ class FixedPointFftcController:
         self._constant_max = coefficient(robust.motor_constant_max)
         self._inertia_share = coefficient(robust.inertia_share)
         self._speed_weight = coefficient(robust.speed_weight)
-        self._backlash = to_fixed(robust.backlash_rad, Z)
-        self._backlash_acceleration = coefficient(robust.backlash_acceleration)
-        self._backlash_travel = to_fixed(robust.backlash_travel_rad, Z)
-        self._reversal_current = to_fixed(robust.reversal_current_a, I)
+        self.backlash = logic.BacklashCrossing(numbers, robust)
         self._clean = to_fixed(s.identification_clean_v, V)
         self.reset(model.theta0_rad)
 
     # --- state -----------------------------------------------------------------------------------
 
+    ZEROED = (
+        "fault",
+        "additive",
+        "disturbance",
+        "current",
+        "residual",
+        "threshold_v",
+        "steady_threshold_v",
+        "_slow_speed",
+    )
+    """The state a reset zeroes beside the parts' (``FftcParts.reset_state``); ``fault`` is the fault
+    estimate as the terminal error it makes now (V, Q24), ``_last_period`` the measured current
+    (Q24), back-EMF speed (Q20) and speed error bound (Q20) of the last period."""
+
     def reset(self, angle_rad: float) -> None:
-        z = to_fixed(angle_rad, Z) - self.theta0
-        self.reference = [z, 0]
-        self.estimate = [z, 0]
-        self.fault = 0
-        """The fault estimate as the terminal error it makes now (V, Q24)."""
-        self.additive = 0
-        self.disturbance = 0
-        self.current = 0
-        self.compensation = 0
-        """The disturbance compensation d_c (V, Q24)."""
-        self.effectiveness = 1 << MU
-        self.fault_kind = "None"
-        self.detector.reset()
-        self.fit.reset()
-        self.target.reset()
-        self.residual = 0
-        self._stuck_periods = 0
-        self._breaking_away = False
-        self._since_detection = 0
-        self._previous: tuple[int, int, int] | None = None
-        self.threshold_v = self.steady_threshold_v = 0
-        self.threshold.reset()
-        self.steady_threshold.reset()
-        self.identification.reset()
-        self._slow_speed = 0
-        self._current_sign = 0
-        self._crossing = False
-        self._excess_speed = 0
-        """Q20 (rad/s)"""
-        self._excess_travel = 0
-        """Q24 (rad)"""
-        self._last_period = (0, 0, 0)
-        """Measured current (Q24), back-EMF speed (Q20) and speed error bound (Q20) of the last period."""
+        self.reset_state(to_fixed(angle_rad, Z) - self.theta0, 0)
 
     def memberships(self, z1: int, z2: int) -> tuple[int, int, int, int]:
         """``mu_1 .. mu_4`` in Q30 from the two interpolated partitions (eq. 17-18, 26)."""
@@ -601,7 +486,7 @@ class FixedPointFftcController:
             radicand = lead * lead + shift_round(2 * deceleration * abs(error), ACC + Z - 2 * W)
             root = max(math.isqrt(max(radicand, 0)), 1)
             curve = root - lead
-            acceleration = -sign * _divide(deceleration * curve, root)
+            acceleration = -sign * divide(deceleration * curve, root)
             velocity = self._velocity_gain
             u_r = saturate32(
                 feed_forward
@@ -642,7 +527,7 @@ class FixedPointFftcController:
             eta, f_a = self.effectiveness, saturate32(self.additive - part)
         else:
             eta, f_a = 1 << MU, 0
-        d_c = self.compensation
+        d_c = self.friction.compensation
         reach = product(eta, MU, limit, V, V)
         low_v = saturate32(f_a - reach + d_c - self._overdrive)
         high_v = saturate32(f_a + reach + d_c + self._overdrive)
@@ -664,21 +549,23 @@ class FixedPointFftcController:
             + correction
             + mac([(xr[0] - xh[0], Z, g[0].raw, g[0].frac), (xr[1] - xh[1], W, g[1].raw, g[1].frac)], V)
         )
-        command = min(max(saturate32(_divide((u_n - f_a) << MU, eta)), -limit), limit)
-        duty = _divide(command * round(100 / DUTY_LSB_PCT), supply)
+        command = min(max(saturate32(divide((u_n - f_a) << MU, eta)), -limit), limit)
+        duty = divide(command * round(100 / DUTY_LSB_PCT), supply)
         applied = command
         if applied_duty_raw is not None:
-            applied = _divide(applied_duty_raw * supply, round(100 / DUTY_LSB_PCT))
+            applied = divide(applied_duty_raw * supply, round(100 / DUTY_LSB_PCT))
 
         if self.observer == "paper":
             self._paper_observer(mu, y, applied, current_raw)
             detected = self.detector.update(abs(self.residual))
-            self.fault_kind = "Additive" if detected else "None"
+            self.faults.detected_as_additive(detected)
         else:
             self._cascade(mu, y, current, applied, correction)
-            self._friction_compensation(z_t, v_t)
+            self.friction.update(
+                z_t, v_t, self.reference, self.estimate, self.disturbance, self.backlash.crossing
+            )
             detected = self.detector.update(abs(self.fault), self.threshold_v, self.steady_threshold_v)
-            self._faults(detected, u_n)
+            self.faults.update(detected, u_n, self.fault)
 
         ref1, ref2 = self._advance(mu_ref, xr, u_r)
         if ref1 <= self.low or ref1 >= self.high:
@@ -696,15 +583,8 @@ class FixedPointFftcController:
     def _contact_share(self, z: int, travel: int) -> int:
         """``clip(z / w)``, or its mean over ``[z, z + travel]``, in Q(MU)."""
         if abs(travel) < self._small_travel:
-            return min(max(_divide(z << MU, self._contact_width), -(1 << MU)), 1 << MU)
-        return _divide((self._contact_area(z + travel) - self._contact_area(z)) << MU, travel)
-
-    def _pressed(self, y: int, predicted: int) -> int:
-        if y <= self.low + self.stop_zone and predicted < self.low:
-            return -1
-        if y >= self.high - self.stop_zone and predicted > self.high:
-            return 1
-        return 0
+            return min(max(divide(z << MU, self._contact_width), -(1 << MU)), 1 << MU)
+        return divide((self._contact_area(z + travel) - self._contact_area(z)) << MU, travel)
 
     def _cascade(self, mu: tuple[int, ...], y: int, current: int, applied: int, correction: int) -> None:
         """Both observers one period on, from the measured ``current`` (A, Q24)."""
@@ -763,9 +643,9 @@ class FixedPointFftcController:
             ],
             V,
         )
-        pressed = self._pressed(y, n1)
+        pressed = logic.stop_pressed(y, n1, self.low, self.high, self.stop_zone)
         if pressed:
-            n1, n2 = (self.low, max(n2, 0)) if pressed < 0 else (self.high, min(n2, 0))
+            n1, n2 = logic.held_on_stop(pressed, n1, n2, self.low, self.high, 0)
             n3, next_fault = d, f
         self.estimate = [n1, n2]
         self.disturbance = n3
@@ -786,35 +666,11 @@ class FixedPointFftcController:
         self._slow_speed = saturate32(
             self._slow_speed + product(z2 - self._slow_speed, W, weight.raw, weight.frac, W)
         )
-        return saturate32(error + self._backlash_speed(current))
-
-    def _backlash_speed(self, current: int) -> int:
-        """``FftcController._backlash_speed`` in integers (Q20)."""
-        if not self._crossing:
-            return 0
-        gain, period = self._backlash_acceleration, self._period
-        acceleration = product(abs(current), I, gain.raw, gain.frac, ACC)
-        self._excess_speed = saturate32(
-            self._excess_speed + product(acceleration, ACC, period.raw, period.frac, W)
-        )
-        self._excess_travel = saturate32(
-            self._excess_travel + product(self._excess_speed, W, period.raw, period.frac, Z)
-        )
-        if self._excess_travel > self._backlash_travel:
-            self._crossing = False
-            return 0
-        if self._excess_travel <= self._backlash:
-            return self._excess_speed
-        return saturate32(_divide(self._excess_speed * self._backlash, self._excess_travel))
+        return saturate32(error + self.backlash.speed(current))
 
     def _update_threshold(self, current: int) -> int:
         """``FftcController._update_threshold`` in integers (V, Q24)."""
-        limit = self._reversal_current
-        sign = 1 if current > limit else -1 if current < -limit else 0
-        if sign and sign != self._current_sign:
-            self._crossing = self._backlash > 0
-            self._excess_speed = self._excess_travel = 0
-            self._current_sign = sign
+        self.backlash.on_current(current)
         previous_current, previous_speed, speed_error = self._last_period
         inductive, constant_max = self._inductive, self._constant_max
         unidentified = mac(
@@ -840,63 +696,6 @@ class FixedPointFftcController:
         self.threshold_v = saturate32(self.threshold.update(unidentified) + self.steady_threshold_v)
         return unidentified
 
-    def _friction_compensation(self, z_t: int, v_t: int) -> None:
-        z1, z2 = self.estimate
-        xr = self.reference
-        holding = v_t == 0 and abs(xr[1]) < self._rest_speed and abs(xr[0] - z_t) < self._deadband
-        at_rest = holding and abs(z2) < self._rest_speed
-        if not at_rest:
-            if holding and self._crossing:
-                weight = self._crossing_weight
-                self.compensation = saturate32(
-                    self.compensation
-                    + product(self.disturbance - self.compensation, V, weight.raw, weight.frac, V)
-                )
-            else:
-                self.compensation = self.disturbance
-            self._stuck_periods = 0
-            self._breaking_away = False
-            return
-        error = z_t - z1
-        self._stuck_periods = self._stuck_periods + 1 if abs(error) > self._deadband else 0
-        if self._stuck_periods >= self._breakaway_debounce:
-            self._breaking_away = True
-        elif 2 * abs(error) < self._deadband:
-            self._breaking_away = False
-        if not self._breaking_away:
-            self.compensation = 0
-            return
-        sign = 1 if error > 0 else -1
-        push = max(-sign * self.compensation, self._coulomb)
-        push = min(push + self._ramp, self._push_limit)
-        self.compensation = -sign * push
-
-    def _faults(self, detected: bool, demand: int) -> None:
-        if not detected:
-            self.fault_kind, self.effectiveness = "None", 1 << MU
-            return
-        if self.fault_kind == "None":
-            self.fit.reset()
-            self.fault_kind = "Undetermined"
-            self._since_detection = 0
-        self._since_detection += 1
-        if self._since_detection <= self._fit_settle:
-            return
-        self.fit.update(demand, self.fault)
-        if self.fit.variance() < self._excitation:
-            return
-        slope = self.fit.slope()
-        one = 1 << MU
-        effectiveness = _divide(one << MU, one - slope) if slope < 0 else one
-        loss = one - effectiveness
-        if loss > self._threshold and self.fit.explains(self._explained):
-            self.fault_kind = "Effectiveness"
-            self.effectiveness = max(effectiveness, self._min_effectiveness)
-        elif self.fault_kind != "Effectiveness" and (
-            2 * loss < self._threshold or not self.fit.explains(self._unexplained)
-        ):
-            self.fault_kind, self.effectiveness = "Additive", one
-
     def _paper_observer(self, mu: tuple[int, ...], y: int, applied: int, current_raw: int) -> None:
         xh = self.estimate
         innovation = y - xh[0]
@@ -905,9 +704,9 @@ class FixedPointFftcController:
         next1, next2 = self._advance(mu, xh, saturate32(applied + self.fault))
         next1 = saturate32(next1 + product(innovation, Z, k[0].raw, k[0].frac, Z))
         next2 = saturate32(next2 + product(innovation, Z, k[1].raw, k[1].frac, W))
-        pressed = self._pressed(y, next1)
+        pressed = logic.stop_pressed(y, next1, self.low, self.high, self.stop_zone)
         if pressed:
-            next1, next2 = (self.low, max(next2, 0)) if pressed < 0 else (self.high, min(next2, 0))
+            next1, next2 = logic.held_on_stop(pressed, next1, next2, self.low, self.high, 0)
         else:
             self.fault = saturate32(self.fault + product(innovation, Z, gain.raw, gain.frac, V))
         self.estimate = [next1, next2]
@@ -935,10 +734,6 @@ class FixedPointFftcController:
                 self.residual + product(residual - self.residual, V, weight.raw, weight.frac, V)
             )
         self._previous = (current_raw, applied, speed)
-
-    @property
-    def fault_detected(self) -> bool:
-        return self.detector.detected
 
     def step(self, inputs: ControlInputs) -> ControlOutputs:
         xh = self.estimate
