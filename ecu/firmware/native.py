@@ -24,6 +24,7 @@ import stat
 import subprocess
 import sys
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -88,17 +89,23 @@ def write_sources(sources: dict[str, str], folder: Path) -> None:
 
 
 def compile_library(
-    sources: dict[str, str], folder: Path, compiler: str, extra_flags: tuple[str, ...] = ()
+    sources: dict[str, str],
+    folder: Path,
+    compiler: str,
+    extra_flags: tuple[str, ...] = (),
+    name: str = LIBRARY_NAME,
+    what: str = "the generated control task",
 ) -> Path:
-    """Build the shared library of ``sources`` in ``folder`` (written there first)."""
+    """Build the shared library ``name`` of ``sources`` in ``folder`` (written there first);
+    ``extra_flags`` come after the sources (libraries such as ``-lm`` must)."""
     write_sources(sources, folder)
-    library = folder / LIBRARY_NAME
-    units = [str(folder / name) for name in sources if name.endswith(".c")]
-    command = [*shlex.split(compiler), *LIBRARY_FLAGS, *extra_flags, "-o", str(library), *units]
+    library = folder / name
+    units = [str(folder / unit) for unit in sources if unit.endswith(".c")]
+    command = [*shlex.split(compiler), *LIBRARY_FLAGS, "-o", str(library), *units, *extra_flags]
     result = subprocess.run(command, capture_output=True, text=True, check=False)
     if result.returncode != 0:
         first = (result.stderr.strip().splitlines() or ["no output"])[0]
-        raise FirmwareBuildError(f"--arith c: {compiler} failed on the generated control task: {first}")
+        raise FirmwareBuildError(f"--arith c: {compiler} failed on {what}: {first}")
     return library
 
 
@@ -116,9 +123,9 @@ def _private(path: Path, directory: bool) -> bool:
     return kind and status.st_uid == os.getuid() and not status.st_mode & (stat.S_IWGRP | stat.S_IWOTH)
 
 
-def _untrusted(folder: Path) -> str | None:
-    """Why the library cached in ``folder`` must not be loaded, or None."""
-    library, digest = folder / LIBRARY_NAME, folder / DIGEST_NAME
+def _untrusted(folder: Path, name: str = LIBRARY_NAME) -> str | None:
+    """Why the library ``name`` cached in ``folder`` must not be loaded, or None."""
+    library, digest = folder / name, folder / f"{name}.sha256"
     if not _private(folder, True) or not _private(library, False) or not _private(digest, False):
         return "not a private regular file of this user"
     try:
@@ -145,17 +152,19 @@ def _cache_base() -> Path:
     return base
 
 
-def _build(sources: dict[str, str], folder: Path, compiler: str) -> Path:
+def _build(sources: dict[str, str], folder: Path, compiler: str, build: LibraryBuild | None = None) -> Path:
     """Build into ``folder`` and record the library's digest beside it."""
-    library = folder / LIBRARY_NAME
+    build = build or LibraryBuild()
+    library = folder / build.name
+    digest_name = f"{build.name}.sha256"
     # each process builds in a folder of its own and renames the results into place: processes
     # starting together (compare --workers) never read sources or a library another is writing
-    with tempfile.TemporaryDirectory(dir=folder) as build:
-        built = compile_library(sources, Path(build), compiler)
-        digest = Path(build) / DIGEST_NAME
+    with tempfile.TemporaryDirectory(dir=folder) as temporary:
+        built = compile_library(sources, Path(temporary), compiler, build.extra_flags, build.name, build.what)
+        digest = Path(temporary) / digest_name
         digest.write_text(_file_digest(built) + "\n")
         os.replace(built, library)
-        os.replace(digest, folder / DIGEST_NAME)
+        os.replace(digest, folder / digest_name)
     return library
 
 
@@ -165,9 +174,26 @@ def _say(message: str) -> None:
 
 def library_for(calibration: EcuCalibration) -> Path:
     """The compiled control task for ``calibration``, built at first use."""
-    sources = firmware_sources(calibration)
+    return cached_library(firmware_sources(calibration))
+
+
+@dataclass(frozen=True)
+class LibraryBuild:
+    """What a cached library is: its file name, the flags after its sources, what it is (for
+    messages)."""
+
+    name: str = LIBRARY_NAME
+    extra_flags: tuple[str, ...] = ()
+    what: str = "the generated control task"
+
+
+def cached_library(sources: dict[str, str], build: LibraryBuild | None = None) -> Path:
+    """The shared library of ``sources`` from the user cache (keyed by the sources, the compiler
+    and the flags), built at first use, loaded only if it is the one this code built."""
+    build = build or LibraryBuild()
     compiler = c_compiler()
-    key = sources_hash({**sources, "flags": " ".join((compiler, *LIBRARY_FLAGS))})[:16]
+    flags = " ".join((compiler, *LIBRARY_FLAGS, *build.extra_flags))
+    key = sources_hash({**sources, "flags": flags})[:16]
     base = _cache_base()
     folder = base / key
     if not _private(base, True) or (os.path.lexists(folder) and not _private(folder, True)):
@@ -175,19 +201,19 @@ def library_for(calibration: EcuCalibration) -> Path:
         _say(f"the firmware cache {folder} is not private to this user: building in a private folder")
         private = Path(tempfile.mkdtemp(prefix="etv-hil-firmware-"))
         atexit.register(shutil.rmtree, private, ignore_errors=True)
-        return _build(sources, private, compiler)
+        return _build(sources, private, compiler, build)
     folder.mkdir(mode=0o700, exist_ok=True)
-    library = folder / LIBRARY_NAME
+    library = folder / build.name
     if os.path.lexists(library):
-        reason = _untrusted(folder)
+        reason = _untrusted(folder, build.name)
         if reason is None:
             return library
-        _say(f"the cached control task {library} is not the one etv-hil built ({reason}): rebuilding")
+        _say(f"the cached {build.what} {library} is not the one etv-hil built ({reason}): rebuilding")
         if library.is_dir() and not library.is_symlink():
             shutil.rmtree(library)
         else:
             library.unlink()
-    return _build(sources, folder, compiler)
+    return _build(sources, folder, compiler, build)
 
 
 class _Library:

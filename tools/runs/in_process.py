@@ -54,6 +54,10 @@ def run_in_process(
     calibration = calibration or scenario_calibration(scenario)[1]
     folder = prepare_folder(out_dir or default_run_folder(scenario), scenario)
     plant = build_plant(scenario)
+    if arith == "c":  # the plant period compiled as the law is (tools.runs.compiled)
+        from etv_hil.tools.runs.compiled import compiled_emulator
+
+        plant.emulator = compiled_emulator(plant.emulator)  # type: ignore[assignment]
     ecu = build_ecu(calibration, controller, arith)
     bench, recording = recording_bench(scenario, calibration, folder, lockstep=True)
     buses, transport, foreign_wait_s = in_process_buses(bus, 3)
