@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 from collections import Counter
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import can
 from cantools.database.can import Database, Message
@@ -44,7 +45,7 @@ class _SignalRange:
     maximum: float
 
 
-def _signal_ranges(message: Message) -> list[_SignalRange]:
+def signal_ranges(message: Message) -> list[_SignalRange]:
     ranges = []
     for signal in message.signals:
         # A millionth of a resolution step absorbs the float error of scaling, nothing more.
@@ -53,6 +54,20 @@ def _signal_ranges(message: Message) -> list[_SignalRange]:
         high = signal.maximum if signal.maximum is not None else math.inf
         ranges.append(_SignalRange(signal.name, low - tolerance, high + tolerance))
     return ranges
+
+
+class CompiledChecks(Protocol):
+    """A received message's payload checks compiled (``tools.runs.compiled``): the same CRC, decode
+    and range checks as ``Com._payload_reason``, on a payload of the message's length."""
+
+    def check(self, data: bytes | bytearray) -> tuple[str | None, dict[str, float] | None]: ...
+
+
+class CompiledPacking(Protocol):
+    """A sent message's packing compiled: saturation, packing and E2E protection as ``Com.encode``
+    does them; the payload and the signals it saturated."""
+
+    def pack(self, values: dict[str, float], counter: int) -> tuple[bytes, list[str]]: ...
 
 
 SECOND_SENDER_MIN = 20
@@ -79,6 +94,7 @@ class RxChannel:
     lost_frames: int = 0
     consecutive_e2e_failures: int = 0
     rejected: Counter = field(default_factory=Counter)
+    compiled: CompiledChecks | None = None
 
 
 @dataclass
@@ -94,6 +110,7 @@ class TxChannel:
     counter: int = 0
     sent: int = 0
     saturated: Counter = field(default_factory=Counter)
+    compiled: CompiledPacking | None = None
 
 
 class Com:
@@ -124,7 +141,7 @@ class Com:
                     steps_per_transmission(message, period_s),
                     protected,
                     data_id,
-                    _signal_ranges(message),
+                    signal_ranges(message),
                     MessageCodec(message),
                 )
             if any(node in signal.receivers for signal in message.signals):
@@ -135,7 +152,7 @@ class Com:
                     protected=protected,
                     data_id=data_id,
                     max_delta_counter=int(message_attribute(message, "E2EMaxDeltaCounter")),
-                    ranges=_signal_ranges(message),
+                    ranges=signal_ranges(message),
                     codec=MessageCodec(message),
                 )
                 self.rx[message.name] = channel
@@ -174,19 +191,14 @@ class Com:
     def _rejection_reason(self, channel: RxChannel, frame: can.Message) -> str | None:
         if frame.is_error_frame or frame.is_remote_frame:
             return "not_data_frame"
-        data = bytearray(frame.data)
+        data = frame.data
         if len(data) != channel.message.length or frame.dlc != channel.message.length:
             return "length"
-        if channel.protected and not e2e_p01_check(data, channel.data_id, length=len(data)):
-            return "crc"
-        try:
-            signals = channel.codec.decode(data)
-        except Exception:  # cantools raises several types for undecodable payloads
-            return "decode"
-        for signal_range in channel.ranges:
-            value = signals[signal_range.name]
-            if not (signal_range.minimum <= value <= signal_range.maximum) or math.isnan(value):
-                return "range"
+        compiled = channel.compiled
+        reason, signals = self._payload_reason(channel, data) if compiled is None else compiled.check(data)
+        if reason is not None:
+            return reason
+        assert signals is not None
         if channel.protected:
             counter = int(signals["AliveCounter"])
             if channel.last_counter is not None:
@@ -201,6 +213,25 @@ class Com:
             channel.last_counter = counter
         channel.signals = signals
         return None
+
+    @staticmethod
+    def _payload_reason(
+        channel: RxChannel, data: bytes | bytearray
+    ) -> tuple[str | None, dict[str, float] | None]:
+        """The CRC, decode and range checks of a payload of the right length; its signals if it
+        passes."""
+        data = bytearray(data)
+        if channel.protected and not e2e_p01_check(data, channel.data_id, length=len(data)):
+            return "crc", None
+        try:
+            signals = channel.codec.decode(data)
+        except Exception:  # cantools raises several types for undecodable payloads
+            return "decode", None
+        for signal_range in channel.ranges:
+            value = signals[signal_range.name]
+            if not (signal_range.minimum <= value <= signal_range.maximum) or math.isnan(value):
+                return "range", None
+        return None, signals
 
     def latest(self, name: str, step: int) -> dict[str, float] | None:
         """The latest valid signals of a received message, or None if never received or timed out."""
@@ -235,6 +266,24 @@ class Com:
     def encode(self, name: str, signals: dict[str, float]) -> can.Message:
         """Pack a frame now, saturating each signal to its DBC range and applying E2E protection."""
         channel = self.tx[name]
+        if channel.compiled is not None:
+            data, saturated = channel.compiled.pack(signals, channel.counter)
+            for signal_name in saturated:
+                channel.saturated[signal_name] += 1
+        else:
+            data = self._pack(channel, signals)
+        if channel.protected:
+            channel.counter = (channel.counter + 1) % E2E_COUNTER_MODULO
+        channel.sent += 1
+        return can.Message(
+            arbitration_id=channel.message.frame_id,
+            data=data,
+            is_extended_id=channel.message.is_extended_frame,
+        )
+
+    @staticmethod
+    def _pack(channel: TxChannel, signals: dict[str, float]) -> bytes:
+        """The payload of ``signals``, each saturated to its DBC range (counted), E2E protected."""
         values = dict(signals)
         if channel.protected:
             values["CRC"] = 0
@@ -248,13 +297,7 @@ class Com:
         data = bytearray(channel.codec.encode(values))
         if channel.protected:
             e2e_p01_protect(data, channel.data_id, length=len(data), increment_counter=False)
-            channel.counter = (channel.counter + 1) % E2E_COUNTER_MODULO
-        channel.sent += 1
-        return can.Message(
-            arbitration_id=channel.message.frame_id,
-            data=bytes(data),
-            is_extended_id=channel.message.is_extended_frame,
-        )
+        return bytes(data)
 
     # --- statistics ------------------------------------------------------------------------------
 

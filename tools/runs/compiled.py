@@ -20,6 +20,8 @@ from collections.abc import Callable
 from importlib import resources
 from pathlib import Path
 
+from etv_hil.dbc.c_tables import CompiledMessage, com_sources
+from etv_hil.dbc.com import Com
 from etv_hil.ecu.firmware.native import LibraryBuild, cached_library
 from etv_hil.plant_emulator import faults as plant_faults
 from etv_hil.plant_emulator.emulator import GroundTruth, ThrottleEmulator
@@ -274,3 +276,77 @@ class CompiledEmulator:
         """Apply a duty command for one control period and move to the next period."""
         self._lib.advance(self._plant, self._active_vector, ctypes.c_double(duty_pct), int(bridge_enabled))
         self.step_index += 1
+
+
+# --- the COM layer ---------------------------------------------------------------------------------
+
+COM_BUILD = LibraryBuild(name="libetv_com.so", what="the compiled COM layer")
+COM_REASONS = {1: "crc", 2: "range"}
+"""``etv_com_check``'s codes, as ``Com`` names its rejections."""
+
+
+class _ComLibrary:
+    def __init__(self, path: Path) -> None:
+        lib = ctypes.CDLL(str(path))
+        self.messages = lib.etv_com_messages()
+        # The per-frame calls without argtypes: their arguments are ctypes objects already.
+        self.check = lib["etv_com_check"]
+        self.pack = lib["etv_com_pack"]
+
+
+_COM_LOADED: dict[Path, _ComLibrary] = {}
+
+
+class _CompiledMessage:
+    """One message's checks and packing through the compiled COM layer (``dbc.com``'s
+    ``CompiledChecks`` and ``CompiledPacking``)."""
+
+    def __init__(self, lib: _ComLibrary, message: CompiledMessage, length: int) -> None:
+        self._lib = lib
+        self._index = ctypes.c_int32(message.index)
+        self._length = length
+        self._names = message.signals
+        self._integers = tuple(i for i, integer in enumerate(message.integer) if integer)
+        self._buffer = (ctypes.c_uint8 * 8)()
+        self._values = (ctypes.c_double * len(message.signals))()
+        self._saturated = (ctypes.c_int32 * len(message.signals))()
+        # what pack reads from the caller's signals: all but the E2E header, which the C sets
+        header = {"CRC", "AliveCounter"} if message.protected else set()
+        self._inputs = tuple((i, name) for i, name in enumerate(message.signals) if name not in header)
+
+    def check(self, data: bytes | bytearray) -> tuple[str | None, dict[str, float] | None]:
+        self._buffer[: self._length] = data
+        code = self._lib.check(self._index, self._buffer, self._values)
+        if code:
+            return COM_REASONS[code], None
+        values: list[float] = self._values[:]
+        for i in self._integers:
+            values[i] = int(values[i])  # as cantools decodes an integer conversion
+        return None, dict(zip(self._names, values, strict=True))
+
+    def pack(self, values: dict[str, float], counter: int) -> tuple[bytes, list[str]]:
+        vector = self._values
+        for i, name in self._inputs:
+            vector[i] = values[name]
+        saturated = self._lib.pack(self._index, vector, counter, self._buffer, self._saturated)
+        names = [self._names[i] for i, flag in enumerate(self._saturated) if flag] if saturated else []
+        return ctypes.string_at(self._buffer, self._length), names
+
+
+def compile_com(com: Com) -> Com:
+    """Give ``com``'s channels of the messages the C tables hold the compiled checks and packing
+    (``dbc.c_tables``); the others keep the Python path. Returns ``com``."""
+    sources, compiled = com_sources(com.database)
+    path = cached_library(sources, COM_BUILD)
+    if path not in _COM_LOADED:
+        _COM_LOADED[path] = _ComLibrary(path)
+    lib = _COM_LOADED[path]
+    if lib.messages != len(compiled):
+        raise RuntimeError(f"{path}: the library's messages do not match this etv-hil")
+    for name, channel in com.rx.items():
+        if name in compiled:
+            channel.compiled = _CompiledMessage(lib, compiled[name], channel.message.length)
+    for name, channel in com.tx.items():
+        if name in compiled:
+            channel.compiled = _CompiledMessage(lib, compiled[name], channel.message.length)
+    return com

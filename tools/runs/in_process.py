@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from etv_hil.ecu.calibration import EcuCalibration
 from etv_hil.tools.design.store import scenario_calibration
@@ -27,6 +28,21 @@ from etv_hil.tools.runtime.assembly import build_ecu, build_plant, node_statisti
 from etv_hil.tools.runtime.bus import BusSettings, in_process_buses
 from etv_hil.tools.runtime.schedulers import SchedulerStatistics, run_lockstep_in_process
 from etv_hil.tools.testbench.scenario import Scenario
+
+if TYPE_CHECKING:
+    from etv_hil.ecu.node import EcuNode
+    from etv_hil.plant_emulator.node import PlantNode
+    from etv_hil.tools.testbench.node import TestBench
+
+
+def compile_loop(plant: PlantNode, ecu: EcuNode, bench: TestBench) -> None:
+    """What ``--arith c`` compiles besides the law (``tools.runs.compiled``): the plant period and
+    the COM layers' checks and packing of the three nodes."""
+    from etv_hil.tools.runs.compiled import compile_com, compiled_emulator
+
+    plant.emulator = compiled_emulator(plant.emulator)  # type: ignore[assignment]
+    for com in (plant.com, ecu.com.com, bench.com):
+        compile_com(com)
 
 
 def run_in_process(
@@ -54,12 +70,10 @@ def run_in_process(
     calibration = calibration or scenario_calibration(scenario)[1]
     folder = prepare_folder(out_dir or default_run_folder(scenario), scenario)
     plant = build_plant(scenario)
-    if arith == "c":  # the plant period compiled as the law is (tools.runs.compiled)
-        from etv_hil.tools.runs.compiled import compiled_emulator
-
-        plant.emulator = compiled_emulator(plant.emulator)  # type: ignore[assignment]
     ecu = build_ecu(calibration, controller, arith)
     bench, recording = recording_bench(scenario, calibration, folder, lockstep=True)
+    if arith == "c":
+        compile_loop(plant, ecu, bench)
     buses, transport, foreign_wait_s = in_process_buses(bus, 3)
     started = time.perf_counter()
     deadline = math.inf if timeout_s is None else started + timeout_s
