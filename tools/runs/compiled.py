@@ -22,7 +22,8 @@ from pathlib import Path
 
 from etv_hil.dbc.c_tables import CompiledMessage, com_sources
 from etv_hil.dbc.com import Com
-from etv_hil.ecu.firmware.native import LibraryBuild, cached_library
+from etv_hil.ecu.firmware.generate import sources_hash
+from etv_hil.ecu.firmware.native import LibraryBuild, cache_dir, cached_library
 from etv_hil.plant_emulator import faults as plant_faults
 from etv_hil.plant_emulator.emulator import GroundTruth, ThrottleEmulator
 from etv_hil.plant_emulator.faults import ActiveFaults, PlantFault
@@ -125,9 +126,21 @@ def plant_sources() -> dict[str, str]:
     return {PLANT_SOURCE: source, FIELDS_HEADER: fields_header()}
 
 
+_BUILT: dict[tuple[Path, str], Path] = {}
+"""The libraries this process found or built, by the cache folder and their sources' hash: a
+campaign's worker checks its cache once, not at every run."""
+
+
+def _library(sources: dict[str, str], build: LibraryBuild) -> Path:
+    key = (cache_dir(), sources_hash(sources))
+    if key not in _BUILT:
+        _BUILT[key] = cached_library(sources, build)
+    return _BUILT[key]
+
+
 def plant_library() -> Path:
     """The compiled plant period, from the user cache (built at first use)."""
-    return cached_library(plant_sources(), BUILD)
+    return _library(plant_sources(), BUILD)
 
 
 class _Library:
@@ -337,7 +350,7 @@ def compile_com(com: Com) -> Com:
     """Give ``com``'s channels of the messages the C tables hold the compiled checks and packing
     (``dbc.c_tables``); the others keep the Python path. Returns ``com``."""
     sources, compiled = com_sources(com.database)
-    path = cached_library(sources, COM_BUILD)
+    path = _library(sources, COM_BUILD)
     if path not in _COM_LOADED:
         _COM_LOADED[path] = _ComLibrary(path)
     lib = _COM_LOADED[path]

@@ -5,6 +5,10 @@ and the run folder were moved off the hot path (``RECORDED``: their SHA-256).
 metrics.json is compared without what differs between two runs of the same code: the wall time, the
 real-time factor derived from it and the calibration file's path (the checkout's location).
 
+The compiled loop of ``--arith c`` (``tools.runs.compiled``) writes the Python loop's signals.csv and
+can.blf: against the digests recorded here, and against the Python loop on every shipped scenario
+and every fault kind (paper-c, in the fast suite, runs it too).
+
 When a change of behaviour is intended, the digests are recorded again with
 ``python -m tests.test_run_files`` and the change says why.
 """
@@ -17,8 +21,9 @@ import json
 from pathlib import Path
 
 import pytest
+from etv_hil.plant_emulator.faults import ScheduledFault
 from etv_hil.tools.runs.in_process import run_in_process
-from etv_hil.tools.testbench.scenario import builtin_scenario
+from etv_hil.tools.testbench.scenario import SCENARIO_DIR, Scenario, builtin_scenario
 
 CASES: dict[str, tuple[str, float, str | None, str | None]] = {
     # case: (shipped scenario, duration_s, controller, arith)
@@ -89,6 +94,59 @@ def record(case: str, folder: Path) -> dict[str, str]:
 @pytest.mark.parametrize("case", sorted(CASES))
 def test_a_run_writes_the_same_files_as_before_the_loop_was_made_faster(case, tmp_path):
     assert record(case, tmp_path) == RECORDED[case]
+
+
+PYTHON_REFERENCE_FILES = ("signals.csv", "can.blf")
+"""What the compiled loop (``--arith c``: ``tools.runs.compiled``) writes as the Python loop does;
+metrics.json differs in the arithmetic it names."""
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "case", sorted(c for c, (_, _, controller, _) in CASES.items() if controller is None)
+)
+def test_the_compiled_loop_writes_the_signals_and_the_can_log_of_the_python_loop(case, tmp_path):
+    """With ``--arith c`` the plant period and the COM layers run in C: the files are the ones the
+    Python loop recorded (paper-c's digests are paper-fixed's)."""
+    name, duration_s, _, _ = CASES[case]
+    scenario = dataclasses.replace(builtin_scenario(name), duration_s=duration_s)
+    run_in_process(scenario, tmp_path, arith="c", figures=False)
+    digests = {file: _digest(tmp_path / file) for file in PYTHON_REFERENCE_FILES}
+    assert digests == {file: RECORDED[case][file] for file in PYTHON_REFERENCE_FILES}
+
+
+def _both_loops(scenario: Scenario, folder: Path) -> dict[str, tuple[bytes, bytes]]:
+    """The files of the Python loop (fixed point) and of the compiled loop (``--arith c``)."""
+    run_in_process(scenario, folder / "python", arith="fixed", figures=False)
+    run_in_process(scenario, folder / "compiled", arith="c", figures=False)
+    return {
+        file: ((folder / "python" / file).read_bytes(), (folder / "compiled" / file).read_bytes())
+        for file in PYTHON_REFERENCE_FILES
+    }
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", sorted(p.stem for p in SCENARIO_DIR.glob("*.toml")))
+def test_every_shipped_scenario_gives_the_same_files_on_the_compiled_loop(name, tmp_path):
+    scenario = dataclasses.replace(builtin_scenario(name), duration_s=1.0)
+    for file, (python, compiled) in _both_loops(scenario, tmp_path).items():
+        assert compiled == python, f"{name}: {file}"
+
+
+@pytest.mark.slow
+def test_every_fault_kind_gives_the_same_files_on_the_compiled_loop(tmp_path):
+    """The sensor and mechanical faults no shipped scenario has: the ECU's DTCs, limp-home and
+    status frames follow from the same readings."""
+    schedule = (
+        ScheduledFault("ActuatorEffectiveness", 0.1, 0.4, 0.4),
+        ScheduledFault("StuckPlate", 0.45, 0.6),
+        ScheduledFault("TPS2Offset", 0.65, 0.8, 0.3),
+        ScheduledFault("TPS1Offset", 0.7, 0.9, -0.2),
+        ScheduledFault("TPS1Open", 1.0, 1.1),
+    )
+    scenario = dataclasses.replace(builtin_scenario("paper"), duration_s=1.3, faults=schedule)
+    for file, (python, compiled) in _both_loops(scenario, tmp_path).items():
+        assert compiled == python, file
 
 
 if __name__ == "__main__":
