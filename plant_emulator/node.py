@@ -27,13 +27,18 @@ class PlantNode:
         self._truth_signals = {
             name: set(self.com.database.get_message_by_name(name).signal_tree) for name in TRUTH_MESSAGES
         }
+        self._truth_cache: dict[tuple[object, ...], dict[str, float]] = {}
 
     def _truth_of_faults(self, message: str, faults: ActiveFaults) -> dict[str, float]:
-        """The faults' truth flags and values that ``message`` carries."""
-        signals = self._truth_signals[message]
-        return {
-            name: v for name, v in (faults.truth_flags() | faults.truth_values()).items() if name in signals
-        }
+        """The faults' truth flags and values that ``message`` carries (kept for each combination
+        of active faults: they change at a fault's edges only, the frames go out every period)."""
+        key = (message, *faults.values.items())
+        truth = self._truth_cache.get(key)
+        if truth is None:
+            signals = self._truth_signals[message]
+            every = faults.truth_flags() | faults.truth_values()
+            truth = self._truth_cache[key] = {name: v for name, v in every.items() if name in signals}
+        return truth
 
     @property
     def step_index(self) -> int:
