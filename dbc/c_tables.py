@@ -20,7 +20,7 @@ from importlib import resources
 
 from cantools.database.can import Database, Message, Signal
 from cantools.database.conversion import IdentityConversion, LinearConversion, LinearIntegerConversion
-from etv_hil.dbc import e2e_profile, message_attribute
+from etv_hil.dbc import ContractError, e2e_profile, message_attribute
 from etv_hil.dbc.com import signal_ranges
 
 SOURCE = "etv_com.c"
@@ -31,7 +31,7 @@ INT32 = (-(2**31), 2**31 - 1)
 INT64 = (-(2**63), 2**63 - 1)
 
 
-class CTableError(ValueError):
+class CTableError(ContractError):
     """A number of the DBC that the C tables cannot hold as it is."""
 
 

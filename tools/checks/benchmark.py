@@ -132,8 +132,14 @@ def _fraction(costs: dict[str, dict[str, float]], label: str) -> float | None:
     return costs[label]["fraction_of_period"] if label in costs else None
 
 
-def plant_cost(steps: int) -> dict[str, float]:
+def plant_cost(steps: int, compiled: bool = False) -> dict[str, float]:
+    """One plant period with its sub-steps: the Python emulator's, or (``compiled``) the C one that
+    ``--arith c`` runs in process (``tools.runs.compiled``)."""
     emulator = ThrottleEmulator(get_profile(), PERIOD_S, initial_angle_rad=0.3)
+    if compiled:
+        from etv_hil.tools.runs.compiled import CompiledEmulator
+
+        emulator = CompiledEmulator(emulator)  # type: ignore[assignment]
 
     def period(k: int) -> None:
         emulator.sample()
@@ -404,7 +410,9 @@ def run_benchmark(quick: bool, folder: Path) -> dict[str, object]:
         user["c"] = user_run(folder / "user", "c", user_s)
         report["realtime_factor_in_process_c"] = user["c"]["realtime_factor"]
         # one step can cost no less than the C law (with its call) and the plant's period
-        floor_us = (costs["fftc_c_law"]["median_s"] + report["plant"]["median_s"]) * 1e6
+        # the loop of --arith c runs the compiled plant period (tools.runs.compiled)
+        report["plant_c"] = plant_cost(steps, compiled=True)
+        floor_us = (costs["fftc_c_law"]["median_s"] + report["plant_c"]["median_s"]) * 1e6
         report["compute_floor_us"] = floor_us
         report["loop_vs_compute_floor"] = floor_us / user["c"]["loop_us_per_step"]
     report["user_run"] = user
@@ -520,6 +528,11 @@ def format_report(report: dict[str, object]) -> str:
         ),
         step("control step, PID", c["pid"]),
         step("plant period with its sub-steps", report["plant"]),
+        *(
+            [step("  the same compiled (--arith c in process)", report["plant_c"])]
+            if "plant_c" in report
+            else []
+        ),
         ratio(
             "lockstep, in process: loop / floor",
             lock["in_process_steps_per_s"],
@@ -583,7 +596,7 @@ def _user_lines(report: dict[str, object]) -> list[str]:
             label = f"etv-hil run paper --in-process --arith {arith}"
             lines.append(f"{label:<46} {run['loop_us_per_step']:8.1f} us {run['realtime_factor']:8.2f}x")
     if report["compute_floor_us"] is not None:
-        label = "  compute floor: C law + plant period"
+        label = "  compute floor: C law + compiled plant period"
         ratio = report["loop_vs_compute_floor"]
         lines.append(f"{label:<46} {report['compute_floor_us']:8.1f} us = {ratio:.2f}")
     starts = report["start_s"]
