@@ -16,6 +16,7 @@ does not know (a kind registered by a user) runs on the Python emulator (``compi
 from __future__ import annotations
 
 import ctypes
+import functools
 from collections.abc import Callable
 from importlib import resources
 from pathlib import Path
@@ -173,13 +174,8 @@ class _Library:
         self.advance.restype = None
 
 
-_LOADED: dict[Path, _Library] = {}
-
-
-def _load(path: Path) -> _Library:
-    if path not in _LOADED:
-        _LOADED[path] = _Library(path)
-    return _LOADED[path]
+_load = functools.cache(_Library)
+"""A library is loaded once per process (a campaign's worker runs many runs)."""
 
 
 def _effects(fault: PlantFault) -> Callable[[list[float], float], None] | None:
@@ -223,7 +219,6 @@ class CompiledEmulator:
     the compiled plant period, starting where ``emulator`` stands."""
 
     def __init__(self, emulator: ThrottleEmulator, library: Path | None = None) -> None:
-        self._reference = emulator
         self.parameters = emulator.parameters
         self.period_s = emulator.period_s
         self.substeps = emulator.substeps
@@ -307,7 +302,7 @@ class _ComLibrary:
         self.pack = lib["etv_com_pack"]
 
 
-_COM_LOADED: dict[Path, _ComLibrary] = {}
+_load_com = functools.cache(_ComLibrary)
 
 
 class _CompiledMessage:
@@ -351,9 +346,7 @@ def compile_com(com: Com) -> Com:
     (``dbc.c_tables``); the others keep the Python path. Returns ``com``."""
     sources, compiled = com_sources(com.database)
     path = _library(sources, COM_BUILD)
-    if path not in _COM_LOADED:
-        _COM_LOADED[path] = _ComLibrary(path)
-    lib = _COM_LOADED[path]
+    lib = _load_com(path)
     if lib.messages != len(compiled):
         raise RuntimeError(f"{path}: the library's messages do not match this etv-hil")
     for name, channel in com.rx.items():
