@@ -596,7 +596,9 @@ def _user_lines(report: dict[str, object]) -> list[str]:
             label = f"etv-hil run paper --in-process --arith {arith}"
             lines.append(f"{label:<46} {run['loop_us_per_step']:8.1f} us {run['realtime_factor']:8.2f}x")
     if report["compute_floor_us"] is not None:
-        label = "  compute floor: C law + compiled plant period"
+        # a run before the compiled plant (a recorded JSON) had the Python plant in its floor
+        plant = "compiled plant period" if "plant_c" in report else "plant period"
+        label = f"  compute floor: C law + {plant}"
         ratio = report["loop_vs_compute_floor"]
         lines.append(f"{label:<46} {report['compute_floor_us']:8.1f} us = {ratio:.2f}")
     starts = report["start_s"]
