@@ -191,7 +191,12 @@ class EcuDiagnostics:
         self._now_s = now_s
         self._budget = FRAMES_PER_PERIOD
         self._bench_clear = inputs.clear_faults  # Bench_DiagRequest's clear: every DTC
-        for layer, functional in ((self._physical, False), (self._functional, True)):
+        for layer, identifier, functional in (
+            (self._physical, self.physical_id, False),
+            (self._functional, self.functional_id, True),
+        ):
+            if self._idle(layer, identifier):
+                continue
             layer.process()
             request = layer.recv()
             if request is not None:
@@ -243,7 +248,8 @@ class EcuDiagnostics:
             self._steady_target_rad, self._steady_since_s = outputs.target_rad, self._now_s
         if self.memory.changed and self._now_s - self._saved_at_s >= NVM_SAVE_INTERVAL_S:
             self.save()
-        self._physical.process(do_rx=False)
+        if self._physical.transmitting():
+            self._physical.process(do_rx=False)
         frames, self._outbox = self._outbox, []
         return frames
 
@@ -308,6 +314,18 @@ class EcuDiagnostics:
             self._physical.stop_sending()
             self.statistics_counts["responses_abandoned"] += 1
         self._physical.send(response)
+
+    def _idle(self, layer: isotp.TransportLayerLogic, identifier: int) -> bool:
+        """Nothing in its inbox, nothing being received or sent, no request waiting to be served
+        (a pass may complete several; one is served a period): a pass of the layer would read
+        nothing and find no timer running (they run only during a transfer), so it is skipped. Two
+        or three passes a period cost about 10 % of an in-process loop's step when no tester talks."""
+        return (
+            not self._inboxes[identifier]
+            and layer.rx_state == layer.RxState.IDLE
+            and not layer.transmitting()
+            and not layer.available()
+        )
 
     def _next_frame(self, identifier: int) -> isotp.CanMessage | None:
         inbox = self._inboxes[identifier]
