@@ -5,7 +5,6 @@ key), and the ISO-TP transport (``can-isotp``) on a python-can bus with the DBC'
 from __future__ import annotations
 
 import copy
-import time
 from typing import Any
 
 import can
@@ -14,6 +13,7 @@ import udsoncan
 import udsoncan.configs
 from etv_hil.dbc import load_database
 from etv_hil.ecu.diagnostics.description import Description, DidDescription, load_description, security_key
+from etv_hil.tools.runtime.bus import discard_buffered
 from udsoncan.client import Client
 from udsoncan.connections import PythonIsoTpConnection
 
@@ -71,25 +71,15 @@ ISOTP_PARAMS: dict[str, Any] = {"tx_padding": PADDING_BYTE, "stmin": 0, "blocksi
 
 
 STALE_DRAIN_S = 0.5
-"""How long a tester's bus may take to hand over the frames it buffered before the tester listened:
-far more than a full socket buffer takes to read, bounded so that a bus that never runs dry (traffic
-faster than it is read) still opens."""
+"""How long the tester reads away what its bus buffered before it listened (``discard_buffered``):
+far more than a full socket buffer takes to read.
 
-
-def discard_buffered(bus: can.BusABC, limit_s: float = STALE_DRAIN_S) -> int:
-    """Read and drop what the bus received before the tester listened; return how many frames.
-
-    A socket's receive buffer is bounded (about 270 udp_multicast datagrams at Linux's default
-    ``rmem_default``), and the kernel drops a datagram that finds it full. A tester that opens its
-    bus, then spends half a second on its imports and its configuration, finds that buffer full of
-    the ECU's cyclic frames; the ECU's answer to the first request, 2 ms later, was then dropped:
-    the multi-frame answer's first frame was never seen, so no flow control was sent and the ECU
-    waited. These frames are stale to a tester (it asked nothing yet), so they are dropped unread."""
-    deadline = time.monotonic() + limit_s
-    dropped = 0
-    while time.monotonic() < deadline and bus.recv(timeout=0) is not None:
-        dropped += 1
-    return dropped
+A socket's receive buffer is bounded (about 270 udp_multicast datagrams at Linux's default
+``rmem_default``), and the kernel drops a datagram that finds it full. A tester that opened its bus,
+then spent half a second on its imports and its configuration, found that buffer full of the ECU's
+cyclic frames; the ECU's answer to the first request, 2 ms later, was dropped: the multi-frame
+answer's first frame was never seen, so no flow control was sent and the ECU waited. Those frames
+are stale to a tester (it asked nothing yet)."""
 
 
 class _BusConnection(PythonIsoTpConnection):
@@ -100,7 +90,7 @@ class _BusConnection(PythonIsoTpConnection):
         self._bus = bus
 
     def open(self) -> _BusConnection:
-        discard_buffered(self._bus)
+        discard_buffered(self._bus, STALE_DRAIN_S)
         super().open()
         return self
 

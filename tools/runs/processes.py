@@ -39,7 +39,7 @@ from etv_hil.tools.runs.folder import (
     write_partial,
 )
 from etv_hil.tools.runtime import interruption
-from etv_hil.tools.runtime.bus import BusSettings, bus_name, node_arguments, open_bus
+from etv_hil.tools.runtime.bus import BusSettings, bus_name, discard_buffered, node_arguments, open_bus
 from etv_hil.tools.runtime.schedulers import (
     DeadlockError,
     SchedulerStatistics,
@@ -202,15 +202,9 @@ def start_nodes(
 
 
 DISCARD_LIMIT_S = 1.0
-
-
-def _discard_waiting(bus: can.BusABC) -> None:
-    """The frames that reached the bench while the plant started (seconds of them in real time):
-    they precede the run. Taken through the run's loop they held the bench's first step back by
-    hundreds of periods, which it then skipped: an external-ECU run sent one setpoint in all."""
-    until = time.monotonic() + DISCARD_LIMIT_S
-    while time.monotonic() < until and bus.recv(timeout=0) is not None:
-        pass
+"""The bench drops the frames that reached it while the plant started (seconds of them in real
+time): they precede the run. Taken through the run's loop they held the bench's first step back by
+hundreds of periods, which it then skipped: an external-ECU run sent one setpoint in all."""
 
 
 def run_processes(
@@ -354,7 +348,7 @@ class _ProcessRun:
             if self.lockstep:
                 run_lockstep(bench_bus, self.bench, self.stop, on_step, stall_timeout_s=STALL_TIMEOUT_S)
             else:
-                _discard_waiting(bench_bus)
+                discard_buffered(bench_bus, DISCARD_LIMIT_S)
                 period_s = self.scenario.control_period_s
                 self.bench_stats = run_realtime(bench_bus, self.bench, period_s, self.stop, on_step)
         except DeadlockError as exc:

@@ -534,3 +534,18 @@ def in_process_buses(settings: BusSettings | None, count: int) -> tuple[list[can
 
 VIRTUAL_DEFAULT_CHANNEL = "channel-0"
 """python-can's own default channel of the virtual bus."""
+
+
+def discard_buffered(bus: can.BusABC, limit_s: float) -> int:
+    """Read and drop what ``bus`` received before its node listened; return how many frames.
+
+    A node that opens its bus and then spends a while starting (imports, a peer process, reading
+    files) finds frames it never asked for in the bus's receive buffer. Taken as live they mislead
+    it; on a socket (udp_multicast, SocketCAN) the buffer is also bounded, and a full one makes
+    the kernel drop the next frame, however fresh. ``limit_s`` bounds the reading, so that a bus
+    that never runs dry (traffic faster than it is read) still lets the node go on."""
+    deadline = time.monotonic() + limit_s
+    dropped = 0
+    while time.monotonic() < deadline and bus.recv(timeout=0) is not None:
+        dropped += 1
+    return dropped

@@ -72,7 +72,7 @@ def test_the_tester_gets_its_answer_when_its_bus_buffer_filled_up_before_it_list
 
 def test_a_tester_that_does_not_drop_its_backlog_loses_the_answer_to_a_full_buffer(monkeypatch):
     """The failure the drop prevents, shown with the drop switched off."""
-    monkeypatch.setattr("etv_hil.tools.diagnostics.tester.discard_buffered", lambda bus: 0)
+    monkeypatch.setattr("etv_hil.tools.diagnostics.tester.discard_buffered", lambda bus, limit_s: 0)
     bus = BoundedBus(capacity=64, backlog=64)
     try:
         client = bus_client(bus, timeout_s=0.5, config=client_config())
