@@ -14,17 +14,19 @@ control step:
 
 Slower messages are held until their next frame, as a measurement tool would show them.
 
-The table streams: each complete step becomes a row at once, rows go in chunks of ``CHUNK_ROWS``
-to the recorder's ``sinks`` (``SignalsCsv`` writes ``signals.csv``, ``tools.analysis.metrics``
+The table streams: the frames' values wait with their steps, and once ``CHUNK_ROWS`` steps are
+complete they become rows in one piece (numpy, not a Python loop a row) and go to the recorder's
+``sinks`` (``SignalsCsv`` writes ``signals.csv``, ``tools.analysis.metrics``
 accumulates the metrics) and only a bounded share is kept (``table``: every row of a run up to
 ``RETAINED_ROWS`` steps, else every n-th), so that a run of any length records in bounded memory.
 """
 
 from __future__ import annotations
 
+import bisect
 import csv
 import math
-from collections import defaultdict, deque
+from collections import defaultdict
 from collections.abc import Callable
 from pathlib import Path
 
@@ -131,12 +133,11 @@ class Recorder:
         for index, (message, signal) in enumerate(COLUMNS.values()):
             names, indices = self._fields.get(message, ((), ()))
             self._fields[message] = ((*names, signal), (*indices, index))
-        self._queues: dict[str, deque[tuple[int, list[float]]]] = {m: deque() for m in self._fields}
-        self._held = [math.nan] * len(COLUMNS)
-        # The rows of the chunk being filled, in one array allocated once.
-        self._rows = np.empty((CHUNK_ROWS, len(COLUMNS)))
-        self._fresh = np.empty(CHUNK_ROWS)
-        self._filled = 0
+        # Each message's frames not yet in a row: their steps and values, in arrival order (a
+        # sender's steps never go back). Rows are built from them a chunk at a time (``_build``).
+        self._entries: dict[str, tuple[list[int], list[list[float]]]] = {m: ([], []) for m in self._fields}
+        self._held = np.full(len(COLUMNS), math.nan)
+        self._complete_rows = 0
         self.rows_emitted = 0
         self.sinks: list[Sink] = []
         self.decimation = max(1, math.ceil(max_steps / RETAINED_ROWS)) if max_steps else 1
@@ -150,6 +151,8 @@ class Recorder:
         tps1, tps2 = position_sensor_characteristics(database)
         self._tps = (tps1, tps2)
         self._dropped_invalid = 0
+        # The messages whose count moves the complete steps (``_complete``): rows are emitted on them.
+        self._completing = frozenset({base_message, COMMAND_MESSAGE} if lockstep else {base_message})
 
     # --- frames -------------------------------------------------------------------------------
 
@@ -176,10 +179,12 @@ class Recorder:
             if self._leading.get(sender) == name:
                 self._leading_seen[sender] += 1
             step = max(self._leading_seen[sender] - 1, 0)
-        queue = self._queues.get(name)
-        if queue is not None:
-            queue.append((step, [signals[signal] for signal in self._fields[name][0]]))
-        self._emit(self._complete(final=False))
+        entries = self._entries.get(name)
+        if entries is not None:
+            entries[0].append(step)
+            entries[1].append([signals[signal] for signal in self._fields[name][0]])
+        if name in self._completing:
+            self._emit(self._complete(final=False))
         return step
 
     def count(self, name: str) -> int:
@@ -203,46 +208,53 @@ class Recorder:
     # --- rows ---------------------------------------------------------------------------------
 
     def _emit(self, complete: int) -> None:
-        held = self._held
-        while self.rows_emitted < complete:
-            step = self.rows_emitted
-            fresh = 0.0
-            for message, queue in self._queues.items():
-                while queue and queue[0][0] <= step:
-                    row_step, values = queue.popleft()
-                    for index, value in zip(self._fields[message][1], values, strict=True):
-                        held[index] = value
-                    if message == SETPOINT_MESSAGE and row_step == step:
-                        fresh = 1.0
-            self._rows[self._filled] = held
-            self._fresh[self._filled] = fresh
-            self._filled += 1
-            self.rows_emitted += 1
-            if self._filled == CHUNK_ROWS:
-                self._flush()
+        """The steps up to ``complete`` are complete: whole chunks of them go to the sinks now."""
+        self._complete_rows = max(self._complete_rows, complete)
+        while self._complete_rows - self.rows_emitted >= CHUNK_ROWS:
+            self._build(self.rows_emitted + CHUNK_ROWS)
 
     def _flush(self) -> None:
-        if not self._filled:
-            return
-        first = self.rows_emitted - self._filled
-        # Copies: the chunk's arrays outlive the buffers, which the next rows overwrite.
-        values = self._rows[: self._filled].copy()
-        steps = np.arange(first, self.rows_emitted)
+        """The complete steps not yet in a chunk, as one (shorter) chunk."""
+        if self._complete_rows > self.rows_emitted:
+            self._build(self._complete_rows)
+
+    def _build(self, end: int) -> None:
+        """Rows ``rows_emitted`` to ``end`` to the sinks: each row holds every message's latest
+        values at its step (an as-of join of the frames' steps on the rows' steps), the values
+        held before these rows where a message has no frame yet."""
+        first = self.rows_emitted
+        steps = np.arange(first, end)
+        values = np.tile(self._held, (end - first, 1))
+        fresh = np.zeros(end - first)
+        for message, (entry_steps, entry_values) in self._entries.items():
+            taken = bisect.bisect_right(entry_steps, end - 1)
+            if not taken:
+                continue
+            at = np.asarray(entry_steps[:taken])
+            rows = np.asarray(entry_values[:taken], dtype=float)
+            del entry_steps[:taken], entry_values[:taken]
+            latest = np.searchsorted(at, steps, side="right") - 1
+            seen = latest >= 0
+            columns = list(self._fields[message][1])
+            values[np.ix_(seen, columns)] = rows[latest[seen]]
+            self._held[columns] = rows[-1]
+            if message == SETPOINT_MESSAGE:
+                fresh[np.isin(steps, at)] = 1.0
+        self.rows_emitted = end
         chunk: Chunk = {"time_s": steps * self.com.period_s}
         chunk.update({column: values[:, index] for index, column in enumerate(COLUMNS)})
-        chunk.update(self._derived(chunk, steps, self._fresh[: self._filled].copy()))
-        self._filled = 0
+        chunk.update(self._derived(chunk, steps, fresh))
         for sink in self.sinks:
             sink(chunk)
         kept = steps % self.decimation == 0
         block = np.column_stack([chunk[column][kept] for column in TABLE_COLUMNS])
-        end = self._kept_rows + len(block)
-        if end > len(self._kept):  # an open-ended recording (a test's loop) grows by doubling
+        end_kept = self._kept_rows + len(block)
+        if end_kept > len(self._kept):  # an open-ended recording (a test's loop) grows by doubling
             self._kept = np.concatenate(
-                [self._kept, np.empty((max(end, 2 * len(self._kept)), block.shape[1]))]
+                [self._kept, np.empty((max(end_kept, 2 * len(self._kept)), block.shape[1]))]
             )
-        self._kept[self._kept_rows : end] = block
-        self._kept_rows = end
+        self._kept[self._kept_rows : end_kept] = block
+        self._kept_rows = end_kept
 
     def _derived(self, chunk: Chunk, steps: np.ndarray, fresh: np.ndarray) -> Chunk:
         tps1, tps2 = self._tps
