@@ -137,7 +137,10 @@ class Recorder:
         # sender's steps never go back). Rows are built from them a chunk at a time (``_build``).
         self._entries: dict[str, tuple[list[int], list[list[float]]]] = {m: ([], []) for m in self._fields}
         self._held = np.full(len(COLUMNS), math.nan)
+        self._fresh_steps: list[int] = []
+        """Steps of the setpoint frames that came in time (``setpoint_fresh``), not yet in a row."""
         self._complete_rows = 0
+        """Steps complete so far: their rows are final, whether built yet or not (``_build``)."""
         self.rows_emitted = 0
         self.sinks: list[Sink] = []
         self.decimation = max(1, math.ceil(max_steps / RETAINED_ROWS)) if max_steps else 1
@@ -181,8 +184,13 @@ class Recorder:
             step = max(self._leading_seen[sender] - 1, 0)
         entries = self._entries.get(name)
         if entries is not None:
-            entries[0].append(step)
+            # A frame of a step already complete (it came late) shows from the next row on; a late
+            # setpoint is no fresh one.
+            late = step < self._complete_rows
+            entries[0].append(self._complete_rows if late else step)
             entries[1].append([signals[signal] for signal in self._fields[name][0]])
+            if name == SETPOINT_MESSAGE and not late:
+                self._fresh_steps.append(step)
         if name in self._completing:
             self._emit(self._complete(final=False))
         return step
@@ -238,8 +246,9 @@ class Recorder:
             columns = list(self._fields[message][1])
             values[np.ix_(seen, columns)] = rows[latest[seen]]
             self._held[columns] = rows[-1]
-            if message == SETPOINT_MESSAGE:
-                fresh[np.isin(steps, at)] = 1.0
+        fresh_taken = bisect.bisect_right(self._fresh_steps, end - 1)
+        fresh[np.isin(steps, self._fresh_steps[:fresh_taken])] = 1.0
+        del self._fresh_steps[:fresh_taken]
         self.rows_emitted = end
         chunk: Chunk = {"time_s": steps * self.com.period_s}
         chunk.update({column: values[:, index] for index, column in enumerate(COLUMNS)})
