@@ -124,6 +124,17 @@ class BlockBlfWriter(can.BLFWriter):
             self._flush()
 
 
+def _on_a_bus(frame: can.Message) -> bool:
+    """An ID within its 11 or 29 bits, a DLC code of 4 bits (CAN FD's: its length), at most 8 bytes
+    (CAN FD: 64). python-can's message does not check this; its BLF writer raised on a DLC beyond a
+    byte (the run lost its log) and cut a longer payload to 8 bytes without a word."""
+    if not 0 <= frame.arbitration_id < (1 << 29 if frame.is_extended_id else 1 << 11):
+        return False
+    if frame.is_fd:
+        return 0 <= frame.dlc <= 64 and len(frame.data) <= 64
+    return 0 <= frame.dlc <= 15 and len(frame.data) <= 8
+
+
 class CanLog:
     def __init__(
         self, path: Path, database: Database, period_s: float, simulated_time: bool, max_steps: int | None
@@ -143,11 +154,15 @@ class CanLog:
         self._oldest_pending: float = math.inf
         """The earliest step held (a bound: ``log`` looks at the steps held only when it can write one)."""
         self.dropped_invalid = 0
-        """Real-time frames not logged: their timestamp is not finite or out of range."""
+        """Frames not logged: in real time a timestamp not finite or out of range; in any mode a
+        frame no CAN bus carries (``_on_a_bus``), which a client of an in-process bus can make."""
 
     def log(self, frame: can.Message, step: int | None, sent: bool) -> None:
         """Log a frame; ``step`` is its lockstep step, None for one the bench could not place (a
         frame it could not decode: the latest step known)."""
+        if not _on_a_bus(frame):
+            self.dropped_invalid += 1
+            return
         # BLF numbers channels; a backend's channel name (a hub URL, a virtual channel) is no number.
         frame.channel = None
         frame.is_rx = not sent

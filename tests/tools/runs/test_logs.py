@@ -174,3 +174,28 @@ def test_replay_onto_a_bus_drives_the_ecu_there_step_by_step(recorded):
                 process.wait(timeout=10)
     assert done.returncode == 0, done.stdout + done.stderr
     assert "300 of 300 commands match" in done.stdout
+
+
+@pytest.mark.parametrize("simulated_time", [True, False])
+def test_a_log_drops_frames_no_can_bus_carries_and_counts_them(tmp_path, simulated_time):
+    """A client of an in-process bus can send what no bus carries: an ID beyond 11 or 29 bits, a
+    DLC beyond a byte (python-can's BLF writer raised on it), 20 bytes in a classic frame (it cut
+    them to 8). None is logged, each is counted, the good frames around them are all in the file."""
+    from etv_hil.tools.testbench.can_log import CanLog
+
+    log = CanLog(tmp_path / "can.blf", load_database(), 0.001, simulated_time, max_steps=None)
+    good = [can.Message(arbitration_id=0x100, data=bytes(8)), can.Message(arbitration_id=0x7FF, data=b"\x01")]
+    bad = [
+        can.Message(arbitration_id=0x800, is_extended_id=False, data=bytes(8)),
+        can.Message(arbitration_id=1 << 29, is_extended_id=True, data=bytes(8)),
+        can.Message(arbitration_id=0x100, dlc=300, data=b"\x01"),
+        can.Message(arbitration_id=0x100, data=bytes(20)),
+        can.Message(arbitration_id=0x100, is_fd=True, data=bytes(80)),
+    ]
+    for step, frame in enumerate([good[0], *bad, good[1]]):
+        frame.timestamp = 1.7e9 + step
+        log.log(frame, step, sent=False)
+    log.close(len(bad) + 2)
+    assert log.dropped_invalid == len(bad)
+    with can.BLFReader(str(tmp_path / "can.blf")) as reader:
+        assert [(f.arbitration_id, bytes(f.data)) for f in reader] == [(0x100, bytes(8)), (0x7FF, b"\x01")]
