@@ -470,12 +470,14 @@ def _check_safety(safety: SafetyCalibration, throttle: ThrottleModel, source: st
     )
 
 
-def pid_spectral_radius(throttle: ThrottleModel, pid: PidCalibration, period_s: float, scale: float) -> float:
+def pid_spectral_radius(
+    plant: tuple[np.ndarray, np.ndarray], pid: PidCalibration, period_s: float, scale: float
+) -> float:
     """Largest eigenvalue modulus of the PID's loop (``ecu.laws.pid``, its gains scaled by
-    ``scale``) on the linear part of the calibration's throttle model (``ts_model.linear_model``):
-    the plate, its speed and the current, with the PID's previous angle, filtered speed and
-    integrator. The feed-forward and the clamps are left out."""
-    a_d, b_d = linear_model(throttle, period_s)
+    ``scale``) on ``plant``, the linear part of the calibration's throttle model at ``period_s``
+    (``ts_model.linear_model``): the plate, its speed and the current, with the PID's previous
+    angle, filtered speed and integrator. The feed-forward and the clamps are left out."""
+    a_d, b_d = plant
     weight = period_s / (pid.derivative_filter_s + period_s)
     # states: angle, speed, current, previous angle, filtered speed, integrator (target 0)
     speed = np.array([weight / period_s, 0, 0, -weight / period_s, 1 - weight, 0])
@@ -504,8 +506,10 @@ def _check_pid(
         source,
         "pid.limp_home_preload_nm, integrator_limit_v: expected at least 0 (the limit at most the supply)",
     )
+    # one model for every scale: its discretisation (a matrix exponential) depends on neither gain
+    plant = linear_model(throttle, period_s)
     for scale in PID_GAIN_SCALES:
-        radius = pid_spectral_radius(throttle, pid, period_s, scale)
+        radius = pid_spectral_radius(plant, pid, period_s, scale)
         _require(
             radius < 1,
             source,

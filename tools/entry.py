@@ -5,12 +5,40 @@ then gave a KeyboardInterrupt traceback, a SIGTERM a death by signal. Here a sig
 imports is one line and the shell's status for it (128 + its number), as during a run; and one
 that comes after the command's own handlers are gone (a second SIGTERM while it stops) still ends
 in that status, not in a death by the signal's default action (rc -15).
+
+A node's process (``NODE_COMMANDS``) is set up before its first import (``_as_a_node``).
 """
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
+
+NODE_COMMANDS = frozenset({"ecu", "plant", "hub"})
+"""The commands whose process is one node on the bus, as ``tools.runs.processes`` starts them."""
+BLAS_THREADS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+"""The variables that numpy's and scipy's BLAS read, once, when they load."""
+HIDDEN_FROM_A_NODE = ("asammdf",)
+"""Optional packages a node never uses but python-can imports with ``import can`` when installed."""
+
+
+def _as_a_node() -> None:
+    """What a node's process needs before its first import, so that it is on the bus sooner.
+
+    * BLAS on one thread (unless the user's environment says otherwise): a node's matrices have 2 to
+      6 rows (its calibration's checks, ``ecu.calibration``), and waking OpenBLAS's threads costs
+      more than the work: a 3x3 ``scipy.linalg.expm`` took 12 ms instead of 0.03 ms on 2 cores at
+      load 4, which made most of the ECU's checks' 0.2 s. A node's spinning BLAS threads would also
+      take cores from the other nodes of the loop. The numbers are those of one thread's BLAS.
+    * No MF4 in python-can: ``import can`` imports ``can.io.mf4``, which imports asammdf (pandas,
+      pyarrow: 1.8 s) whenever the ``mf4`` extra is installed. A node writes no log file (the bench
+      does, in the process that started the nodes), so to a node asammdf is not installed.
+    """
+    for name in BLAS_THREADS:
+        os.environ.setdefault(name, "1")
+    for name in HIDDEN_FROM_A_NODE:
+        sys.modules.setdefault(name, None)  # type: ignore[arg-type] # None: "import asammdf" fails
 
 
 class _Interrupted(BaseException):
@@ -25,6 +53,8 @@ def _early(signum: int, _frame: object) -> None:
 def main() -> int:
     caught = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
     previous = {s: signal.signal(s, _early) for s in caught}
+    if sys.argv[1:2] and sys.argv[1] in NODE_COMMANDS:
+        _as_a_node()
     try:
         from etv_hil.tools.cli import parse_arguments, run_command
 

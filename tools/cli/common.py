@@ -27,9 +27,9 @@ from etv_hil.tools.runtime.bus import (
 )
 from etv_hil.tools.runtime.timing import MAX_CONTROL_PERIOD_S, MIN_CONTROL_PERIOD_S, MODES
 from etv_hil.tools.runtime.transports import LOOPBACK_HOST
-from etv_hil.tools.testbench.can_log import LOG_FORMATS, Mf4UnavailableError, check_mf4, write_log
 
-if TYPE_CHECKING:  # a run's modules, imported by the commands that run one (a node starts without)
+if TYPE_CHECKING:  # a run's modules (the CAN log's too), imported by the commands that run one: a node
+    # starts without them
     from etv_hil.tools.runs.folder import RunResult
     from etv_hil.tools.testbench.node import TestBench
     from tqdm import tqdm
@@ -223,6 +223,8 @@ def add_run_options(command: argparse.ArgumentParser) -> None:
     command.add_argument(
         "--in-process", action="store_true", help="all nodes in this process, on an in-process bus"
     )
+    from etv_hil.tools.testbench.can_log import LOG_FORMATS
+
     command.add_argument(
         "--log",
         type=log_file,
@@ -308,6 +310,8 @@ def _silent_nodes(result: RunResult, external: Collection[str]) -> list[str]:
 
 def log_file(text: str) -> str:
     """A ``--log`` value: a format (``asc``) or a file name whose extension names one."""
+    from etv_hil.tools.testbench.can_log import LOG_FORMATS
+
     suffix = text if "." not in text and "/" not in text else Path(text).suffix.lstrip(".")
     if suffix.lower() not in LOG_FORMATS:
         raise argparse.ArgumentTypeError(
@@ -319,6 +323,8 @@ def log_file(text: str) -> str:
 def check_logs(args: argparse.Namespace) -> None:
     """The extra logs asked for can be written (before the run): the MF4 writer's package is
     there, a file outside the run folder has a writable folder, no file is named twice."""
+    from etv_hil.tools.testbench.can_log import Mf4UnavailableError, check_mf4
+
     if any(Path(name).suffix.lower() == ".mf4" for name in args.log):
         try:
             check_mf4()
@@ -336,6 +342,7 @@ def check_logs(args: argparse.Namespace) -> None:
 def write_logs(args: argparse.Namespace, result: RunResult) -> None:
     """The extra logs of a finished run, from its can.blf (``tools.testbench.can_log.write_log``)."""
     from etv_hil.dbc import DBC_PATH
+    from etv_hil.tools.testbench.can_log import write_log
 
     folder = result.folder
     for name in args.log:

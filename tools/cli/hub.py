@@ -11,6 +11,7 @@ import argparse
 import json
 import signal
 import sys
+from typing import TYPE_CHECKING
 
 from etv_hil.tools.cli import COMMANDS
 from etv_hil.tools.cli.common import (
@@ -25,7 +26,9 @@ from etv_hil.tools.runtime.interruption import StopRequest
 from etv_hil.tools.runtime.timing import CpuMeter
 from etv_hil.tools.runtime.transports import DEFAULT_HUB_PORT, REMOTE_VIRTUAL_CHANNEL
 from etv_hil.tools.runtime.transports.etvhub import DEFAULT_MAX_CLIENTS, EtvHub
-from etv_hil.tools.runtime.transports.remote import RemoteHub
+
+if TYPE_CHECKING:  # python-can-remote's server and client load with --transport remote only
+    from etv_hil.tools.runtime.transports.remote import RemoteHub
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -54,6 +57,8 @@ def run(args: argparse.Namespace) -> int:
     host, remote = bind_address(args.host, args.allow_remote)
     try:
         if args.transport == "remote":
+            from etv_hil.tools.runtime.transports.remote import RemoteHub
+
             hub: RemoteHub | EtvHub = RemoteHub(host, args.port, args.hub_channel)
             interface, channel = "remote", hub.url
         else:

@@ -15,21 +15,24 @@ from typing import TYPE_CHECKING, TextIO
 
 import can
 from etv_hil.dbc import acceptance_filters
-from etv_hil.plant_emulator.emulator import ThrottleEmulator
-from etv_hil.plant_emulator.node import PlantNode
 from etv_hil.tools.runtime.bus import HUB_WAIT_S, BusOpenError, BusSettings, bus_name, open_bus
 from etv_hil.tools.runtime.interruption import SIGNALS, StopRequest
 from etv_hil.tools.runtime.schedulers import SchedulerStatistics, run_locked, run_lockstep, run_realtime
 from etv_hil.tools.runtime.timing import MODES as MODES
 from etv_hil.tools.runtime.timing import CpuMeter
 
-if TYPE_CHECKING:  # the ECU's modules are imported by build_ecu: a plant process loads none of them
+if TYPE_CHECKING:  # each node's modules are imported by its build_*: a plant process loads none of the
+    # ECU's, an ECU process none of the plant's
     from etv_hil.ecu.calibration import EcuCalibration
     from etv_hil.ecu.node import EcuNode
+    from etv_hil.plant_emulator.node import PlantNode
     from etv_hil.tools.testbench.scenario import Scenario
 
 
 def build_plant(scenario: Scenario) -> PlantNode:
+    from etv_hil.plant_emulator.emulator import ThrottleEmulator
+    from etv_hil.plant_emulator.node import PlantNode
+
     emulator = ThrottleEmulator(
         scenario.plant_parameters(),
         scenario.control_period_s,
