@@ -43,8 +43,8 @@ from etv_hil.ecu.model.throttle import ThrottleModel
 from etv_hil.ecu.model.ts_model import (
     C_ELECTRICAL,
     C_MECHANICAL,
-    DiscreteTSModel,
     TSModel,
+    discrete_rules,
     electrical_model,
     linear_model,
     mechanical_rules,
@@ -700,12 +700,13 @@ def _fftc(section: object, throttle: ThrottleModel, period: float, source: str) 
     # The reference model's PDC runs on the model itself: its memberships match by construction.
     _require(schedules["controller"] == "rules", source, "fftc.controller.schedule: expected 'rules'")
 
-    expected = DiscreteTSModel.from_model(model, period, samples=0)
-    _require(len(a) == len(expected.A) == len(b), source, "fftc.rules: expected one A and B per T-S rule")
+    # the rules alone: the blend's error bound (DiscreteTSModel) is the design's, not checked here
+    expected = discrete_rules(model, period)
+    _require(len(a) == len(expected) == len(b), source, "fftc.rules: expected one A and B per T-S rule")
     for index, (ai, bi) in enumerate(zip(a, b, strict=True)):
         _require(
-            np.allclose(ai, expected.A[index], rtol=MODEL_TOLERANCE, atol=0)
-            and np.allclose(bi, expected.B[index], rtol=MODEL_TOLERANCE, atol=0),
+            np.allclose(ai, expected[index][:, :2], rtol=MODEL_TOLERANCE, atol=0)
+            and np.allclose(bi, expected[index][:, 2:], rtol=MODEL_TOLERANCE, atol=0),
             source,
             f"fftc.rules: rule {index + 1} is not the T-S model of this file's throttle at {period} s",
         )

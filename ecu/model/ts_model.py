@@ -229,6 +229,11 @@ def discretize(a: np.ndarray, b: np.ndarray, period_s: float) -> tuple[np.ndarra
     return exponential[:n, :n], exponential[:n, n:]
 
 
+def discrete_rules(model: TSModel, period_s: float) -> list[np.ndarray]:
+    """``[Ad_i Bd_i]`` of each rule of ``model``: its vertex discretised (ZOH) at ``period_s``."""
+    return [np.hstack(discretize(a, model.B, period_s)) for a in model.vertices()]
+
+
 @dataclass(frozen=True)
 class DiscreteTSModel:
     """Rule models discretised (ZOH) at the ECU period: ``x+ = sum_i mu_i (Ad_i x + Bd_i u)``.
@@ -250,7 +255,7 @@ class DiscreteTSModel:
         cls, model: TSModel, period_s: float, samples: int = 400, seed: int = 0
     ) -> DiscreteTSModel:
         vertices = model.vertices()
-        rules = [np.hstack(discretize(a, model.B, period_s)) for a in vertices]
+        rules = discrete_rules(model, period_s)
         rng = np.random.default_rng(seed)
         weights = np.vstack([np.eye(RULES), rng.dirichlet(np.ones(RULES), size=samples)])
         worst = 0.0

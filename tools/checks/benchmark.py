@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import shutil
 import subprocess
 import sys
@@ -22,6 +23,7 @@ import numpy as np
 from etv_hil.dbc import position_sensor_characteristics
 from etv_hil.ecu.application import EcuInputs, PositionSample, build_control_task
 from etv_hil.ecu.calibration import EcuCalibration, load_calibration
+from etv_hil.ecu.files import write_output
 from etv_hil.ecu.firmware.native import CompilerMissingError, c_compiler
 from etv_hil.ecu.laws.interface import ControlInputs
 from etv_hil.ecu.laws.registry import build_law
@@ -32,16 +34,24 @@ from etv_hil.tools.checks.campaign_speed import campaign_speed
 from etv_hil.tools.checks.firmware_size import cortex_m4_size
 from etv_hil.tools.checks.xcp_load import daq_cost
 from etv_hil.tools.checks.xcp_load import format_lines as xcp_daq_lines
-from etv_hil.tools.design.store import calibration_for
+from etv_hil.tools.design.store import calibration_for, scenario_calibration
 from etv_hil.tools.runs.in_process import run_in_process
-from etv_hil.tools.runs.processes import NodeProcess, run_processes
+from etv_hil.tools.runs.processes import (
+    NVM_FILE,
+    SCENARIO_JSON,
+    NodeProcess,
+    ecu_arguments,
+    node_options,
+    plant_arguments,
+    run_processes,
+)
 from etv_hil.tools.runtime.assembly import build_ecu, build_plant
-from etv_hil.tools.runtime.bus import BusSettings, node_arguments, open_bus
+from etv_hil.tools.runtime.bus import BusSettings, open_bus
 from etv_hil.tools.runtime.schedulers import run_lockstep_in_process
 from etv_hil.tools.runtime.timing import percentiles
 from etv_hil.tools.runtime.transports.direct import DirectBus
 from etv_hil.tools.testbench.node import TestBench
-from etv_hil.tools.testbench.scenario import builtin_scenario
+from etv_hil.tools.testbench.scenario import builtin_scenario, scenario_json
 
 PERIOD_S = 0.001
 PROFILE_FILE = "profile.txt"
@@ -51,7 +61,10 @@ GOALS = {
     "realtime_factor_in_process": (">=", 5.0),  # the Python fixed-point path
     "loop_vs_compute_floor": (">=", 0.5),
     "cli_start_s": ("<", 0.5),  # etv-hil --help
-    "node_start_s": ("<", 0.5),  # the slowest of etv-hil ecu, plant, hub to its ready line
+    # each node of etv-hil run paper.toml, from its command to its ready line
+    "ecu_start_s": ("<", 0.5),
+    "plant_start_s": ("<", 0.5),
+    "hub_start_s": ("<", 0.5),
     "lockstep_vs_floor_in_process": (">=", 0.5),
     "campaign_speedup_2_workers": (">=", 1.8),  # worker start-up included, as a user pays it
     "campaign_realtime_factor_2_workers": (">=", 30.0),
@@ -257,8 +270,10 @@ def user_run(folder: Path, arith: str, duration_s: float | None) -> dict[str, fl
 
 def start_times(repeats: int, folder: Path) -> dict[str, float]:
     """Median wall time, each in a fresh process as a user starts it, of ``etv-hil --help`` and of
-    each node from its command to its ready line on the bus (``--announce``): the hub's own, the
-    ECU (its calibration loaded and checked) and the plant on that hub."""
+    each node of ``etv-hil run paper.toml`` from its command to its ready line on the bus, with the
+    command lines of ``tools.runs.processes``: the hub's own, then on that hub the ECU (its
+    calibration loaded and checked, the scenario's law built, its NVM file new) and the plant (the
+    scenario's ``scenario.json``)."""
 
     def median_s(start: Callable[[], float]) -> float:
         return float(np.median([start() for _ in range(repeats)]))
@@ -270,6 +285,7 @@ def start_times(repeats: int, folder: Path) -> dict[str, float]:
         return time.perf_counter() - started
 
     def node_s(name: str, arguments: list[str]) -> float:
+        (folder / NVM_FILE).unlink(missing_ok=True)  # a run's ECU starts on a folder of its own
         started = time.perf_counter()
         node = NodeProcess(name, arguments, folder / f"start-{name}.log")
         try:
@@ -279,15 +295,20 @@ def start_times(repeats: int, folder: Path) -> dict[str, float]:
             node.stop()
 
     folder.mkdir(parents=True, exist_ok=True)
+    scenario = builtin_scenario(USER_SCENARIO)
+    calibration_path, _ = scenario_calibration(scenario)  # designed once here if it must be
+    write_output(folder / SCENARIO_JSON, scenario_json(scenario))
     times = {"help": median_s(help_s), "hub": median_s(lambda: node_s("hub", HUB_ARGUMENTS))}
     hub = NodeProcess("hub", HUB_ARGUMENTS, folder / "start-bus.log")
     try:
         ready = hub.wait_ready(60)
-        bus = node_arguments(BusSettings(interface=str(ready["interface"]), channel=str(ready["channel"])))
-        calibration = str(calibration_for(DEFAULT_PROFILE, PERIOD_S))
-        ecu = ["ecu", "--calibration", calibration, *bus, "--announce"]
+        bus = BusSettings(interface=str(ready["interface"]), channel=str(ready["channel"]))
+        common = node_options("lockstep", bus)
+        ecu = ecu_arguments(scenario.controller, scenario.arith, calibration_path, common, True)
+        ecu += ["--nvm", str(folder / NVM_FILE)]
         times["ecu"] = median_s(lambda: node_s("ecu", ecu))
-        times["plant"] = median_s(lambda: node_s("plant", ["plant", *bus, "--announce"]))
+        plant = plant_arguments(folder / SCENARIO_JSON, common)
+        times["plant"] = median_s(lambda: node_s("plant", plant))
     finally:
         hub.stop()
     return times
@@ -409,10 +430,13 @@ def run_benchmark(quick: bool, folder: Path) -> dict[str, object]:
         report["compute_floor_us"] = floor_us
         report["loop_vs_compute_floor"] = floor_us / user["c"]["loop_us_per_step"]
     report["user_run"] = user
+    # the machine is shared: its load beside the starts, which are absolute times
+    report["start_load_average_1min"] = os.getloadavg()[0]
     starts = start_times(3 if quick else 5, folder / "start")
     report["start_s"] = starts
     report["cli_start_s"] = starts["help"]
-    report["node_start_s"] = max(starts[node] for node in NODES)
+    for node in NODES:
+        report[f"{node}_start_s"] = starts[node]
     report["realtime_factor_hub"] = hub_rate * PERIOD_S
     report["paper_scenario_wall_s_hub"] = 25.0 / report["realtime_factor_hub"]  # type: ignore[operator]
 

@@ -60,7 +60,6 @@ def add_calibration_options(command: argparse.ArgumentParser) -> None:
 def calibration_from_args(args: argparse.Namespace) -> EcuCalibration:
     """The calibration the options of ``add_calibration_options`` name."""
     from etv_hil.ecu.calibration import load_calibration
-    from etv_hil.tools.design.store import calibration_for
 
     if args.calibration:
         calibration = load_calibration(args.calibration)
@@ -70,6 +69,8 @@ def calibration_from_args(args: argparse.Namespace) -> EcuCalibration:
                 f"is for {calibration.period_s:g} s"
             )
         return calibration
+    from etv_hil.tools.design.store import calibration_for  # a file given is run as it is: no design
+
     period = DEFAULT_CONTROL_PERIOD_S if args.period is None else args.period
     return load_calibration(calibration_for(args.profile, period, log))
 

@@ -145,6 +145,24 @@ NVM_FILE = "ecu-nvm.json"
 """The ECU's NVM file in a run folder (its DTC memory)."""
 
 
+def node_options(mode: str, bus: BusSettings) -> list[str]:
+    """The options every node process of a run gets: its scheduler, its bus, its ready line."""
+    return ["--mode", mode, *node_arguments(bus), "--announce"]
+
+
+def ecu_arguments(
+    controller: str, arith: str, calibration_path: Path, common: list[str], lock_to_sensor: bool
+) -> list[str]:
+    """The ECU's command line in a run (without its NVM file, which is the run folder's)."""
+    arguments = ["ecu", "--controller", controller, "--arith", arith, "--calibration", str(calibration_path)]
+    return [*arguments, *common, "--lock-to-sensor" if lock_to_sensor else "--own-clock"]
+
+
+def plant_arguments(scenario_json: Path, common: list[str]) -> list[str]:
+    """The plant's command line in a run: the scenario whole, parsed once (``SCENARIO_JSON``)."""
+    return ["plant", "--scenario-json", str(scenario_json), *common]
+
+
 def start_nodes(
     children: list[NodeProcess],
     scenario: Scenario,
@@ -177,13 +195,11 @@ def start_nodes(
         bus = BusSettings(interface=str(ready["interface"]), channel=str(ready["channel"]))
     else:
         where = bus_name(bus)
-    common = ["--mode", mode, *node_arguments(bus), "--announce"]
+    common = node_options(mode, bus)
     if "ecu" not in external:
-        ecu_arguments = ["ecu", "--controller", controller, "--arith", arith]
-        ecu_arguments += ["--calibration", str(calibration_path), *common]
-        ecu_arguments += ["--lock-to-sensor"] if lock_to_sensor else ["--own-clock"]
-        ecu_arguments += ["--nvm", str(nvm_path or folder / NVM_FILE)]
-        children.append(NodeProcess("ECU", ecu_arguments, folder / "ecu.log"))
+        arguments = ecu_arguments(controller, arith, calibration_path, common, lock_to_sensor)
+        arguments += ["--nvm", str(nvm_path or folder / NVM_FILE)]
+        children.append(NodeProcess("ECU", arguments, folder / "ecu.log"))
         children[-1].wait_ready()
     bench_bus = open_bus(bus)
     bench_bus.set_filters(acceptance_filters())
@@ -191,9 +207,10 @@ def start_nodes(
         # With an external ECU the bench applies the faults by frames, not the plant's clock.
         plant_scenario = dataclasses.replace(scenario, faults=()) if external else scenario
         write_output(folder / SCENARIO_JSON, scenario_json(plant_scenario))
-        plant_arguments = ["plant", "--scenario-json", str(folder / SCENARIO_JSON), *common]
         try:
-            children.append(NodeProcess("plant", plant_arguments, folder / "plant.log"))
+            children.append(
+                NodeProcess("plant", plant_arguments(folder / SCENARIO_JSON, common), folder / "plant.log")
+            )
             children[-1].wait_ready()
         except BaseException:
             _shutdown_quietly(bench_bus)

@@ -29,7 +29,10 @@ def test_the_quick_benchmark_reports_every_documented_key(tmp_path):
         "design_time_s",
         "realtime_factor_hub",
         "cli_start_s",
-        "node_start_s",
+        "ecu_start_s",
+        "plant_start_s",
+        "hub_start_s",
+        "start_load_average_1min",
         "campaign_realtime_factor_2_workers",
     ):
         assert isinstance(report[key], float) and report[key] >= 0, key
@@ -38,6 +41,7 @@ def test_the_quick_benchmark_reports_every_documented_key(tmp_path):
     for key in ("realtime_factor_in_process_c", "compute_floor_us", "loop_vs_compute_floor"):
         assert report[key] is None or (isinstance(report[key], float) and report[key] > 0), key
     assert set(report["goals"]) >= {"realtime_factor_in_process_c", "loop_vs_compute_floor", "cli_start_s"}
+    assert {"ecu_start_s", "plant_start_s", "hub_start_s"} <= set(report["goals"])
     # a difference of two wall times, negative when the cluster beats the pool (whose worker start
     # is on its clock); None without Dask
     overhead = report["dask_overhead_per_run_s"]

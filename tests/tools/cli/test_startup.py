@@ -5,10 +5,15 @@ the DBC's tools, a node neither the figures, the run folder nor the web panel (t
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
+from collections.abc import Iterator
 
 import pytest
+from etv_hil.ecu.calibration import shipped_calibration
+
+from tests.conftest import etv_hil_process
 
 PROBE = """
 import json, sys
@@ -67,3 +72,129 @@ def test_a_campaign_worker_draws_no_figure():
     probe = "import sys; import etv_hil.tools.campaigns.execution; print('matplotlib' in sys.modules)"
     done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120)
     assert done.returncode == 0 and done.stdout.strip() == "False", done.stderr
+
+
+# What a node has imported by the time it is on the bus: its ready line stops the probe, which then
+# lists the modules loaded and the BLAS threads it was given.
+READY_PROBE = """
+import json, os, sys
+
+class Watch:
+    def __init__(self, out):
+        self.out = out
+
+    def write(self, text):
+        if '"event": "ready"' in text:
+            loaded = sorted(name for name, module in sys.modules.items() if module is not None)
+            blas = os.environ.get("OPENBLAS_NUM_THREADS")
+            self.out.write(json.dumps({"modules": loaded, "blas_threads": blas}) + "\\n")
+            self.out.flush()
+            os._exit(0)
+        return self.out.write(text)
+
+    def flush(self):
+        self.out.flush()
+
+sys.stdout = Watch(sys.stdout)
+from etv_hil.tools.entry import main
+sys.exit(main())
+"""
+
+
+def _ready(*arguments: str, environment: dict[str, str] | None = None) -> dict[str, object]:
+    """What the node ``etv-hil ARGUMENTS`` (a command line of ``tools.runs.processes``) loaded before
+    its ready line."""
+    command = [sys.executable, "-c", READY_PROBE, *arguments, "--announce"]
+    done = subprocess.run(command, capture_output=True, text=True, timeout=180, env=environment)
+    assert done.returncode == 0, done.stderr
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+@pytest.fixture(scope="module")
+def hub_bus() -> Iterator[list[str]]:
+    """The bus options of a hub the ECU and the plant start on (the hub's ready line gives them)."""
+    hub = etv_hil_process("hub", "--port", "0")
+    try:
+        assert hub.stdout is not None
+        ready = json.loads(hub.stdout.readline())
+        yield ["--interface", ready["interface"], "--channel", ready["channel"]]
+    finally:
+        hub.terminate()
+        hub.wait(30)
+
+
+def _ecu(bus: list[str]) -> list[str]:
+    calibration = str(shipped_calibration("loh2013", 0.001))
+    law = ["--controller", "fftc", "--arith", "fixed", "--calibration", calibration]
+    return ["ecu", *law, "--mode", "lockstep", *bus, "--lock-to-sensor"]
+
+
+def _plant(bus: list[str]) -> list[str]:
+    return ["plant", "--mode", "lockstep", *bus]
+
+
+HUB = ["hub", "--port", "0"]
+
+
+def _names(report: dict[str, object], prefixes: tuple[str, ...]) -> set[str]:
+    return {name for name in report["modules"] if name.startswith(prefixes)}  # type: ignore[union-attr]
+
+
+@pytest.mark.slow
+def test_the_ecu_on_the_bus_has_loaded_neither_the_plant_nor_the_bench_nor_mf4(hub_bus):
+    report = _ready(*_ecu(hub_bus))
+    plant = (
+        "etv_hil.plant_emulator.emulator",
+        "etv_hil.plant_emulator.node",
+        "etv_hil.plant_emulator.physics",
+    )
+    assert not _names(
+        report, (*plant, "etv_hil.tools.testbench", "etv_hil.tools.design", "asammdf", "pandas")
+    )
+    # what it runs, and checked before it runs it: its calibration and its law
+    assert {"etv_hil.ecu.calibration", "etv_hil.ecu.laws.fftc_fixed", "etv_hil.ecu.node"} <= set(
+        report["modules"]
+    )
+
+
+@pytest.mark.slow
+def test_the_plant_on_the_bus_has_loaded_neither_the_ecu_nor_scipy_nor_mf4(hub_bus):
+    report = _ready(*_plant(hub_bus))
+    ecu = ("etv_hil.ecu.calibration", "etv_hil.ecu.model", "etv_hil.ecu.laws.", "etv_hil.ecu.node")
+    assert not _names(report, (*ecu, "etv_hil.ecu.xcp", "scipy", "asammdf", "pandas"))
+    assert "etv_hil.plant_emulator.node" in report["modules"]
+
+
+@pytest.mark.slow
+def test_the_hub_relaying_has_loaded_no_dbc_no_node_and_no_remote_server():
+    report = _ready(*HUB)
+    # etv_hil.ecu.laws itself (the arithmetics' names of the shared options), none of the ECU's modules
+    ecu = ("etv_hil.ecu.laws.", "etv_hil.ecu.calibration", "etv_hil.ecu.model", "etv_hil.ecu.node")
+    assert not _names(report, (*ecu, "cantools", "etv_hil.plant_emulator", "can_remote", "asammdf"))
+
+
+@pytest.mark.slow
+def test_a_node_hides_asammdf_even_with_the_mf4_extra_installed(hub_bus):
+    # python-can's "import can" imports its MF4 module, which imports asammdf whenever it is
+    # installed; a node writes no log file, so it never loads it
+    pytest.importorskip("asammdf")
+    assert not _names(_ready(*_plant(hub_bus)), ("asammdf", "pandas", "pyarrow"))
+
+
+@pytest.mark.slow
+def test_a_node_runs_blas_on_one_thread_unless_its_user_says_otherwise():
+    assert _ready(*HUB)["blas_threads"] == "1"
+    environment = {**os.environ, "OPENBLAS_NUM_THREADS": "2"}
+    assert _ready(*HUB, environment=environment)["blas_threads"] == "2"
+
+
+def test_a_command_that_runs_a_scenario_keeps_the_mf4_writer():
+    # no node: ``etv-hil run --log mf4`` writes an MF4 through python-can's writer on asammdf
+    pytest.importorskip("asammdf")
+    probe = (
+        "import sys; from etv_hil.tools.entry import main\n"
+        "try:\n    main()\nexcept SystemExit:\n    pass\n"
+        "import can.io.mf4; print(can.io.mf4.asammdf is not None)"
+    )
+    done = subprocess.run([sys.executable, "-c", probe, "run", "--help"], capture_output=True, text=True)
+    assert done.stdout.strip().splitlines()[-1] == "True", done.stderr
