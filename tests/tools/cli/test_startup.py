@@ -158,10 +158,11 @@ def test_the_ecu_on_the_bus_has_loaded_neither_the_plant_nor_the_bench_nor_mf4(h
 
 
 @pytest.mark.slow
-def test_the_plant_on_the_bus_has_loaded_neither_the_ecu_nor_scipy_nor_mf4(hub_bus):
+def test_the_plant_on_the_bus_has_loaded_neither_the_ecu_nor_numpy_nor_mf4(hub_bus):
     report = _ready(*_plant(hub_bus))
     ecu = ("etv_hil.ecu.calibration", "etv_hil.ecu.model", "etv_hil.ecu.laws.", "etv_hil.ecu.node")
-    assert not _names(report, (*ecu, "etv_hil.ecu.xcp", "scipy", "asammdf", "pandas"))
+    # nor numpy: only the hub's own overflow handling uses it (tools.runtime.transports.etvhub)
+    assert not _names(report, (*ecu, "etv_hil.ecu.xcp", "scipy", "numpy", "asammdf", "pandas"))
     assert "etv_hil.plant_emulator.node" in report["modules"]
 
 

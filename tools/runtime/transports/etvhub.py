@@ -45,7 +45,6 @@ from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 
 import can
-import numpy as np
 from etv_hil.tools.runtime.transports import LOOPBACK_HOST, parse_hub_channel
 from etv_hil.tools.runtime.transports.server import BackgroundServer
 
@@ -294,16 +293,21 @@ def _priority(arbitration_id: int, flags: int) -> int:
     return arbitration_id << 19
 
 
-_CLASSIC = np.dtype([("head", "V8"), ("id", "<u4"), ("flags", "u1"), ("rest", "V9")])
+_CLASSIC = [("head", "V8"), ("id", "<u4"), ("flags", "u1"), ("rest", "V9")]
+"""A classic record as numpy's structured type (``by_priority``)."""
 
 
 def by_priority(records: bytes, budget_bytes: int) -> tuple[bytes, int]:
     """The records CAN's arbitration would let through first, within ``budget_bytes``, in their
     order; and how many were left out. Classic records (a flood's) at C speed: a Python step per
     record made an overflowing hub too slow to keep up with the flood it should survive."""
+    # numpy is the hub's alone (EtvHub loads it as it starts): a node on the hub, whose client this
+    # module also holds, starts without it
+    import numpy as np
+
     classic = not len(records) % RECORD.size
     if classic and not records[FLAGS_OFFSET :: RECORD.size].translate(None, _PLAIN_FLAGS):
-        table = np.frombuffer(records, dtype=_CLASSIC)
+        table = np.frombuffer(records, dtype=np.dtype(_CLASSIC))
         ids = table["id"].astype(np.int64)
         extended = (table["flags"] & EXTENDED).astype(bool)
         keys = np.where(extended, ((ids >> 18) << 19) | (1 << 18) | (ids & 0x3FFFF), ids << 19)
@@ -388,6 +392,8 @@ class EtvHub(BackgroundServer):
         hello_timeout_s: float = DEFAULT_HELLO_TIMEOUT_S,
         log: Callable[[str], None] = _stderr,
     ) -> None:
+        import numpy  # noqa: F401 - by_priority's, now: an overflowing hub must not stop to import it
+
         self._listener = socket.create_server(
             (host.strip("[]"), port), family=bind_family(host), backlog=LISTEN_BACKLOG
         )
