@@ -624,6 +624,8 @@ def _user_lines(report: dict[str, object]) -> list[str]:
         lines.append(f"{label:<46} {report['compute_floor_us']:8.1f} us = {ratio:.2f}")
     starts = report["start_s"]
     text = ", ".join(f"{name} {seconds:.2f}" for name, seconds in starts.items())  # type: ignore[union-attr]
+    load = report.get("start_load_average_1min")
+    text += "" if load is None or not text else f" (load {load:.1f})"
     lines.append(f"{'start [s]: --help; each node to its ready line':<46} {text or 'not measured'}")
     return lines
 
