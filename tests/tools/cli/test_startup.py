@@ -189,6 +189,7 @@ def test_a_node_runs_blas_on_one_thread_unless_its_user_says_otherwise():
     assert _ready(*HUB, environment=environment)["blas_threads"] == "2"
 
 
+@pytest.mark.slow  # asammdf's import alone takes 1-2 s
 def test_a_command_that_runs_a_scenario_keeps_the_mf4_writer():
     # no node: ``etv-hil run --log mf4`` writes an MF4 through python-can's writer on asammdf
     pytest.importorskip("asammdf")
