@@ -43,8 +43,8 @@ from etv_hil.ecu.model.throttle import ThrottleModel
 from etv_hil.ecu.model.ts_model import (
     C_ELECTRICAL,
     C_MECHANICAL,
-    DiscreteTSModel,
     TSModel,
+    discrete_rules,
     electrical_model,
     linear_model,
     mechanical_rules,
@@ -470,12 +470,14 @@ def _check_safety(safety: SafetyCalibration, throttle: ThrottleModel, source: st
     )
 
 
-def pid_spectral_radius(throttle: ThrottleModel, pid: PidCalibration, period_s: float, scale: float) -> float:
+def pid_spectral_radius(
+    plant: tuple[np.ndarray, np.ndarray], pid: PidCalibration, period_s: float, scale: float
+) -> float:
     """Largest eigenvalue modulus of the PID's loop (``ecu.laws.pid``, its gains scaled by
-    ``scale``) on the linear part of the calibration's throttle model (``ts_model.linear_model``):
-    the plate, its speed and the current, with the PID's previous angle, filtered speed and
-    integrator. The feed-forward and the clamps are left out."""
-    a_d, b_d = linear_model(throttle, period_s)
+    ``scale``) on ``plant``, the linear part of the calibration's throttle model at ``period_s``
+    (``ts_model.linear_model``): the plate, its speed and the current, with the PID's previous
+    angle, filtered speed and integrator. The feed-forward and the clamps are left out."""
+    a_d, b_d = plant
     weight = period_s / (pid.derivative_filter_s + period_s)
     # states: angle, speed, current, previous angle, filtered speed, integrator (target 0)
     speed = np.array([weight / period_s, 0, 0, -weight / period_s, 1 - weight, 0])
@@ -504,8 +506,10 @@ def _check_pid(
         source,
         "pid.limp_home_preload_nm, integrator_limit_v: expected at least 0 (the limit at most the supply)",
     )
+    # one model for every scale: its discretisation (a matrix exponential) depends on neither gain
+    plant = linear_model(throttle, period_s)
     for scale in PID_GAIN_SCALES:
-        radius = pid_spectral_radius(throttle, pid, period_s, scale)
+        radius = pid_spectral_radius(plant, pid, period_s, scale)
         _require(
             radius < 1,
             source,
@@ -696,12 +700,13 @@ def _fftc(section: object, throttle: ThrottleModel, period: float, source: str) 
     # The reference model's PDC runs on the model itself: its memberships match by construction.
     _require(schedules["controller"] == "rules", source, "fftc.controller.schedule: expected 'rules'")
 
-    expected = DiscreteTSModel.from_model(model, period, samples=0)
-    _require(len(a) == len(expected.A) == len(b), source, "fftc.rules: expected one A and B per T-S rule")
+    # the rules alone: the blend's error bound (DiscreteTSModel) is the design's, not checked here
+    expected = discrete_rules(model, period)
+    _require(len(a) == len(expected) == len(b), source, "fftc.rules: expected one A and B per T-S rule")
     for index, (ai, bi) in enumerate(zip(a, b, strict=True)):
         _require(
-            np.allclose(ai, expected.A[index], rtol=MODEL_TOLERANCE, atol=0)
-            and np.allclose(bi, expected.B[index], rtol=MODEL_TOLERANCE, atol=0),
+            np.allclose(ai, expected[index][:, :2], rtol=MODEL_TOLERANCE, atol=0)
+            and np.allclose(bi, expected[index][:, 2:], rtol=MODEL_TOLERANCE, atol=0),
             source,
             f"fftc.rules: rule {index + 1} is not the T-S model of this file's throttle at {period} s",
         )
