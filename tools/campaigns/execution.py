@@ -9,6 +9,7 @@ the others stopped (and run again by ``--resume``).
 
 from __future__ import annotations
 
+import functools
 import math
 import shutil
 import sys
@@ -20,6 +21,7 @@ from pathlib import Path
 from typing import TextIO
 
 from etv_hil.ecu.calibration import EcuCalibration
+from etv_hil.ecu.firmware import native
 from etv_hil.ecu.firmware.native import CompilerMissingError, c_compiler
 from etv_hil.tools.campaigns.requirements import BASELINE_SUFFIX, Requirement
 from etv_hil.tools.campaigns.results import (
@@ -44,6 +46,13 @@ from etv_hil.tools.runtime.interruption import RunInterruptedError
 CAMPAIGN_COPY = "campaign.toml"
 """The campaign file as it ran, beside its table: ``--resume`` continues only the same campaign."""
 RUNS_FOLDER = "runs"
+CHUNK_SIMULATED_S = 2.0
+"""A pool's workers get runs in chunks of about this much simulated time (one run at least):
+short runs share the cost of a task (pickling, a round trip, a Dask task's scheduling), while the
+table, the progress and a signal's grace still see results about every second (a run simulates
+3x real time or more)."""
+CHUNKS_PER_WORKER = 4
+"""At least this many chunks a worker: the last ones are short, so no worker idles long at the end."""
 BAR_FORMAT = "{percentage:3.0f}%|{bar}| {n}/{total} runs{postfix} [{elapsed}<{remaining}]"
 """tqdm puts ", " before the postfix (the failures)."""
 
@@ -80,6 +89,33 @@ def execute(task: RunTask) -> dict[str, object]:
         shutil.rmtree(task.folder, ignore_errors=True)
     row["folder"] = str(task.folder) if keep and task.folder.exists() else None
     return row
+
+
+def warm_worker(calibrations: tuple[EcuCalibration, ...]) -> None:
+    """Before a pool worker's first run: the compiled loop's libraries and the generated C law of
+    each of ``calibrations`` loaded (built at first use), once per worker, not at its first run."""
+    from etv_hil.tools.runs.compiled import load_loop_libraries
+
+    load_loop_libraries()
+    for calibration in calibrations:
+        native.load(native.library_for(calibration))
+
+
+def chunk_size(tasks: Sequence[RunTask], workers: int) -> int:
+    """How many runs a pool's task holds: ``CHUNK_SIMULATED_S`` of the longest run's simulated
+    time, at most ``1 / CHUNKS_PER_WORKER`` of a worker's share, one at least."""
+    if not tasks:
+        return 1
+    longest_s = max(task.run.scenario.duration_s for task in tasks)
+    by_time = int(CHUNK_SIMULATED_S // longest_s)
+    by_balance = len(tasks) // (CHUNKS_PER_WORKER * max(workers, 1))
+    return max(1, min(by_time, by_balance))
+
+
+def _warm(tasks: Sequence[RunTask]) -> Callable[[], None] | None:
+    """What a local pool's worker loads once: the compiled loop, for a campaign with C runs."""
+    compiled = {task.calibration.sha256: task.calibration for task in tasks if task.run.scenario.arith == "c"}
+    return functools.partial(warm_worker, tuple(compiled.values())) if compiled else None
 
 
 def _outcome(task: RunTask, row: dict[str, object]) -> dict[str, object]:
@@ -254,7 +290,9 @@ def run_campaign(
         progress(row)
 
     try:
-        run_unordered(execute, tasks, workers, done, executor)
+        run_unordered(
+            execute, tasks, workers, done, executor, chunk_size=chunk_size(tasks, workers), warm=_warm(tasks)
+        )
     except RunInterruptedError:
         log(
             f"the runs that finished within {GRACE_S:g} s of the signal are kept; those still in flight "

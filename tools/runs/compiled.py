@@ -21,6 +21,7 @@ from collections.abc import Callable
 from importlib import resources
 from pathlib import Path
 
+from etv_hil.dbc import load_database
 from etv_hil.dbc.c_tables import CompiledMessage, com_sources
 from etv_hil.dbc.com import Com
 from etv_hil.ecu.firmware.generate import sources_hash
@@ -339,6 +340,14 @@ class _CompiledMessage:
         saturated = self._lib.pack(self._index, vector, counter, self._buffer, self._saturated)
         names = [self._names[i] for i, flag in enumerate(self._saturated) if flag] if saturated else []
         return ctypes.string_at(self._buffer, self._length), names
+
+
+def load_loop_libraries() -> None:
+    """The compiled plant period and the COM layer of the project's DBC loaded (built at first
+    use), as the first ``--arith c`` run of this process would load them: a campaign's worker
+    does it once, before its first run."""
+    _load(plant_library())
+    _load_com(_library(com_sources(load_database())[0], COM_BUILD))
 
 
 def compile_com(com: Com) -> Com:

@@ -7,7 +7,9 @@ import contextlib
 import csv
 import importlib.util
 import io
+import json
 import math
+import shutil
 import signal
 from dataclasses import replace
 from pathlib import Path
@@ -343,6 +345,46 @@ def test_a_dask_local_cluster_gives_the_same_rows_as_the_local_pool(whole, tmp_p
     on_dask = read_rows(tmp_path / "runs.csv", parameters)
     local = [row for row in read_rows(out / "runs.csv", parameters) if row["index"] in (0, 2)]
     assert comparable(on_dask) == comparable(local)
+
+
+def run_folder_files(out: Path) -> dict[str, object]:
+    """Every file of the kept run folders by its path under ``out``: its bytes, metrics.json's
+    content but for the wall-clock keys (the only ones a rerun may change)."""
+    files: dict[str, object] = {}
+    for path in sorted((out / "runs").rglob("*")):
+        if path.is_file():
+            name = str(path.relative_to(out))
+            if path.name == "metrics.json":
+                metrics = json.loads(path.read_text())
+                files[name] = {
+                    k: v for k, v in metrics.items() if k not in ("wall_time_s", "realtime_factor")
+                }
+            else:
+                files[name] = path.read_bytes()
+    return files
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None, reason="no C compiler")
+def test_a_campaign_gives_the_same_table_and_run_files_on_1_worker_2_and_in_chunks(monkeypatch, tmp_path):
+    """Warm pool workers (forked from a server, the compiled loop loaded once each) running runs
+    in chunks give what one run after the other in this process gives: the table and every file
+    of every run folder, byte for byte (the generated C and the Python fixed point alike)."""
+    text = campaign_text().replace("runs = 2", "runs = 3").replace('["fixed", "float"]', '["fixed", "c"]')
+    campaign = parse_campaign(text)
+    runs = plan_campaign(campaign)
+    assert sorted(run.scenario.arith for run in runs) == ["c"] * 3 + ["fixed"] * 3
+    parameters = {run.index: run.parameters for run in runs}
+    outputs = {}
+    for name, workers, chunk in (("one", 1, 1), ("two", 2, 1), ("chunks", 2, 3)):
+        monkeypatch.setattr(execution, "chunk_size", lambda tasks, workers, chunk=chunk: chunk)
+        result = run_campaign(campaign, runs, tmp_path / name, workers, keep_all=True, log=lambda _: None)
+        assert {row["status"] for row in result.rows} <= {"pass", "fail"}
+        rows = comparable(read_rows(tmp_path / name / "runs.csv", parameters))
+        outputs[name] = (rows, run_folder_files(tmp_path / name))
+    assert len(outputs["one"][0]) == 6 and len(outputs["one"][1]) >= 6 * 4  # signals, BLF, metrics, ...
+    assert outputs["two"] == outputs["one"]
+    assert outputs["chunks"] == outputs["one"]
 
 
 def test_a_base_scenario_file_is_read_relative_to_the_campaign(tmp_path):

@@ -188,6 +188,11 @@ def test_a_burst_of_signals_stops_a_node_and_never_hangs_it(node, request):
                 process.wait()
 
 
+def _descendants_of(pid: int) -> list[int]:
+    children = _children_of(pid)
+    return children + [grandchild for child in children for grandchild in _descendants_of(child)]
+
+
 def _children_of(pid: int) -> list[int]:
     found = []
     for entry in Path("/proc").iterdir():
@@ -208,12 +213,14 @@ def test_a_killed_campaign_takes_its_pool_workers_with_it(tmp_path):
     )
     command = Command("campaign", str(tmp_path / "c.toml"), "--workers", "2", "--out", str(tmp_path / "out"))
     deadline = time.monotonic() + 120
-    while len(_children_of(command.process.pid)) < 2:
+    started = [tmp_path / "out" / "runs" / f"{index:06d}" / "scenario.toml" for index in (0, 1)]
+    while not all(path.exists() for path in started):  # both workers are in their runs
         assert command.process.poll() is None and time.monotonic() < deadline, command.lines
         time.sleep(0.1)
-    time.sleep(2)  # the workers import and start their runs
-    children = _children_of(command.process.pid)
-    assert _kill_and_list_survivors(command, children) == []
+    # the workers and what starts them (a fork server, whose children they are, where there is one)
+    descendants = _descendants_of(command.process.pid)
+    assert len(descendants) >= 2
+    assert _kill_and_list_survivors(command, descendants) == []
 
 
 @pytest.mark.slow
