@@ -10,9 +10,11 @@ the others stopped (and run again by ``--resume``).
 from __future__ import annotations
 
 import functools
+import importlib
 import math
 import shutil
 import sys
+import threading
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import Executor
@@ -46,6 +48,7 @@ from etv_hil.tools.runtime.interruption import RunInterruptedError
 CAMPAIGN_COPY = "campaign.toml"
 """The campaign file as it ran, beside its table: ``--resume`` continues only the same campaign."""
 RUNS_FOLDER = "runs"
+REPORT_MODULE = "etv_hil.tools.campaigns.report"
 CHUNK_SIMULATED_S = 2.0
 """A pool's workers get runs in chunks of about this much simulated time (one run at least):
 short runs share the cost of a task (pickling, a round trip, a Dask task's scheduling), while the
@@ -289,6 +292,7 @@ def run_campaign(
         new_rows.append(row)
         progress(row)
 
+    report_imports = _import_report_early(workers > 1 or executor is not None)
     try:
         run_unordered(
             execute, tasks, workers, done, executor, chunk_size=chunk_size(tasks, workers), warm=_warm(tasks)
@@ -312,8 +316,21 @@ def run_campaign(
             progress.close()
         writer.close()
         rows = sorted(rows + new_rows, key=lambda row: row["index"])  # type: ignore[arg-type,return-value]
+        if report_imports is not None:
+            report_imports.join()
         outputs = _write_results(campaign, rows, out, header, keep_all)
     return CampaignResult(out, rows, len(new_rows), time.perf_counter() - started, outputs)
+
+
+def _import_report_early(pool: bool) -> threading.Thread | None:
+    """With a pool, the report's imports (matplotlib, 0.5 s) in a thread while its workers start:
+    this process waits on them, a core is free while the fork server imports, and the report
+    after the last run no longer waits for them. Joined before the report is written."""
+    if not pool:
+        return None
+    thread = threading.Thread(target=importlib.import_module, args=(REPORT_MODULE,), name="report imports")
+    thread.start()
+    return thread
 
 
 def _resumed(
@@ -381,7 +398,7 @@ def _write_results(
     outputs = [table]
     if write_parquet(out / TABLE_PARQUET, header, rows):
         outputs.append(out / TABLE_PARQUET)
-    # imported here: a worker process (which imports this module for ``execute``) draws no figure
-    from etv_hil.tools.campaigns.report import write_report
-
-    return outputs + write_report(campaign, rows, out)
+    # imported here (or early by ``_import_report_early``): a worker process, which imports this
+    # module for ``execute``, draws no figure
+    report = importlib.import_module(REPORT_MODULE)
+    return outputs + report.write_report(campaign, rows, out)

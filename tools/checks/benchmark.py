@@ -416,7 +416,8 @@ def run_benchmark(quick: bool, folder: Path) -> dict[str, object]:
     report["realtime_factor_hub"] = hub_rate * PERIOD_S
     report["paper_scenario_wall_s_hub"] = 25.0 / report["realtime_factor_hub"]  # type: ignore[operator]
 
-    speed = campaign_speed(4 if quick else 40, 0.3 if quick else 5.0, folder / "campaigns")
+    arith = "c" if "fftc_c_law" in costs else "fixed"  # the compiled loop where there is a compiler
+    speed = campaign_speed(4 if quick else 40, 0.3 if quick else 5.0, folder / "campaigns", arith)
     report["campaign"] = speed
     report["campaign_speedup_2_workers"] = speed["campaign_speedup_2_workers"]
     report["campaign_realtime_factor_2_workers"] = speed["campaign_realtime_factor_2_workers"]
@@ -495,6 +496,14 @@ def _factor(value: object) -> str:
     return "   not measured" if value is None else f"{float(value):11.2f}"  # type: ignore[arg-type]
 
 
+def _campaign_size(campaign: object) -> str:
+    """What the campaign keys ran, as `` (40 x 5 s, arith c)`` (older records said less)."""
+    if not isinstance(campaign, dict) or "runs" not in campaign:
+        return ""
+    arith = f", arith {campaign['arith']}" if "arith" in campaign else ""
+    return f" ({campaign['runs']} x {campaign['run_duration_s']:g} s{arith})"
+
+
 def format_report(report: dict[str, object]) -> str:
     report = _from_before_the_user_keys(report)
     c = report["control_task"]
@@ -546,7 +555,8 @@ def format_report(report: dict[str, object]) -> str:
         ),
         f"{'real-time factor of the bare loop in process':<46} {_factor(bare_loop)}",
         *_user_lines(report),
-        f"{'campaign: 2 workers vs 1 (speed-up)':<46} {report['campaign_speedup_2_workers']:11.2f}",
+        f"{'campaign: 2 workers vs 1 (speed-up)':<46} {report['campaign_speedup_2_workers']:11.2f}"
+        + _campaign_size(report.get("campaign")),
         f"{'campaign: real-time factor on 2 workers':<46} {_factor(campaign_factor)}",
         f"{'campaign: Dask LocalCluster overhead a run':<46} "
         + (

@@ -1,5 +1,7 @@
-"""Campaign throughput for ``etv-hil bench``: one small campaign on 1 worker, on 2, and on a Dask
-LocalCluster of 2, side by side in one run (the machine is shared; only ratios mean anything).
+"""Campaign throughput for ``etv-hil bench``: one campaign on 1 worker, on 2, and on a Dask
+LocalCluster of 2, side by side in one run (the machine is shared; only ratios mean anything). The
+bench runs issue 23's campaign, 40 runs of 5 s, with the compiled loop (``arith = "c"``) where
+there is a C compiler.
 
 * ``campaign_speedup_2_workers``: wall time on 1 worker over wall time on 2 (goal >= 1.8 on a
   2-core machine);
@@ -38,14 +40,18 @@ profile = "loh2013"
 initial_angle_rad = 0.3
 [scenario.controller]
 name = "fftc"
+arith = "{arith}"
 
 [vary]
 "plant.overrides.coulomb_friction_nm" = {{ uniform = [0.2, 0.35] }}
 """
 
 
-def campaign_speed(runs: int, duration_s: float, folder: Path) -> dict[str, object]:
-    campaign = parse_campaign(CAMPAIGN.format(runs=runs, duration_s=duration_s), "<bench campaign>")
+def campaign_speed(runs: int, duration_s: float, folder: Path, arith: str = "fixed") -> dict[str, object]:
+    """``runs`` runs of ``duration_s`` simulated, the ECU's law in ``arith``, timed from the call
+    to ``run_campaign`` to its return (pool start, table and report included, as a user waits)."""
+    text = CAMPAIGN.format(runs=runs, duration_s=duration_s, arith=arith)
+    campaign = parse_campaign(text, "<bench campaign>")
     planned = plan_campaign(campaign)
 
     def timed(name: str, workers: int, executor: object = None) -> float:
@@ -65,6 +71,7 @@ def campaign_speed(runs: int, duration_s: float, folder: Path) -> dict[str, obje
     report: dict[str, object] = {
         "runs": runs,
         "run_duration_s": duration_s,
+        "arith": arith,
         "wall_s_1_worker": one,
         "wall_s_2_workers": two,
         "campaign_speedup_2_workers": one / two,
