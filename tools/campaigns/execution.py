@@ -49,13 +49,13 @@ CAMPAIGN_COPY = "campaign.toml"
 """The campaign file as it ran, beside its table: ``--resume`` continues only the same campaign."""
 RUNS_FOLDER = "runs"
 REPORT_MODULE = "etv_hil.tools.campaigns.report"
-CHUNK_SIMULATED_S = 2.0
+CHUNK_SIMULATED_S = 0.5
 """A pool's workers get runs in chunks of about this much simulated time (one run at least):
-short runs share the cost of a task (pickling, a round trip, a Dask task's scheduling), while the
-table, the progress and a signal's grace still see results about every second (a run simulates
-3x real time or more)."""
-CHUNKS_PER_WORKER = 4
-"""At least this many chunks a worker: the last ones are short, so no worker idles long at the end."""
+short runs share the cost of a task. 200 runs of 0.05 s on a Dask LocalCluster of 2: 9.9-10.7 s
+one run a task, 8.4-8.7 s ten a task; on the local pool the cost of a task is below the noise."""
+CHUNKS_PER_WORKER = 8
+"""At least this many chunks a worker: the last ones are short, so no worker idles long at the
+end (chunks of 25 of those 200 runs, 4 a worker, made the local pool 8.8 s against 7.6-8.3 s)."""
 BAR_FORMAT = "{percentage:3.0f}%|{bar}| {n}/{total} runs{postfix} [{elapsed}<{remaining}]"
 """tqdm puts ", " before the postfix (the failures)."""
 
@@ -110,7 +110,7 @@ def chunk_size(tasks: Sequence[RunTask], workers: int) -> int:
     if not tasks:
         return 1
     longest_s = max(task.run.scenario.duration_s for task in tasks)
-    by_time = int(CHUNK_SIMULATED_S // longest_s)
+    by_time = int(CHUNK_SIMULATED_S / longest_s + 1e-9)  # 0.5 // 0.05 is 9.0 in binary floating point
     by_balance = len(tasks) // (CHUNKS_PER_WORKER * max(workers, 1))
     return max(1, min(by_time, by_balance))
 

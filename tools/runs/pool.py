@@ -78,8 +78,8 @@ def _run_chunk(
 
 def chunks(jobs: Sequence[Job], size: int) -> list[list[tuple[int, Job]]]:
     """The jobs with their indices, ``size`` at a time."""
-    numbered = list(enumerate(jobs))
-    return [numbered[start : start + size] for start in range(0, len(numbered), max(1, size))]
+    numbered, size = list(enumerate(jobs)), max(1, size)
+    return [numbered[start : start + size] for start in range(0, len(numbered), size)]
 
 
 def run_unordered(

@@ -387,6 +387,22 @@ def test_a_campaign_gives_the_same_table_and_run_files_on_1_worker_2_and_in_chun
     assert outputs["chunks"] == outputs["one"]
 
 
+def test_short_runs_go_to_the_workers_in_chunks_long_ones_one_by_one():
+    def tasks(runs: int, duration_s: float) -> list[execution.RunTask]:
+        text = (
+            campaign_text()
+            .replace("runs = 2", f"runs = {runs}")
+            .replace("duration_s = 0.2", f"duration_s = {duration_s}")
+        )
+        planned = plan_campaign(parse_campaign(text.replace('"controller.arith" = ["fixed", "float"]', "")))
+        return [execution.RunTask(run, None, Path(), (), None, False) for run in planned]  # type: ignore[arg-type]
+
+    assert execution.chunk_size(tasks(40, 5.0), 2) == 1  # issue 23's campaign: a run a task
+    assert execution.chunk_size(tasks(200, 0.05), 2) == 10  # 0.5 s of simulated time a task
+    assert execution.chunk_size(tasks(20, 0.05), 2) == 1  # no fewer than 8 chunks a worker
+    assert execution.chunk_size([], 2) == 1
+
+
 def test_a_base_scenario_file_is_read_relative_to_the_campaign(tmp_path):
     (tmp_path / "sub").mkdir()
     (tmp_path / "sub" / "base.toml").write_text(
