@@ -9,6 +9,7 @@ the others stopped (and run again by ``--resume``).
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import importlib
 import math
@@ -96,12 +97,16 @@ def execute(task: RunTask) -> dict[str, object]:
 
 def warm_worker(calibrations: tuple[EcuCalibration, ...]) -> None:
     """Before a pool worker's first run: the compiled loop's libraries and the generated C law of
-    each of ``calibrations`` loaded (built at first use), once per worker, not at its first run."""
+    each of ``calibrations`` loaded (built at first use), once per worker, not at its first run.
+    What fails to build or load here is left to the runs that need it: each says why in its row
+    (raised here, it broke the pool and stopped the campaign)."""
     from etv_hil.tools.runs.compiled import load_loop_libraries
 
-    load_loop_libraries()
+    with contextlib.suppress(Exception):
+        load_loop_libraries()
     for calibration in calibrations:
-        native.load(native.library_for(calibration))
+        with contextlib.suppress(Exception):
+            native.load(native.library_for(calibration))
 
 
 def chunk_size(tasks: Sequence[RunTask], workers: int) -> int:

@@ -387,6 +387,28 @@ def test_a_campaign_gives_the_same_table_and_run_files_on_1_worker_2_and_in_chun
     assert outputs["chunks"] == outputs["one"]
 
 
+@pytest.mark.slow
+def test_a_c_law_that_does_not_build_is_an_error_row_per_run_on_a_warm_pool_too(monkeypatch, tmp_path):
+    """A pool's worker loads the C libraries before its first run: one that fails to build there
+    broke the pool (the campaign stopped) where each run says why in its row. The workers see
+    this environment of now, not the one their fork server started with."""
+    from etv_hil.ecu.files import CACHE_ENVIRONMENT
+    from etv_hil.tools.runs.pool import run_unordered
+
+    run_unordered(abs, [-1, -2], 2, lambda *_: None)  # a fork server up, with the environment of before
+    monkeypatch.setenv(CACHE_ENVIRONMENT, str(tmp_path / "cache"))
+    monkeypatch.setenv("CC", "false")  # found on the PATH; it builds nothing
+    text = (
+        campaign_text()
+        .replace('["fixed", "float"]', '["c"]')
+        .replace("duration_s = 0.2", "duration_s = 0.05")
+    )
+    campaign = parse_campaign(text)
+    result = run_campaign(campaign, plan_campaign(campaign), tmp_path / "out", 2, log=lambda _: None)
+    assert [row["status"] for row in result.rows] == ["error", "error"]
+    assert all("false failed on" in str(row["error"]) for row in result.rows), result.rows
+
+
 def test_short_runs_go_to_the_workers_in_chunks_long_ones_one_by_one():
     def tasks(runs: int, duration_s: float) -> list[execution.RunTask]:
         text = (
