@@ -148,10 +148,11 @@ def _process_pool(
 ) -> ProcessPoolExecutor:
     """A local pool of ``workers`` processes, each a fresh interpreter's: forked by the fork server
     (itself a new interpreter, started once per process, that imported ``function``'s module and
-    nothing of this process: no thread, no open bus), else spawned. 2 spawned workers took 1.9-2.7
-    s to import, 0.2-0.6 s to exit; forked from the server, 1.2 s (once) and 0.02 s, and the next
-    pool of this process starts warm. Each worker dies with this process: a SIGKILLed campaign or
-    compare left its workers behind."""
+    nothing of this process: no thread, no open bus), else spawned. 2 spawned workers took 1.3 s to
+    start on a quiet machine and up to 4.0 s at load 3 (each imports), 0.2-0.6 s to exit; forked
+    from the server, 1.2-1.4 s (its imports, once) and 0.01-0.02 s, and the next pool of this
+    process starts warm. Each worker dies with this process: a SIGKILLed campaign or compare left
+    its workers behind."""
     context = _start_method()
     forked = context.get_start_method() == "forkserver"
     if forked:
