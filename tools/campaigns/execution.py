@@ -9,9 +9,13 @@ the others stopped (and run again by ``--resume``).
 
 from __future__ import annotations
 
+import contextlib
+import functools
+import importlib
 import math
 import shutil
 import sys
+import threading
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import Executor
@@ -20,6 +24,7 @@ from pathlib import Path
 from typing import TextIO
 
 from etv_hil.ecu.calibration import EcuCalibration
+from etv_hil.ecu.firmware import native
 from etv_hil.ecu.firmware.native import CompilerMissingError, c_compiler
 from etv_hil.tools.campaigns.requirements import BASELINE_SUFFIX, Requirement
 from etv_hil.tools.campaigns.results import (
@@ -44,6 +49,14 @@ from etv_hil.tools.runtime.interruption import RunInterruptedError
 CAMPAIGN_COPY = "campaign.toml"
 """The campaign file as it ran, beside its table: ``--resume`` continues only the same campaign."""
 RUNS_FOLDER = "runs"
+REPORT_MODULE = "etv_hil.tools.campaigns.report"
+CHUNK_SIMULATED_S = 0.5
+"""A pool's workers get runs in chunks of about this much simulated time (one run at least):
+short runs share the cost of a task. 200 runs of 0.05 s on a Dask LocalCluster of 2: 9.9-10.7 s
+one run a task, 8.4-8.7 s ten a task; on the local pool the cost of a task is below the noise."""
+CHUNKS_PER_WORKER = 8
+"""At least this many chunks a worker: the last ones are short, so no worker idles long at the
+end (chunks of 25 of those 200 runs, 4 a worker, made the local pool 8.8 s against 7.6-8.3 s)."""
 BAR_FORMAT = "{percentage:3.0f}%|{bar}| {n}/{total} runs{postfix} [{elapsed}<{remaining}]"
 """tqdm puts ", " before the postfix (the failures)."""
 
@@ -80,6 +93,37 @@ def execute(task: RunTask) -> dict[str, object]:
         shutil.rmtree(task.folder, ignore_errors=True)
     row["folder"] = str(task.folder) if keep and task.folder.exists() else None
     return row
+
+
+def warm_worker(calibrations: tuple[EcuCalibration, ...]) -> None:
+    """Before a pool worker's first run: the compiled loop's libraries and the generated C law of
+    each of ``calibrations`` loaded (built at first use), once per worker, not at its first run.
+    What fails to build or load here is left to the runs that need it: each says why in its row
+    (raised here, it broke the pool and stopped the campaign)."""
+    from etv_hil.tools.runs.compiled import load_loop_libraries
+
+    with contextlib.suppress(Exception):
+        load_loop_libraries()
+    for calibration in calibrations:
+        with contextlib.suppress(Exception):
+            native.load(native.library_for(calibration))
+
+
+def chunk_size(tasks: Sequence[RunTask], workers: int) -> int:
+    """How many runs a pool's task holds: ``CHUNK_SIMULATED_S`` of the longest run's simulated
+    time, at most ``1 / CHUNKS_PER_WORKER`` of a worker's share, one at least."""
+    if not tasks:
+        return 1
+    longest_s = max(task.run.scenario.duration_s for task in tasks)
+    by_time = int(CHUNK_SIMULATED_S / longest_s + 1e-9)  # 0.5 // 0.05 is 9.0 in binary floating point
+    by_balance = len(tasks) // (CHUNKS_PER_WORKER * max(workers, 1))
+    return max(1, min(by_time, by_balance))
+
+
+def _warm(tasks: Sequence[RunTask]) -> Callable[[], None] | None:
+    """What a local pool's worker loads once: the compiled loop, for a campaign with C runs."""
+    compiled = {task.calibration.sha256: task.calibration for task in tasks if task.run.scenario.arith == "c"}
+    return functools.partial(warm_worker, tuple(compiled.values())) if compiled else None
 
 
 def _outcome(task: RunTask, row: dict[str, object]) -> dict[str, object]:
@@ -253,8 +297,11 @@ def run_campaign(
         new_rows.append(row)
         progress(row)
 
+    report_imports = _import_report_early(workers > 1 or executor is not None)
     try:
-        run_unordered(execute, tasks, workers, done, executor)
+        run_unordered(
+            execute, tasks, workers, done, executor, chunk_size=chunk_size(tasks, workers), warm=_warm(tasks)
+        )
     except RunInterruptedError:
         log(
             f"the runs that finished within {GRACE_S:g} s of the signal are kept; those still in flight "
@@ -274,8 +321,21 @@ def run_campaign(
             progress.close()
         writer.close()
         rows = sorted(rows + new_rows, key=lambda row: row["index"])  # type: ignore[arg-type,return-value]
+        if report_imports is not None:
+            report_imports.join()
         outputs = _write_results(campaign, rows, out, header, keep_all)
     return CampaignResult(out, rows, len(new_rows), time.perf_counter() - started, outputs)
+
+
+def _import_report_early(pool: bool) -> threading.Thread | None:
+    """With a pool, the report's imports (matplotlib, 0.5 s) in a thread while its workers start:
+    this process waits on them, a core is free while the fork server imports, and the report
+    after the last run no longer waits for them. Joined before the report is written."""
+    if not pool:
+        return None
+    thread = threading.Thread(target=importlib.import_module, args=(REPORT_MODULE,), name="report imports")
+    thread.start()
+    return thread
 
 
 def _resumed(
@@ -343,7 +403,7 @@ def _write_results(
     outputs = [table]
     if write_parquet(out / TABLE_PARQUET, header, rows):
         outputs.append(out / TABLE_PARQUET)
-    # imported here: a worker process (which imports this module for ``execute``) draws no figure
-    from etv_hil.tools.campaigns.report import write_report
-
-    return outputs + write_report(campaign, rows, out)
+    # imported here (or early by ``_import_report_early``): a worker process, which imports this
+    # module for ``execute``, draws no figure
+    report = importlib.import_module(REPORT_MODULE)
+    return outputs + report.write_report(campaign, rows, out)

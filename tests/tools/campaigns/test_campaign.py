@@ -7,7 +7,9 @@ import contextlib
 import csv
 import importlib.util
 import io
+import json
 import math
+import shutil
 import signal
 from dataclasses import replace
 from pathlib import Path
@@ -343,6 +345,84 @@ def test_a_dask_local_cluster_gives_the_same_rows_as_the_local_pool(whole, tmp_p
     on_dask = read_rows(tmp_path / "runs.csv", parameters)
     local = [row for row in read_rows(out / "runs.csv", parameters) if row["index"] in (0, 2)]
     assert comparable(on_dask) == comparable(local)
+
+
+def run_folder_files(out: Path) -> dict[str, object]:
+    """Every file of the kept run folders by its path under ``out``: its bytes, metrics.json's
+    content but for the wall-clock keys (the only ones a rerun may change)."""
+    files: dict[str, object] = {}
+    for path in sorted((out / "runs").rglob("*")):
+        if path.is_file():
+            name = str(path.relative_to(out))
+            if path.name == "metrics.json":
+                metrics = json.loads(path.read_text())
+                files[name] = {
+                    k: v for k, v in metrics.items() if k not in ("wall_time_s", "realtime_factor")
+                }
+            else:
+                files[name] = path.read_bytes()
+    return files
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None, reason="no C compiler")
+def test_a_campaign_gives_the_same_table_and_run_files_on_1_worker_2_and_in_chunks(monkeypatch, tmp_path):
+    """Warm pool workers (forked from a server, the compiled loop loaded once each) running runs
+    in chunks give what one run after the other in this process gives: the table and every file
+    of every run folder, byte for byte (the generated C and the Python fixed point alike)."""
+    text = campaign_text().replace("runs = 2", "runs = 3").replace('["fixed", "float"]', '["fixed", "c"]')
+    campaign = parse_campaign(text)
+    runs = plan_campaign(campaign)
+    assert sorted(run.scenario.arith for run in runs) == ["c"] * 3 + ["fixed"] * 3
+    parameters = {run.index: run.parameters for run in runs}
+    outputs = {}
+    for name, workers, chunk in (("one", 1, 1), ("two", 2, 1), ("chunks", 2, 3)):
+        monkeypatch.setattr(execution, "chunk_size", lambda tasks, workers, chunk=chunk: chunk)
+        result = run_campaign(campaign, runs, tmp_path / name, workers, keep_all=True, log=lambda _: None)
+        assert {row["status"] for row in result.rows} <= {"pass", "fail"}
+        rows = comparable(read_rows(tmp_path / name / "runs.csv", parameters))
+        outputs[name] = (rows, run_folder_files(tmp_path / name))
+    assert len(outputs["one"][0]) == 6 and len(outputs["one"][1]) >= 6 * 4  # signals, BLF, metrics, ...
+    assert outputs["two"] == outputs["one"]
+    assert outputs["chunks"] == outputs["one"]
+
+
+@pytest.mark.slow
+def test_a_c_law_that_does_not_build_is_an_error_row_per_run_on_a_warm_pool_too(monkeypatch, tmp_path):
+    """A pool's worker loads the C libraries before its first run: one that fails to build there
+    broke the pool (the campaign stopped) where each run says why in its row. The workers see
+    this environment of now, not the one their fork server started with."""
+    from etv_hil.ecu.files import CACHE_ENVIRONMENT
+    from etv_hil.tools.runs.pool import run_unordered
+
+    run_unordered(abs, [-1, -2], 2, lambda *_: None)  # a fork server up, with the environment of before
+    monkeypatch.setenv(CACHE_ENVIRONMENT, str(tmp_path / "cache"))
+    monkeypatch.setenv("CC", "false")  # found on the PATH; it builds nothing
+    text = (
+        campaign_text()
+        .replace('["fixed", "float"]', '["c"]')
+        .replace("duration_s = 0.2", "duration_s = 0.05")
+    )
+    campaign = parse_campaign(text)
+    result = run_campaign(campaign, plan_campaign(campaign), tmp_path / "out", 2, log=lambda _: None)
+    assert [row["status"] for row in result.rows] == ["error", "error"]
+    assert all("false failed on" in str(row["error"]) for row in result.rows), result.rows
+
+
+def test_short_runs_go_to_the_workers_in_chunks_long_ones_one_by_one():
+    def tasks(runs: int, duration_s: float) -> list[execution.RunTask]:
+        text = (
+            campaign_text()
+            .replace("runs = 2", f"runs = {runs}")
+            .replace("duration_s = 0.2", f"duration_s = {duration_s}")
+        )
+        planned = plan_campaign(parse_campaign(text.replace('"controller.arith" = ["fixed", "float"]', "")))
+        return [execution.RunTask(run, None, Path(), (), None, False) for run in planned]  # type: ignore[arg-type]
+
+    assert execution.chunk_size(tasks(40, 5.0), 2) == 1  # issue 23's campaign: a run a task
+    assert execution.chunk_size(tasks(200, 0.05), 2) == 10  # 0.5 s of simulated time a task
+    assert execution.chunk_size(tasks(20, 0.05), 2) == 1  # no fewer than 8 chunks a worker
+    assert execution.chunk_size([], 2) == 1
 
 
 def test_a_base_scenario_file_is_read_relative_to_the_campaign(tmp_path):
