@@ -114,3 +114,26 @@ def test_the_readme_is_short_and_keeps_the_two_quick_start_commands():
     assert len(readme.splitlines()) < 250
     assert "\npip install -e . && etv-hil demo\n" in readme
     assert "\npip install -e '.[test]' && python -m pytest -n 2 -ra --durations=10\n" in readme
+
+
+def test_the_readmes_benchmark_table_is_the_recorded_run():
+    """The README shows issue 23's keys with their goals: the numbers of the JSON the benchmark
+    page renders, to the digits the table gives, so a new record cannot leave it behind."""
+    import json
+
+    report = json.loads((DOCS / "measurements" / "bench.json").read_text())
+    rows = re.findall(
+        r"^\| (`[a-z_0-9]+`.*?) \| ([<>]=? [\d.]+) \| ([\d., ]+) \|$", readme_text(), flags=re.M
+    )
+    assert len(rows) == 7
+    for keys, goal, recorded in rows:
+        names = re.findall(r"`([a-z_0-9]+)`", keys.split(" (")[0])
+        values = [float(v) for v in recorded.split(",")]
+        assert len(names) == len(values), keys
+        for name, value in zip(names, values, strict=True):
+            assert report["goals"][name]["goal"] == goal, name
+            assert round(report[name], 2) == value, name
+
+
+def readme_text() -> str:
+    return (ROOT / "README.md").read_text()
