@@ -6,7 +6,8 @@ imports is one line and the shell's status for it (128 + its number), as during 
 that comes after the command's own handlers are gone (a second SIGTERM while it stops) still ends
 in that status, not in a death by the signal's default action (rc -15).
 
-A node's process (``NODE_COMMANDS``) is set up before its first import (``_as_a_node``).
+A node's process (``NODE_COMMANDS``) is set up before its first import (``_as_a_node``); any
+other command that names no MF4 on its command line loads no MF4 writer (``_without_mf4``).
 """
 
 from __future__ import annotations
@@ -37,8 +38,20 @@ def _as_a_node() -> None:
     """
     for name in BLAS_THREADS:
         os.environ.setdefault(name, "1")
+    _without_mf4()
+
+
+def _without_mf4() -> None:
+    """python-can's MF4 module finds asammdf not installed: ``import asammdf`` fails."""
     for name in HIDDEN_FROM_A_NODE:
         sys.modules.setdefault(name, None)  # type: ignore[arg-type] # None: "import asammdf" fails
+
+
+def _names_mf4(arguments: list[str]) -> bool:
+    """An MF4 is the only file a command writes or reads through asammdf (``--log can.mf4``,
+    ``--log mf4``, in any case): a command line that names none has no use for it, and ``import
+    can`` then saves its 1-2 s (a false alarm, an MF4 in a folder's name, only costs them)."""
+    return any("mf4" in argument.lower() for argument in arguments)
 
 
 class _Interrupted(BaseException):
@@ -55,6 +68,8 @@ def main() -> int:
     previous = {s: signal.signal(s, _early) for s in caught}
     if sys.argv[1:2] and sys.argv[1] in NODE_COMMANDS:
         _as_a_node()
+    elif not _names_mf4(sys.argv[1:]):
+        _without_mf4()
     try:
         from etv_hil.tools.cli import parse_arguments, run_command
 

@@ -189,14 +189,28 @@ def test_a_node_runs_blas_on_one_thread_unless_its_user_says_otherwise():
     assert _ready(*HUB, environment=environment)["blas_threads"] == "2"
 
 
-@pytest.mark.slow  # asammdf's import alone takes 1-2 s
-def test_a_command_that_runs_a_scenario_keeps_the_mf4_writer():
-    # no node: ``etv-hil run --log mf4`` writes an MF4 through python-can's writer on asammdf
-    pytest.importorskip("asammdf")
+def _mf4_writer_loaded(*arguments: str) -> bool:
+    """Whether ``etv-hil ARGUMENTS`` (here with ``--help``: the command's modules, no run) has
+    python-can's MF4 writer on asammdf."""
     probe = (
         "import sys; from etv_hil.tools.entry import main\n"
         "try:\n    main()\nexcept SystemExit:\n    pass\n"
         "import can.io.mf4; print(can.io.mf4.asammdf is not None)"
     )
-    done = subprocess.run([sys.executable, "-c", probe, "run", "--help"], capture_output=True, text=True)
-    assert done.stdout.strip().splitlines()[-1] == "True", done.stderr
+    command = [sys.executable, "-c", probe, *arguments, "--help"]
+    done = subprocess.run(command, capture_output=True, text=True, timeout=120)
+    return done.stdout.strip().splitlines()[-1] == "True"
+
+
+@pytest.mark.slow  # asammdf's import alone takes 1-2 s
+@pytest.mark.parametrize("log", ["mf4", "run.MF4", "/tmp/logs/can.mf4"])
+def test_a_command_that_names_an_mf4_log_keeps_the_mf4_writer(log):
+    # ``etv-hil run --log mf4`` writes an MF4 through python-can's writer on asammdf
+    pytest.importorskip("asammdf")
+    assert _mf4_writer_loaded("run", "--log", log)
+
+
+@pytest.mark.parametrize("command", [["run", "--log", "asc"], ["demo"], ["campaign"]])
+def test_a_command_that_names_no_mf4_does_not_load_asammdf(command):
+    pytest.importorskip("asammdf")  # (without it, no command loads it)
+    assert not _mf4_writer_loaded(*command)
