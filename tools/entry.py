@@ -20,8 +20,9 @@ NODE_COMMANDS = frozenset({"ecu", "plant", "hub"})
 """The commands whose process is one node on the bus, as ``tools.runs.processes`` starts them."""
 BLAS_THREADS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 """The variables that numpy's and scipy's BLAS read, once, when they load."""
-HIDDEN_FROM_A_NODE = ("asammdf",)
-"""Optional packages a node never uses but python-can imports with ``import can`` when installed."""
+HIDDEN_WITHOUT_MF4 = ("asammdf",)
+"""Optional packages python-can imports with ``import can`` when installed and that only an MF4
+log uses: hidden from a node, and from any command whose command line names no MF4."""
 
 
 def _as_a_node() -> None:
@@ -43,7 +44,7 @@ def _as_a_node() -> None:
 
 def _without_mf4() -> None:
     """python-can's MF4 module finds asammdf not installed: ``import asammdf`` fails."""
-    for name in HIDDEN_FROM_A_NODE:
+    for name in HIDDEN_WITHOUT_MF4:
         sys.modules.setdefault(name, None)  # type: ignore[arg-type] # None: "import asammdf" fails
 
 
